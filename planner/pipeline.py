@@ -1,0 +1,306 @@
+"""The planning pipeline: site -> candidates -> coverage -> network -> route -> plan.
+
+:func:`prepare` does the geometry (candidate grid, exact visibility, pieces), :func:`check`
+judges a given set of standpoints, :func:`make_plan` solves the standpoint network and the route
+and returns the plan in the public format, re-checked by :func:`planner.evaluate`.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import shapely
+from numpy.typing import NDArray
+from shapely.geometry.base import BaseGeometry
+
+from planner.coverage import Coverage, build_coverage, cover_problem
+from planner.errors import InfeasibleError, ParameterError
+from planner.evaluate import Evaluation, evaluate_standpoints
+from planner.grid import Candidates, build_candidates
+from planner.params import PlanParameters
+from planner.planfile import plan_dict
+from planner.problem import CoverProblem
+from planner.site import Site
+
+ProgressFn = Callable[[str, "float | None"], None]
+
+
+def _quiet(message: str, fraction: float | None = None) -> None:
+    return None
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class Prepared:
+    """Geometry of a site under some parameters (everything before optimisation).
+
+    Attributes
+    ----------
+    site, params
+    candidates : Candidates
+    coverage : Coverage
+        Viewers are the grid candidates followed by ``extra_xy`` (pins).
+    n_extra : int
+        Number of extra viewers appended (pins).
+    timings_s : dict
+        Seconds per stage (``candidates``, ``visibility``).
+    """
+
+    site: Site
+    params: PlanParameters
+    candidates: Candidates
+    coverage: Coverage
+    n_extra: int
+    timings_s: dict[str, float] = field(default_factory=dict)
+
+
+def prepare(
+    site: Site,
+    params: PlanParameters,
+    *,
+    extra_xy: NDArray[np.float64] | None = None,
+    start_xy: NDArray[np.float64] | None = None,
+    force: bool = False,
+    progress: ProgressFn = _quiet,
+) -> Prepared:
+    """Candidate grid, walking graph and exact coverage of a site."""
+    t0 = time.perf_counter()
+    progress("candidate grid and walking graph", None)
+    cands = build_candidates(site, params, start_xy=start_xy, force=force)
+    t1 = time.perf_counter()
+    progress(f"exact visibility of {len(cands):,} candidates on {len(site.walls):,} walls", None)
+    extra = None if extra_xy is None else np.atleast_2d(np.asarray(extra_xy, float))
+    cov = build_coverage(site, params, cands, extra_xy=extra)
+    t2 = time.perf_counter()
+    return Prepared(
+        site, params, cands, cov, 0 if extra is None else len(extra),
+        {"candidates": t1 - t0, "visibility": t2 - t1},
+    )  # fmt: skip
+
+
+def check(
+    site: Site,
+    params: PlanParameters,
+    standpoints_xy: NDArray[np.float64],
+    *,
+    prepared: Prepared | None = None,
+    force: bool = False,
+    progress: ProgressFn = _quiet,
+) -> tuple[Evaluation, dict[str, Any]]:
+    """Judge a given set of standpoints; returns the evaluation and a plan-format report."""
+    xy = np.asarray(standpoints_xy, float).reshape(-1, 2)
+    if len(xy) == 0:
+        raise ParameterError("No standpoint given: the file lists none.")
+    prep = prepared or prepare(site, params, force=force, progress=progress)
+    t = time.perf_counter()
+    ev = evaluate_standpoints(site, params, prep.coverage, xy)
+    seconds = time.perf_counter() - t
+    report = plan_dict(
+        site,
+        params,
+        ev,
+        solver={
+            "status": "given",
+            "objective": len(xy),
+            "bound": None,
+            "gap": None,
+            "seconds": round(seconds, 3),
+        },  # fmt: skip
+        route=None,
+        timings_s={**prep.timings_s, "evaluate": seconds},
+    )
+    return ev, report
+
+
+def forbid_geometry(site: Site, polygons_lonlat: BaseGeometry | None) -> BaseGeometry | None:
+    """Project WGS84 forbidden areas into the site CRS."""
+    if polygons_lonlat is None:
+        return None
+    from planner.site import _transformer
+
+    fwd = _transformer("EPSG:4326", site.crs)
+    return shapely.transform(
+        polygons_lonlat, lambda c: np.stack(fwd.transform(c[:, 0], c[:, 1]), axis=1)
+    )
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class PlanResult:
+    """Everything a planning run produced (the plan dict is the public output)."""
+
+    plan: dict[str, Any]
+    prepared: Prepared
+    problem: CoverProblem | None
+    network: Any
+    route: Any
+    evaluation: Evaluation | None
+
+
+def make_plan(
+    site: Site,
+    params: PlanParameters,
+    *,
+    pins_xy: NDArray[np.float64] | None = None,
+    forbid: BaseGeometry | None = None,
+    connectivity_model: str | None = None,
+    time_limit_s: float = 60.0,
+    seed: int = 0,
+    route: bool = True,
+    start: int | NDArray[np.float64] | None = None,
+    end: int | NDArray[np.float64] | None = None,
+    split_unreachable: bool = False,
+    route_time_limit_s: float = 30.0,
+    force: bool = False,
+    prepared: Prepared | None = None,
+    progress: ProgressFn = _quiet,
+) -> PlanResult:
+    """Solve the standpoint network (and the route) and return the plan.
+
+    Parameters
+    ----------
+    site, params
+        ``params.connectivity`` and ``params.closed_route`` select the variants.
+    pins_xy : ndarray, shape (k, 2), optional
+        Standpoints the user insists on (site CRS).
+    forbid : shapely geometry, optional
+        Areas (site CRS) where no standpoint may be chosen.
+    connectivity_model : {"flow", "cuts"}, optional
+        Default: the faster one (see :mod:`planner.network`).
+    time_limit_s : float
+        Network solver time limit, seconds.
+    start, end : int or (x, y), optional
+        Fix the route's first / last standpoint (index into the chosen standpoints, or a point).
+    """
+    from planner.network import NetworkOptions, solve_network
+
+    if time_limit_s <= 0:
+        raise ParameterError(f"time_limit_s must be > 0 s, got {time_limit_s}.")
+    timings: dict[str, float] = {}
+    pins = None if pins_xy is None else np.atleast_2d(np.asarray(pins_xy, float))
+    if pins is not None and len(pins):
+        from planner.evaluate import clearance_violations
+
+        bad = clearance_violations(site, pins, params)
+        if bad:
+            i, why = bad[0]
+            raise ParameterError(f"Pinned standpoint {pins[i].tolist()} {why}.")
+    start_xy = (
+        np.asarray(start, float) if start is not None and not isinstance(start, int) else None
+    )
+    prep = prepared or prepare(
+        site, params, extra_xy=pins, start_xy=start_xy, force=force, progress=progress
+    )
+    timings.update(prep.timings_s)
+    n_grid = len(prep.candidates)
+    pinned_rows = np.arange(n_grid, n_grid + prep.n_extra, dtype=np.int64)
+    t = time.perf_counter()
+    problem = cover_problem(
+        prep.coverage, params, n_walls=len(site.walls), pinned=pinned_rows, forbid=forbid
+    )
+    timings["problem"] = time.perf_counter() - t
+    opts: dict[str, Any] = {
+        "connectivity": params.connectivity,
+        "time_limit_s": time_limit_s,
+        "seed": seed,
+        "progress": progress,
+    }
+    if connectivity_model is not None:
+        opts["connectivity_model"] = connectivity_model
+    progress(f"network: {problem.n_candidates:,} candidates, {len(problem.targets):,} pieces", None)
+    t = time.perf_counter()
+    net = solve_network(problem, NetworkOptions(**opts))
+    timings["network"] = time.perf_counter() - t
+    solver = {
+        "status": net.status,
+        "objective": net.objective,
+        "bound": None if net.bound is None else round(float(net.bound), 4),
+        "gap": None if net.gap is None else round(float(net.gap), 6),
+        "seconds": round(net.seconds, 3),
+        "greedy_count": net.greedy_count,
+        "model_size": net.model_size,
+        "connectivity_model": getattr(net, "connectivity_model", connectivity_model),
+    }
+    if net.max_connectable_overlap_m is not None:
+        solver["max_connectable_overlap_m"] = round(float(net.max_connectable_overlap_m), 3)
+    if net.status == "infeasible":
+        solver["message"] = net.message
+        solver["unlinked_wall_groups"] = _unlinked_walls(prep, problem, net.unlinked)
+        ev = evaluate_standpoints(site, params, prep.coverage, np.zeros((0, 2)))
+        plan = plan_dict(site, params, ev, solver=solver, route=None, timings_s=timings)
+        plan["standpoints"] = []
+        return PlanResult(plan, prep, problem, net, None, None)
+    xy = problem.xy[net.chosen]
+    t = time.perf_counter()
+    ev = evaluate_standpoints(site, params, prep.coverage, xy)
+    timings["evaluate"] = time.perf_counter() - t
+    if params.connectivity and not ev.connected:
+        raise InfeasibleError(
+            "Internal check failed: the solver's network is not connected when re-checked from "
+            "the exact intervals. Please report this with the site and parameters."
+        )
+    if ev.uncovered_length_m > 1e-3:
+        raise InfeasibleError(
+            f"Internal check failed: {ev.uncovered_length_m:.3f} m of observable wall is not "
+            "covered by the solver's standpoints when re-checked. Please report this."
+        )
+    route_json = None
+    route_obj = None
+    if route and len(xy):
+        from planner.route import plan_route
+
+        progress(f"route through {len(xy)} standpoints", None)
+        t = time.perf_counter()
+        route_obj = plan_route(
+            prep.candidates,
+            xy,
+            closed=params.closed_route,
+            start=_standpoint_index(start, xy),
+            end=_standpoint_index(end, xy),
+            time_limit_s=route_time_limit_s,
+            split_unreachable=split_unreachable,
+        )
+        timings["route"] = time.perf_counter() - t
+        if isinstance(route_obj, list):
+            route_json = route_obj[0].to_json() if len(route_obj) == 1 else {
+                "groups": [r.to_json() for r in route_obj], **route_obj[0].to_json()
+            }  # fmt: skip
+        else:
+            route_json = route_obj.to_json()
+    plan = plan_dict(site, params, ev, solver=solver, route=route_json, timings_s=timings)
+    return PlanResult(plan, prep, problem, net, route_obj, ev)
+
+
+def _standpoint_index(sel: int | NDArray[np.float64] | None, xy: NDArray[np.float64]) -> int | None:
+    """A start/end selector as an index into the chosen standpoints (nearest for a point)."""
+    if sel is None:
+        return None
+    if isinstance(sel, (int, np.integer)):
+        if not 0 <= int(sel) < len(xy):
+            raise ParameterError(
+                f"Standpoint id {int(sel)} does not exist: the plan has ids 0..{len(xy) - 1}."
+            )
+        return int(sel)
+    p = np.asarray(sel, float).reshape(2)
+    return int(np.argmin(np.hypot(*(xy - p).T)))
+
+
+def _unlinked_walls(
+    prep: Prepared, problem: CoverProblem, unlinked: list[NDArray[np.int64]]
+) -> list[dict[str, Any]]:
+    """Describe groups of target pieces that cannot be linked as wall stretches."""
+    cov = prep.coverage
+    walls = prep.site.walls
+    out = []
+    for grp in unlinked:
+        mask = np.isin(cov.piece_group, np.asarray(grp, np.int64)) & cov.piece_target
+        segs = cov.segments(mask, walls.start, walls.direction)
+        length = float(np.hypot(*(segs[:, 2:] - segs[:, :2]).T).sum()) if len(segs) else 0.0
+        out.append({
+            "length_m": round(length, 2),
+            "walls": sorted(set(cov.piece_wall[mask].tolist())),
+            "segments": [[round(float(v), 2) for v in s] for s in segs[:50]],
+        })  # fmt: skip
+    return out

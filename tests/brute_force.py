@@ -1,0 +1,60 @@
+"""Brute-force reference visibility: dense ray sampling with shapely (tests and benchmarks only).
+
+Every sample point along a wall is tested on its own: front side, incidence, range, and whether
+the straight segment from the viewer hits any building or obstacle (shapely ``intersects``).
+Slow and approximate by construction (resolution = the sample step) — that is the point: it
+shares no code with :mod:`planner.visibility`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import shapely
+from numpy.typing import NDArray
+
+from planner.params import PlanParameters
+from planner.site import Site
+from planner.visibility import WALL_TOL_M
+
+
+def sampled_visibility(
+    site: Site,
+    viewer: NDArray[np.float64],
+    params: PlanParameters,
+    *,
+    step_m: float = 0.005,
+) -> list[tuple[int, NDArray[np.float64], NDArray[np.bool_]]]:
+    """Per wall: sample positions ``t`` (metres) and whether each is scanned from ``viewer``."""
+    blocked = site.blocked()
+    shapely.prepare(blocked)
+    p = np.asarray(viewer, dtype=float)
+    tan_a = math.tan(math.radians(params.max_incidence_deg))
+    out = []
+    for w in range(len(site.walls)):
+        a = site.walls.start[w]
+        b = site.walls.end[w]
+        n = site.walls.normal[w]
+        length = float(np.hypot(*(b - a)))
+        d = (b - a) / length
+        t = np.arange(step_m / 2, length, step_m)
+        q = a + t[:, None] * d
+        v = q - p
+        dist = np.hypot(v[:, 0], v[:, 1])
+        front = (p - a) @ n > 1e-9
+        cos_inc = (-v @ n) / np.maximum(dist, 1e-12)  # beam arrives against the normal
+        inc_ok = cos_inc >= math.cos(math.atan(tan_a)) - 1e-12
+        rng_ok = (dist >= params.min_range_m) & (dist <= params.max_range_m)
+        ok = front & inc_ok & rng_ok
+        idx = np.flatnonzero(ok)
+        if len(idx):
+            # stop the ray 2 mm (perpendicular) short of the wall: the wall itself and what
+            # touches it within the planner's documented 2 mm wall tolerance are no hit
+            back = WALL_TOL_M / np.maximum(cos_inc[idx], 1e-6)
+            short = q[idx] - v[idx] / dist[idx, None] * back[:, None]
+            rays = shapely.linestrings(np.stack([np.broadcast_to(p, short.shape), short], 1))
+            hit = shapely.intersects(blocked, rays)
+            ok[idx[hit]] = False
+        out.append((w, t, ok))
+    return out

@@ -1,0 +1,26 @@
+"""Shared fixtures: paths to the sample sites and to the real data in ../shared/data."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SAMPLES = ROOT / "sample_sites"
+DATA = ROOT.parent / "shared" / "data"
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # tests/brute_force.py etc.
+
+
+def data_path(*parts: str) -> Path:
+    """A file under ../shared/data, or skip the test cleanly when it is absent."""
+    p = DATA.joinpath(*parts)
+    if not p.exists():
+        pytest.skip(f"real data not available: {p}")
+    return p
+
+
+@pytest.fixture(scope="session")
+def samples() -> Path:
+    return SAMPLES
