@@ -53,6 +53,35 @@ def _pair_sweep(
 
 
 @numba.njit(cache=True)
+def _dense_overlap(
+    wall: NDArray[np.int64],
+    t0: NDArray[np.float64],
+    t1: NDArray[np.float64],
+    viewer: NDArray[np.int64],
+    n: int,
+) -> NDArray[np.float64]:
+    """The same sweep as :func:`_pair_sweep`, summing straight into a dense upper triangle."""
+    out = np.zeros((n, n))
+    m = wall.shape[0]
+    for i in range(m):
+        j = i + 1
+        while j < m and wall[j] == wall[i] and t0[j] < t1[i]:
+            if viewer[j] != viewer[i]:
+                ov = min(t1[i], t1[j]) - t0[j]
+                if ov > 0.0:
+                    a, b = viewer[i], viewer[j]
+                    if a > b:
+                        a, b = b, a
+                    out[a, b] += ov
+            j += 1
+    return out
+
+
+#: Up to this many viewers the overlap is summed in a dense matrix (n^2 * 8 bytes).
+DENSE_MAX = 3000
+
+
+@numba.njit(cache=True)
 def _to_csr(
     a: NDArray[np.int64], b: NDArray[np.int64], val: NDArray[np.float64], n: int
 ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64]]:
@@ -79,10 +108,11 @@ def _to_csr(
     out_ptr = np.zeros(n + 1, np.int64)
     out_col = np.empty(2 * m, np.int64)
     out_dat = np.empty(2 * m)
+    buf = np.empty(n, np.int64)
     c = 0
     for i in range(n):
         s, e = cnt[i], cnt[i + 1]
-        touched = np.empty(e - s, np.int64)
+        touched = buf
         nt = 0
         for k in range(s, e):
             j = col[k]
@@ -91,7 +121,7 @@ def _to_csr(
                 touched[nt] = j
                 nt += 1
             scratch[j] += dat[k]
-        touched = np.sort(touched[:nt])
+        touched = np.sort(buf[:nt])
         for j in touched:
             out_col[c] = j
             out_dat[c] = scratch[j]
@@ -114,6 +144,9 @@ def pairwise_overlap(vis: Visibility) -> sp.csr_matrix:
     n = vis.n_viewers
     order = np.lexsort((vis.t0, vis.wall))
     w, a, b, v = vis.wall[order], vis.t0[order], vis.t1[order], vis.viewer[order]
+    if n <= DENSE_MAX:
+        upper = sp.csr_matrix(_dense_overlap(w, a, b, v, n))
+        return (upper + upper.T + sp.diags(vis.scanned_length())).tocsr()
     e_i = np.zeros(0, np.int64)
     e_f = np.zeros(0)
     cnt = _pair_sweep(w, a, b, v, False, e_i, e_i, e_f)
