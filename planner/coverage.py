@@ -112,6 +112,8 @@ class Coverage:
     def segments(self, mask: NDArray[np.bool_], walls_start: NDArray[np.float64],
                  walls_dir: NDArray[np.float64]) -> NDArray[np.float64]:  # fmt: skip
         """Pieces selected by ``mask`` merged along each wall, as ``(k, 4)`` x0, y0, x1, y1."""
+        if not mask.any():
+            return np.zeros((0, 4))
         w, t0, t1 = merge_runs(self.piece_wall[mask], self.piece_t0[mask], self.piece_t1[mask])
         p0 = walls_start[w] + walls_dir[w] * t0[:, None]
         p1 = walls_start[w] + walls_dir[w] * t1[:, None]
@@ -119,7 +121,7 @@ class Coverage:
 
     def observable_intervals(
         self,
-    ) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]:  # noqa: E501
+    ) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]:
         """Observable target wall parts, merged: ``(wall, t0, t1)``."""
         m = self.piece_target & self.piece_reachable
         return merge_runs(self.piece_wall[m], self.piece_t0[m], self.piece_t1[m])

@@ -51,6 +51,8 @@ class Evaluation:
     clearance_violations : list of (int, str)
         Standpoints that break clearance / stand in a building, a restricted area or outside
         the boundary, with the reason.
+    unobservable, unreachable : ndarray, shape (q, 4)
+        Target wall stretches no free-space candidate scans / only pocket candidates scan.
     """
 
     xy: NDArray[np.float64]
@@ -65,6 +67,8 @@ class Evaluation:
     edges: NDArray[np.int64]
     components: list[NDArray[np.int64]]
     clearance_violations: list[tuple[int, str]]
+    unobservable: NDArray[np.float64]
+    unreachable: NDArray[np.float64]
 
     @property
     def coverage_pct(self) -> float:
@@ -103,12 +107,8 @@ def clearance_violations(
         if inside[i]:
             out.append((i, "stands inside a building or obstacle"))
         elif dist[i] < params.clearance_m - CLEARANCE_TOL_M:
-            out.append(
-                (
-                    i,
-                    f"is {dist[i]:.2f} m from a building/obstacle (clearance {params.clearance_m} m)",
-                )
-            )
+            gap = f"{dist[i]:.2f} m from a building/obstacle"
+            out.append((i, f"is {gap} (clearance {params.clearance_m} m)"))
         if restricted[i]:
             out.append((i, "stands in a restricted area"))
         if not in_boundary[i]:
@@ -167,4 +167,12 @@ def evaluate_standpoints(
         edges=edges,
         components=comps,
         clearance_violations=clearance_violations(site, xy, params),
+        unobservable=coverage.segments(
+            coverage.piece_target & (coverage.piece_count == 0), walls.start, walls.direction
+        ),
+        unreachable=coverage.segments(
+            coverage.piece_target & (coverage.piece_count > 0) & ~coverage.piece_reachable,
+            walls.start,
+            walls.direction,
+        ),
     )

@@ -108,7 +108,7 @@ def check(
             "bound": None,
             "gap": None,
             "seconds": round(seconds, 3),
-        },  # fmt: skip
+        },
         route=None,
         timings_s={**prep.timings_s, "evaluate": seconds},
     )
@@ -216,8 +216,8 @@ def make_plan(
     solver = {
         "status": net.status,
         "objective": net.objective,
-        "bound": None if net.bound is None else round(float(net.bound), 4),
-        "gap": None if net.gap is None else round(float(net.gap), 6),
+        "bound": _finite(net.bound, 4),
+        "gap": _finite(net.gap, 6),
         "seconds": round(net.seconds, 3),
         "greedy_count": net.greedy_count,
         "model_size": net.model_size,
@@ -241,11 +241,25 @@ def make_plan(
             "Internal check failed: the solver's network is not connected when re-checked from "
             "the exact intervals. Please report this with the site and parameters."
         )
-    if ev.uncovered_length_m > 1e-3:
+    # Wall that only forbidden candidates could scan is expected to stay uncovered.
+    cov = prep.coverage
+    allowed_groups = np.asarray(problem.scan.sum(axis=0)).ravel() > 0
+    pg = cov.piece_group
+    blocked_only = cov.piece_target & cov.piece_reachable & ~allowed_groups[np.maximum(pg, 0)]
+    blocked_len = float(cov.piece_length_m[blocked_only].sum())
+    if ev.uncovered_length_m > blocked_len + 1e-3:
         raise InfeasibleError(
-            f"Internal check failed: {ev.uncovered_length_m:.3f} m of observable wall is not "
-            "covered by the solver's standpoints when re-checked. Please report this."
+            f"Internal check failed: {ev.uncovered_length_m - blocked_len:.3f} m of observable "
+            "wall is not covered by the solver's standpoints when re-checked. Please report this."
         )
+    forbid_extra = None
+    if blocked_len > 0:
+        forbid_extra = {
+            "forbidden_only_length_m": round(blocked_len, 3),
+            "forbidden_only": cov.segments(blocked_only, site.walls.start, site.walls.direction)
+            .round(3)
+            .tolist(),
+        }
     route_json = None
     route_obj = None
     if route and len(xy):
@@ -270,7 +284,20 @@ def make_plan(
         else:
             route_json = route_obj.to_json()
     plan = plan_dict(site, params, ev, solver=solver, route=route_json, timings_s=timings)
+    if forbid_extra:
+        plan["coverage"].update(forbid_extra)
+        solver["message"] = (
+            f"{blocked_len:.1f} m of observable wall can only be scanned from the forbidden "
+            "areas and stays uncovered (coverage.forbidden_only)."
+        )
     return PlanResult(plan, prep, problem, net, route_obj, ev)
+
+
+def _finite(value: float | None, digits: int) -> float | None:
+    """JSON-safe number: None for missing, infinite or NaN values."""
+    if value is None or not np.isfinite(value):
+        return None
+    return round(float(value), digits)
 
 
 def _standpoint_index(sel: int | NDArray[np.float64] | None, xy: NDArray[np.float64]) -> int | None:

@@ -39,6 +39,8 @@ def coverage_json(ev: Evaluation) -> dict[str, Any]:
         "covered_length_m": _r(ev.covered_length_m),
         "coverage_pct": _r(ev.coverage_pct, 2),
         "uncovered": [[_r(v) for v in row] for row in ev.uncovered],
+        "unobservable": [[_r(v) for v in row] for row in ev.unobservable],
+        "unreachable": [[_r(v) for v in row] for row in ev.unreachable],
     }
 
 

@@ -88,7 +88,7 @@ class Visibility:
         lengths = self.length
         if walls is not None:
             lengths = np.where(walls.target[self.wall], lengths, 0.0)
-        return np.bincount(self.viewer, weights=lengths, minlength=self.n_viewers)
+        return np.bincount(self.viewer, weights=lengths, minlength=self.n_viewers).astype(float)
 
     def subset(self, viewers: NDArray[np.int64]) -> Visibility:
         """The intervals of some viewers, renumbered ``0..len(viewers)-1`` in the given order."""

@@ -67,5 +67,5 @@ def test_too_many_candidates_is_refused_with_a_count():
 
 def test_no_free_space():
     site = site_from_metric([box(0, 0, 10, 10)], boundary=box(-0.5, -0.5, 10.5, 10.5))
-    with pytest.raises(SiteGeometryError, match="no free space|No grid point"):
+    with pytest.raises(SiteGeometryError, match=r"no free space|No grid point"):
         build_candidates(site, PAPER)
