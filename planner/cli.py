@@ -19,6 +19,7 @@ from planner.errors import PlannerError
 COMMAND_MODULES: tuple[str, ...] = (
     "planner.commands.plan",
     "planner.commands.check",
+    "planner.commands.export",
 )
 
 

@@ -1,0 +1,466 @@
+"""Export a plan (``plan.json``) for the field: GeoJSON, CSV waypoints and GPX.
+
+* **GeoJSON** (RFC 7946, WGS84): every standpoint as a Point numbered by its visit, the route as
+  a LineString (the walkable polyline), and every overlap edge as a LineString.
+* **CSV**: one row per waypoint in visiting order (``order`` is the 1-based visit number; a
+  closed route ends with a row back at the start): ``order, id, lon, lat, x, y, leg_length_m,
+  cumulative_m`` (lengths walked along the route polyline, metres), plus ``route`` (1-based part
+  number, for plans with one route per reachable group).
+* **GPX 1.1** (written with :mod:`xml.etree`): the standpoints as ``wpt``, the route as a ``rte``
+  of those waypoints in visiting order (what field GPS apps navigate), and the walkable polyline
+  as a ``trk`` so the app can draw the real path around the buildings.
+
+The plan is read as plain JSON (``shared/spec/plan-format.md``): ``crs``, ``standpoints`` (``id,
+x, y`` and optionally ``lon, lat``), ``overlap_edges`` (``a, b, overlap_m``) and ``route``
+(``order, closed, length_m, polyline``; may be ``null``; one route per reachable group is
+either a list of such objects or an object with a ``groups`` list of them). Site
+coordinates are converted to WGS84 with pyproj from the plan's ``crs``.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyproj
+from numpy.typing import NDArray
+
+from planner.errors import CRSError, SiteFileError, SiteNotFoundError
+
+GPX_NS = "http://www.topografix.com/GPX/1/1"
+XSI_NS = "http://www.w3.org/2001/XMLSchema-instance"
+GPX_SCHEMA = "http://www.topografix.com/GPX/1/1 http://www.topografix.com/GPX/1/1/gpx.xsd"
+#: Decimal places of WGS84 degrees written (8 decimals is about 1 mm).
+LONLAT_DECIMALS = 8
+#: A route polyline passes through a standpoint when a vertex is this close (metres); plans
+#: round coordinates to millimetres or centimetres.
+VISIT_TOL_M = 0.02
+CSV_COLUMNS = (
+    "order",
+    "id",
+    "lon",
+    "lat",
+    "x",
+    "y",
+    "leg_length_m",
+    "cumulative_m",
+    "route",
+)
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class RoutePart:
+    """One route of a plan, resolved against its standpoints.
+
+    Attributes
+    ----------
+    ids : ndarray, shape (w,), int64
+        Standpoint id of each waypoint in visiting order (a closed route repeats the start).
+    rows : ndarray, shape (w,), int64
+        Index of each waypoint in the plan's ``standpoints`` list.
+    cumulative_m : ndarray, shape (w,)
+        Distance walked along the polyline when each waypoint is reached, metres.
+    polyline_xy : ndarray, shape (m, 2)
+        The walkable polyline, site CRS metres.
+    closed : bool
+    length_m : float
+        The plan's ``route.length_m``.
+    """
+
+    ids: NDArray[np.int64]
+    rows: NDArray[np.int64]
+    cumulative_m: NDArray[np.float64]
+    polyline_xy: NDArray[np.float64]
+    closed: bool
+    length_m: float
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class PlanView:
+    """What the exporters need from a plan, validated.
+
+    Attributes
+    ----------
+    crs : str
+    ids : ndarray, shape (k,), int64
+    xy : ndarray, shape (k, 2)
+        Standpoints, site CRS metres.
+    lonlat : ndarray, shape (k, 2)
+        Standpoints, WGS84 degrees.
+    edges : list of (int, int, float)
+        Overlap edges ``(a, b, overlap_m)`` by standpoint id.
+    routes : list of RoutePart
+    name : str
+    transformer : pyproj.Transformer
+        Site CRS -> WGS84 (``always_xy``).
+    """
+
+    crs: str
+    ids: NDArray[np.int64]
+    xy: NDArray[np.float64]
+    lonlat: NDArray[np.float64]
+    edges: list[tuple[int, int, float]]
+    routes: list[RoutePart]
+    name: str
+    transformer: pyproj.Transformer
+
+    def to_lonlat(self, xy: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Site CRS metres -> WGS84 ``(lon, lat)``; shape (n, 2) in and out."""
+        return _transform(self.transformer, xy)
+
+    def visit_of(self) -> dict[int, int]:
+        """1-based visit number of each standpoint id (first route that visits it)."""
+        out: dict[int, int] = {}
+        for part in self.routes:
+            n = len(part.ids) - (1 if part.closed and len(part.ids) > 1 else 0)
+            for i, sid in enumerate(part.ids[:n].tolist()):
+                out.setdefault(int(sid), i + 1)
+        return out
+
+
+def _transform(transformer: pyproj.Transformer, xy: NDArray[np.float64]) -> NDArray[np.float64]:
+    xy = np.asarray(xy, dtype=float).reshape(-1, 2)
+    if len(xy) == 0:
+        return np.zeros((0, 2))
+    lon, lat = transformer.transform(xy[:, 0], xy[:, 1])
+    out = np.stack([lon, lat], axis=1)
+    if not np.isfinite(out).all():
+        raise CRSError("Some plan coordinates cannot be converted to WGS84: check the plan's crs.")
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# Reading and validating the plan
+# --------------------------------------------------------------------------------------------
+
+
+def read_plan(path: str | Path) -> dict[str, Any]:
+    """Read ``plan.json`` as plain JSON.
+
+    Raises
+    ------
+    SiteNotFoundError, SiteFileError
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise SiteNotFoundError(f"Plan file {str(p)!r} does not exist. Check the path.")
+    try:
+        data = json.loads(p.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError) as exc:
+        raise SiteFileError(f"Cannot read plan {str(p)!r}: {exc}.") from None
+    except json.JSONDecodeError as exc:
+        raise SiteFileError(
+            f"Plan {str(p)!r} is not valid JSON (line {exc.lineno}, column {exc.colno}: {exc.msg})."
+        ) from None
+    if not isinstance(data, dict):
+        raise SiteFileError(f"Plan {str(p)!r} must be a JSON object (see plan-format.md).")
+    return data
+
+
+def _num(value: Any, what: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise SiteFileError(f"Plan: {what} must be a finite number, got {value!r}.")
+    return float(value)
+
+
+def _xy_array(value: Any, what: str) -> NDArray[np.float64]:
+    try:
+        a = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise SiteFileError(f"Plan: {what} must be a list of [x, y] pairs.") from None
+    if a.ndim != 2 or a.shape[1] != 2 or not np.isfinite(a).all():
+        raise SiteFileError(f"Plan: {what} must be a list of finite [x, y] pairs.")
+    return a
+
+
+def plan_view(plan: dict[str, Any], *, name: str = "plan") -> PlanView:
+    """Validate a plan dict and resolve its routes against the standpoints.
+
+    Raises
+    ------
+    SiteFileError
+        A required field is missing or malformed, or a route polyline does not pass through
+        the standpoints of its ``order``.
+    CRSError
+        ``crs`` is unknown.
+    """
+    for key in ("crs", "standpoints"):
+        if key not in plan:
+            raise SiteFileError(f"Plan has no {key!r} field (see plan-format.md).")
+    try:
+        transformer = pyproj.Transformer.from_crs(str(plan["crs"]), "EPSG:4326", always_xy=True)
+    except pyproj.exceptions.CRSError:
+        raise CRSError(f"Plan crs {plan['crs']!r} is not a known CRS.") from None
+    sps = plan["standpoints"]
+    if not isinstance(sps, list):
+        raise SiteFileError("Plan: 'standpoints' must be a list.")
+    ids, xy = [], []
+    for i, sp in enumerate(sps):
+        if not isinstance(sp, dict) or not {"id", "x", "y"} <= set(sp):
+            raise SiteFileError(f"Plan: standpoint {i} must have 'id', 'x' and 'y'.")
+        if isinstance(sp["id"], bool) or not isinstance(sp["id"], int):
+            raise SiteFileError(f"Plan: standpoint {i} has a non-integer id {sp['id']!r}.")
+        ids.append(sp["id"])
+        xy.append((_num(sp["x"], f"standpoint {i} x"), _num(sp["y"], f"standpoint {i} y")))
+    if len(set(ids)) != len(ids):
+        raise SiteFileError("Plan: standpoint ids must be unique.")
+    id_arr = np.array(ids, dtype=np.int64)
+    xy_arr = np.array(xy, dtype=float).reshape(-1, 2)
+    row_of = {sid: r for r, sid in enumerate(ids)}
+    edges = []
+    for e in plan.get("overlap_edges") or []:
+        if not isinstance(e, dict) or e.get("a") not in row_of or e.get("b") not in row_of:
+            raise SiteFileError(f"Plan: overlap edge {e!r} does not join two standpoint ids.")
+        edges.append((int(e["a"]), int(e["b"]), _num(e.get("overlap_m", 0.0), "overlap_m")))
+    raw = plan.get("route")
+    if raw is None:
+        raw_routes = []
+    elif isinstance(raw, list):
+        raw_routes = raw
+    elif isinstance(raw, dict) and isinstance(raw.get("groups"), list):
+        raw_routes = raw["groups"]  # one route per reachable group (--split-unreachable)
+    else:
+        raw_routes = [raw]
+    lonlat = _transform(transformer, xy_arr)
+    routes = [_route_part(r, j, row_of, xy_arr) for j, r in enumerate(raw_routes)]
+    return PlanView(str(plan["crs"]), id_arr, xy_arr, lonlat, edges, routes, name, transformer)
+
+
+def _route_part(route: Any, j: int, row_of: dict[int, int], xy: NDArray[np.float64]) -> RoutePart:
+    where = f"route {j}" if j else "route"
+    if not isinstance(route, dict) or not {"order", "closed", "polyline"} <= set(route):
+        raise SiteFileError(f"Plan: {where} must have 'order', 'closed' and 'polyline'.")
+    order = route["order"]
+    if not isinstance(order, list) or any(o not in row_of for o in order) or not order:
+        raise SiteFileError(f"Plan: {where}.order must be a non-empty list of standpoint ids.")
+    closed = bool(route["closed"])
+    poly = _xy_array(route["polyline"], f"{where}.polyline")
+    if len(poly) == 0:
+        raise SiteFileError(f"Plan: {where}.polyline is empty.")
+    seq = list(order) + ([order[0]] if closed and len(order) > 1 else [])
+    rows = np.array([row_of[o] for o in seq], dtype=np.int64)
+    seg = np.hypot(*np.diff(poly, axis=0).T) if len(poly) > 1 else np.zeros(0)
+    cum_vertex = np.concatenate([[0.0], np.cumsum(seg)])
+    cum = np.zeros(len(rows))
+    cur = 0
+    for w, r in enumerate(rows):  # each waypoint is a polyline vertex at or after the last one
+        d = np.hypot(*(poly[cur:] - xy[r]).T)
+        hit = np.flatnonzero(d <= VISIT_TOL_M)
+        if w == len(rows) - 1 and closed and len(rows) > 1:
+            hit = hit[-1:]  # the return to the start is the polyline's end
+        if len(hit) == 0:
+            raise SiteFileError(
+                f"Plan: {where}.polyline does not pass through standpoint {seq[w]} at "
+                f"({xy[r, 0]:.3f}, {xy[r, 1]:.3f}) after the previous waypoint (tolerance "
+                f"{VISIT_TOL_M} m)."
+            )
+        cur += int(hit[0])
+        cum[w] = cum_vertex[cur]
+    length = _num(route.get("length_m", cum_vertex[-1]), f"{where}.length_m")
+    return RoutePart(np.array(seq, dtype=np.int64), rows, cum, poly, closed, length)
+
+
+# --------------------------------------------------------------------------------------------
+# Writers
+# --------------------------------------------------------------------------------------------
+
+
+def _ll(p: NDArray[np.float64]) -> list[list[float]]:
+    return np.round(np.atleast_2d(p), LONLAT_DECIMALS).tolist()
+
+
+def plan_to_geojson(view: PlanView) -> dict[str, Any]:
+    """GeoJSON FeatureCollection (WGS84): numbered standpoints, routes, overlap edges."""
+    visit = view.visit_of()
+    feats: list[dict[str, Any]] = []
+    for sid, (x, y), ll in zip(view.ids.tolist(), view.xy, view.lonlat, strict=True):
+        v = visit.get(int(sid))
+        feats.append(
+            {
+                "type": "Feature",
+                "properties": {
+                    "kind": "standpoint",
+                    "id": int(sid),
+                    "visit": v,
+                    "label": str(v if v is not None else sid),
+                    "x": float(x),
+                    "y": float(y),
+                },
+                "geometry": {"type": "Point", "coordinates": _ll(ll)[0]},
+            }
+        )
+    for j, part in enumerate(view.routes):
+        ll = view.to_lonlat(part.polyline_xy)
+        if len(ll) == 1:
+            ll = np.vstack([ll, ll])  # a one-standpoint route: a LineString needs 2 positions
+        feats.append(
+            {
+                "type": "Feature",
+                "properties": {
+                    "kind": "route",
+                    "part": j + 1,
+                    "closed": part.closed,
+                    "length_m": part.length_m,
+                    "order": part.ids.tolist(),
+                },
+                "geometry": {"type": "LineString", "coordinates": _ll(ll)},
+            }
+        )
+    row_of = {int(s): r for r, s in enumerate(view.ids.tolist())}
+    for a, b, ov in view.edges:
+        feats.append(
+            {
+                "type": "Feature",
+                "properties": {"kind": "overlap_edge", "a": a, "b": b, "overlap_m": ov},
+                "geometry": {
+                    "type": "LineString",
+                    "coordinates": _ll(view.lonlat[[row_of[a], row_of[b]]]),
+                },
+            }
+        )
+    return {"type": "FeatureCollection", "name": view.name, "features": feats}
+
+
+def plan_to_csv(view: PlanView) -> str:
+    """CSV waypoints (see the module doc); without a route, the standpoints by id."""
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(CSV_COLUMNS)
+    if not view.routes:
+        for sid, (x, y), (lon, lat) in zip(view.ids.tolist(), view.xy, view.lonlat, strict=True):
+            w.writerow(["", sid, f"{lon:.8f}", f"{lat:.8f}", f"{x:.3f}", f"{y:.3f}", "", "", ""])
+        return buf.getvalue()
+    for j, part in enumerate(view.routes):
+        leg = np.diff(part.cumulative_m, prepend=0.0)
+        for i, (sid, r) in enumerate(zip(part.ids.tolist(), part.rows.tolist(), strict=True)):
+            lon, lat = view.lonlat[r]
+            x, y = view.xy[r]
+            w.writerow(
+                [
+                    i + 1,
+                    sid,
+                    f"{lon:.8f}",
+                    f"{lat:.8f}",
+                    f"{x:.3f}",
+                    f"{y:.3f}",
+                    f"{leg[i]:.3f}",
+                    f"{part.cumulative_m[i]:.3f}",
+                    j + 1,
+                ]
+            )
+    return buf.getvalue()
+
+
+def _pt(parent: ET.Element, tag: str, lonlat: NDArray[np.float64]) -> ET.Element:
+    return ET.SubElement(
+        parent,
+        f"{{{GPX_NS}}}{tag}",
+        {"lat": f"{lonlat[1]:.{LONLAT_DECIMALS}f}", "lon": f"{lonlat[0]:.{LONLAT_DECIMALS}f}"},
+    )
+
+
+def _text(parent: ET.Element, tag: str, text: str) -> ET.Element:
+    el = ET.SubElement(parent, f"{{{GPX_NS}}}{tag}")
+    el.text = text
+    return el
+
+
+def waypoint_name(sid: int, visit: int | None) -> str:
+    """GPX/GPS name of a standpoint: ``"03 SP7"`` (visit 3, id 7), or ``"SP7"`` without route."""
+    return f"{visit:02d} SP{sid}" if visit is not None else f"SP{sid}"
+
+
+def plan_to_gpx(view: PlanView) -> str:
+    """GPX 1.1 document (UTF-8 text): waypoints, the route of waypoints, the walking track."""
+    ET.register_namespace("", GPX_NS)
+    ET.register_namespace("xsi", XSI_NS)
+    root = ET.Element(
+        f"{{{GPX_NS}}}gpx",
+        {
+            "version": "1.1",
+            "creator": "scanplan planner",
+            f"{{{XSI_NS}}}schemaLocation": GPX_SCHEMA,
+        },
+    )
+    meta = ET.SubElement(root, f"{{{GPX_NS}}}metadata")
+    _text(meta, "name", view.name)
+    _text(meta, "desc", f"{len(view.ids)} standpoints; site CRS {view.crs}")
+    visit = view.visit_of()
+    order = sorted(range(len(view.ids)), key=lambda r: (visit.get(int(view.ids[r]), 10**9), r))
+    for r in order:
+        sid = int(view.ids[r])
+        wpt = _pt(root, "wpt", view.lonlat[r])
+        _text(wpt, "name", waypoint_name(sid, visit.get(sid)))
+        _text(wpt, "desc", f"standpoint id {sid}, x {view.xy[r, 0]:.3f}, y {view.xy[r, 1]:.3f}")
+        _text(wpt, "sym", "Flag")
+        _text(wpt, "type", "standpoint")
+    for j, part in enumerate(view.routes):
+        rte = ET.SubElement(root, f"{{{GPX_NS}}}rte")
+        _text(rte, "name", f"Scan route {j + 1}" if len(view.routes) > 1 else "Scan route")
+        _text(rte, "desc", f"{'closed' if part.closed else 'open'}, {part.length_m:.1f} m walk")
+        _text(rte, "number", str(j + 1))
+        for i, (sid, r) in enumerate(zip(part.ids.tolist(), part.rows.tolist(), strict=True)):
+            rp = _pt(rte, "rtept", view.lonlat[r])
+            _text(rp, "name", waypoint_name(int(sid), visit.get(int(sid))))
+            _text(rp, "desc", f"{part.cumulative_m[i]:.1f} m")
+    for j, part in enumerate(view.routes):
+        trk = ET.SubElement(root, f"{{{GPX_NS}}}trk")
+        _text(trk, "name", f"Walking path {j + 1}" if len(view.routes) > 1 else "Walking path")
+        _text(trk, "number", str(j + 1))
+        seg = ET.SubElement(trk, f"{{{GPX_NS}}}trkseg")
+        for ll in view.to_lonlat(part.polyline_xy):
+            _pt(seg, "trkpt", ll)
+    ET.indent(root, space=" ")
+    return '<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="unicode") + "\n"
+
+
+def export_plan(
+    plan: dict[str, Any] | str | Path,
+    *,
+    geojson: str | Path | None = None,
+    csv_path: str | Path | None = None,
+    gpx: str | Path | None = None,
+) -> list[Path]:
+    """Write the requested files; return their paths.
+
+    Parameters
+    ----------
+    plan : dict or path
+        A plan dict or the path of ``plan.json``.
+    geojson, csv_path, gpx : path, optional
+        Output files (at least one).
+
+    Raises
+    ------
+    SiteFileError, SiteNotFoundError, CRSError
+    """
+    name = "plan"
+    if not isinstance(plan, dict):
+        name = Path(plan).stem
+        plan = read_plan(plan)
+    if geojson is None and csv_path is None and gpx is None:
+        raise SiteFileError("Nothing to export: give a GeoJSON, CSV or GPX output path.")
+    view = plan_view(plan, name=name)
+    written = []
+    for path, text in (
+        (geojson, lambda: json.dumps(plan_to_geojson(view), indent=1) + "\n"),
+        (csv_path, lambda: plan_to_csv(view)),
+        (gpx, lambda: plan_to_gpx(view)),
+    ):
+        if path is None:
+            continue
+        out = Path(path)
+        try:
+            out.parent.mkdir(parents=True, exist_ok=True)
+            out.write_text(text(), encoding="utf-8")
+        except OSError as exc:
+            raise SiteFileError(f"Cannot write {str(out)!r}: {exc}.") from None
+        written.append(out)
+    return written
