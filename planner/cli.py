@@ -40,6 +40,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    from planner._stderr import filter_native_stderr
+
+    filter_native_stderr()
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
