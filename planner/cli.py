@@ -20,6 +20,9 @@ COMMAND_MODULES: tuple[str, ...] = (
     "planner.commands.plan",
     "planner.commands.check",
     "planner.commands.export",
+    "planner.commands.simulate",
+    "planner.commands.register",
+    "planner.commands.compare",
 )
 
 

@@ -1,0 +1,164 @@
+"""Benchmark of the 3D rehearsal: simulate and register the campus plan, compare to the model.
+
+Run: ``.venv/bin/python bench/bench_rehearsal.py [--step 0.2] [--plan PLAN | --plan-live]``.
+Prints Markdown tables (paste into the README). Target: simulate + register the campus plan at
+0.2 deg in <= 60 s on the project's 2-core machines.
+
+Measured: ray-casting throughput (open3d ``cast_rays`` alone, and the whole simulation
+including noise, incidence and range filtering), seconds to simulate every station, seconds to
+register (ICP along the plan's overlap edges + pose graph; with poses from 0.3 m / 2 deg
+odometry errors, and optionally without poses), final pose errors against the truth, and the
+registered cloud's distances to the extruded site model (percentiles, share within 2 cm).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+from _common import ROOT, SAMPLES, table
+
+from planner.compare import compare
+from planner.mesh3d import extrude_site
+from planner.registration import (
+    ScanSet,
+    edges_from_plan,
+    register_scans,
+    registered_cloud,
+    scan_set_from_simulation,
+    standpoints_from_plan,
+)
+from planner.scanner import ScannerModel, simulate_scans
+from planner.site import load_site
+
+FIXTURE = ROOT / "tests" / "data" / "campus_plan.json"
+
+
+def cast_throughput(mesh, n_rays: int = 2_000_000) -> float:  # type: ignore[no-untyped-def]
+    """Rays per second of open3d's cast_rays alone on the campus scene (best of 3)."""
+    import open3d as o3d
+
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(
+        o3d.core.Tensor(mesh.vertices.astype(np.float32)),
+        o3d.core.Tensor(mesh.faces.astype(np.uint32)),
+    )
+    d = ScannerModel(angular_step_deg=0.2).ray_directions()
+    rays = np.zeros((n_rays, 6), np.float32)
+    rays[:, 2] = 1.5
+    rays[:, 3:] = np.resize(d, (n_rays, 3))
+    t = o3d.core.Tensor(rays)
+    scene.cast_rays(t)  # builds the BVH
+    best = min(_timed(lambda: scene.cast_rays(t)) for _ in range(3))
+    return n_rays / best
+
+
+def _timed(fn) -> float:  # type: ignore[no-untyped-def]
+    t = time.perf_counter()
+    fn()
+    return time.perf_counter() - t
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--step", type=float, default=0.2, help="angular step, deg (default 0.2)")
+    ap.add_argument("--plan", type=Path, default=FIXTURE, help="campus plan.json")
+    ap.add_argument("--plan-live", action="store_true", help="plan the campus now (minutes)")
+    ap.add_argument("--no-poses", action="store_true", help="also register without poses")
+    args = ap.parse_args()
+
+    site = load_site(SAMPLES / "campus.geojson")
+    if args.plan_live:
+        from planner.params import PlanParameters
+        from planner.pipeline import make_plan
+
+        plan = make_plan(site, PlanParameters(), time_limit_s=300).plan
+    else:
+        plan = json.loads(args.plan.read_text())
+    ids, xy = standpoints_from_plan(plan)
+    edges, overlap = edges_from_plan(plan)
+    mesh = extrude_site(site)
+    rate_cast = cast_throughput(mesh)
+
+    scanner = ScannerModel(angular_step_deg=args.step)
+    t0 = time.perf_counter()
+    sim = simulate_scans(mesh, xy, station_ids=ids, scanner=scanner)
+    t_sim = time.perf_counter() - t0
+    scans = scan_set_from_simulation(sim)
+    t0 = time.perf_counter()
+    res = register_scans(scans, edges, overlap_m=overlap, anchor_pose="true")
+    t_reg = time.perf_counter() - t0
+    cloud = registered_cloud(scans, res)
+    rm = res.edges.inlier_rmse_m
+    cmp_ = compare(cloud, mesh)
+    s = cmp_.stats
+
+    n_pts = sum(len(c) for c in scans.clouds)
+    print(
+        f"campus plan: {len(ids)} standpoints, {len(edges)} overlap edges; scanner "
+        f"{args.step} deg, {scanner.n_rays:,} rays/station; {n_pts:,} points\n"
+    )
+    rows = [
+        ("cast_rays alone [M rays/s]", rate_cast / 1e6),
+        ("simulation incl. filtering [M rays/s]", sim.rays_cast / t_sim / 1e6),
+        (f"simulate {len(ids)} stations [s]", t_sim),
+        (f"register {len(edges)} edges + pose graph [s]", t_reg),
+        ("simulate + register [s] (target <= 60)", t_sim + t_reg),
+        ("max station error [mm]", float(np.nanmax(res.stations.error_m)) * 1000),
+        ("mean station error [mm]", float(np.nanmean(res.stations.error_m)) * 1000),
+        ("max station error [deg]", float(np.nanmax(res.stations.error_deg))),
+        (
+            "edge inlier RMSE, min..max [mm]",
+            "{:.2f}..{:.2f}".format(*(1e3 * np.array([rm.min(), rm.max()]))),
+        ),
+        (
+            "cloud-to-model p50 / p90 / p99 [mm]",
+            f"{s.median_m * 1000:.2f} / {s.p90_m * 1000:.2f} / {s.p99_m * 1000:.2f}",
+        ),
+        (
+            "cloud-to-model within 2 cm [%]",
+            100 * dict(zip(s.thresholds_m, s.fraction_within, strict=True))[0.02],
+        ),
+    ]
+    if args.no_poses:
+        bare = ScanSet(
+            scans.station_ids,
+            scans.clouds,
+            np.full_like(scans.initial_poses, np.nan),
+            scans.true_poses,
+            scans.origin,
+            scans.crs,
+        )
+        t0 = time.perf_counter()
+        r2 = register_scans(bare, edges, overlap_m=overlap, anchor_pose="true")
+        rows.append(("register without poses (FPFH/search) [s]", time.perf_counter() - t0))
+        rows.append(
+            ("  max station error without poses [mm]", float(np.nanmax(r2.stations.error_m)) * 1000)
+        )
+    print(table(["measure", "value"], rows))
+    print()
+    e = res.edges
+    print(
+        table(
+            ["edge", "overlap m", "status", "fitness", "RMSE mm", "min eig (t)", "horiz. spread"],
+            [
+                (
+                    f"{e.a[j]}-{e.b[j]}",
+                    float(e.overlap_m[j]),
+                    e.status[j],
+                    float(e.fitness[j]),
+                    float(e.inlier_rmse_m[j] * 1000),
+                    float(e.translation_eigenvalues[j, 0]),
+                    float(e.horizontal_eigenvalues[j, 0]),
+                )
+                for j in range(len(e))
+            ],
+        )
+    )
+
+
+if __name__ == "__main__":
+    main()

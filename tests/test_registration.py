@@ -1,0 +1,266 @@
+"""Registration along overlap edges: ICP, constraint strength, pose graph, real scans."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import data_path
+
+from planner.cli import main
+from planner.clouds import apply_transform, read_cloud
+from planner.compare import cloud_to_cloud
+from planner.errors import ParameterError
+from planner.mesh3d import extrude_site
+from planner.params import PlanParameters
+from planner.registration import (
+    EDGE_OK,
+    EDGE_WEAK,
+    ScanSet,
+    constraint_matrix,
+    edges_from_plan,
+    horizontal_spread,
+    optimise_pose_graph,
+    pose_difference,
+    register_pair,
+    register_scans,
+    registered_cloud,
+    scan_set_from_simulation,
+    standpoints_from_plan,
+)
+from planner.scanner import ScannerModel, simulate_scans, yaw_pose
+from planner.site import load_site
+
+ROOT = Path(__file__).resolve().parents[1]
+#: `python -m planner plan sample_sites/campus.geojson` (7 standpoints, connected, 10 edges);
+#: shipped because planning the connected network takes minutes.
+CAMPUS_PLAN = ROOT / "tests" / "data" / "campus_plan.json"
+STEP = 0.5  # degrees: coarse enough for fast tests (the benchmark uses 0.2)
+
+
+def _simulate(site_path: Path, plan: dict, step: float = STEP):  # type: ignore[no-untyped-def]
+    site = load_site(site_path)
+    ids, xy = standpoints_from_plan(plan)
+    sim = simulate_scans(
+        extrude_site(site), xy, station_ids=ids, scanner=ScannerModel(angular_step_deg=step)
+    )
+    return site, sim
+
+
+@pytest.fixture(scope="module")
+def campus(samples: Path):  # type: ignore[no-untyped-def]
+    plan = json.loads(CAMPUS_PLAN.read_text())
+    site, sim = _simulate(samples / "campus.geojson", plan)
+    return plan, site, sim
+
+
+@pytest.fixture(scope="module")
+def square_plans(samples: Path):  # type: ignore[no-untyped-def]
+    from planner.pipeline import make_plan
+
+    site = load_site(samples / "square.geojson")
+    plain = make_plan(site, PlanParameters(connectivity=False), time_limit_s=30).plan
+    linked = make_plan(site, PlanParameters(min_overlap_m=15.0), time_limit_s=30).plan
+    return site, plain, linked
+
+
+def test_campus_plan_registers_every_station_to_1_cm(campus) -> None:  # type: ignore[no-untyped-def]
+    """The paper's point: a connected plan registers from 0.3 m / 2 deg odometry errors."""
+    plan, _, sim = campus
+    edges, overlap = edges_from_plan(plan)
+    scans = scan_set_from_simulation(sim)
+    res = register_scans(scans, edges, overlap_m=overlap, anchor_pose="true")
+    st = res.stations
+    assert res.registrable and st.registered.all()
+    np.testing.assert_allclose(st.initial_error_m, 0.3, atol=1e-9)
+    np.testing.assert_allclose(st.initial_error_deg, 2.0, atol=1e-9)
+    assert st.error_m.max() < 0.01 and st.error_deg.max() < 0.1
+    e = res.edges
+    assert set(e.status) <= {EDGE_OK, EDGE_WEAK}
+    assert np.all(e.inlier_rmse_m < 0.006)  # paper: 3-6 mm residuals
+    # Every planned edge shares walls facing several ways: the horizontal slide is fixed.
+    assert np.all(e.horizontal_eigenvalues[:, 0] > 0.1)
+    assert np.all(e.graph_residual_m < 0.005)
+    cloud = registered_cloud(scans, res)
+    assert len(cloud) == sum(len(c) for c in scans.clouds)
+    assert cloud.crs == "EPSG:32632" and cloud.xyz[:, 0].min() > 365_000
+
+
+def test_square_without_connectivity_is_not_registrable(square_plans, samples: Path) -> None:  # type: ignore[no-untyped-def]
+    _, plain, _ = square_plans
+    assert len(plain["standpoints"]) == 2 and plain["overlap_edges"] == []
+    _, sim = _simulate(samples / "square.geojson", plain)
+    scans = scan_set_from_simulation(sim)
+    res = register_scans(scans, *edges_from_plan(plain)[:1], anchor_pose="true")
+    assert not res.registrable
+    assert res.stations.registered.sum() == 1
+    lost = int(res.unregistered_ids[0])
+    assert any(f"[{lost}]" in m and "cannot be registered" in m for m in res.messages)
+    cloud = registered_cloud(scans, res)
+    assert np.all(cloud.fields["station"] == res.anchor_id)  # not silently merged
+
+
+def test_one_shared_facade_leaves_the_slide_along_it_free(square_plans, samples: Path) -> None:  # type: ignore[no-untyped-def]
+    """The square's 3-standpoint plan: each edge shares a single flat facade (overlap 20 m)."""
+    site, _, linked = square_plans
+    assert len(linked["standpoints"]) == 3 and len(linked["overlap_edges"]) == 2
+    _, sim = _simulate(samples / "square.geojson", linked)
+    scans = scan_set_from_simulation(sim)
+    edges, overlap = edges_from_plan(linked)
+    res = register_scans(scans, edges, overlap_m=overlap, anchor_pose="true")
+    e = res.edges
+    assert res.registrable  # connected, but ...
+    assert all(s == EDGE_WEAK for s in e.status)
+    assert np.all(e.horizontal_eigenvalues[:, 0] < 0.01)  # one wall direction only
+    # The weak slide is along the shared facade: perpendicular to its (horizontal) normal.
+    walls = site.walls
+    for j in range(len(e)):
+        d = e.weak_horizontal_world[j]
+        along = np.abs(walls.direction @ d[:2])
+        assert along.max() > 0.99
+    assert any("slide along" in m for m in res.messages)
+    # ... and the slide is indeed not corrected: errors stay at the odometry's scale, along
+    # the facades, while the campus plan gets below 1 cm.
+    st = res.stations
+    worst = int(np.nanargmax(st.error_m))
+    assert st.error_m[worst] > 0.02
+    i = worst
+    anchor = scans.index_of(res.anchor_id)
+    gauge = scans.true_poses[anchor] @ np.linalg.inv(st.pose[anchor])
+    err = (gauge @ st.pose[i])[:3, 3] - scans.true_poses[i][:3, 3]
+    facing = np.abs(walls.direction @ (err[:2] / np.linalg.norm(err[:2])))
+    assert facing.max() > 0.95
+
+
+def test_global_initialisation_without_poses(campus) -> None:  # type: ignore[no-untyped-def]
+    _plan, _, sim = campus
+    keep = [3, 4, 5]
+    idx = [int(np.flatnonzero(sim.station_ids == k)[0]) for k in keep]
+    base = scan_set_from_simulation(sim)
+    scans = ScanSet(
+        base.station_ids[idx],
+        tuple(base.clouds[i] for i in idx),
+        np.full((3, 4, 4), np.nan),
+        base.true_poses[idx],
+        base.origin,
+        base.crs,
+    )
+    edges = np.array([[3, 4], [3, 5], [4, 5]])
+    res = register_scans(scans, edges, anchor_pose="true")
+    assert set(res.edges.init) <= {"features", "search"}
+    assert res.registrable
+    assert res.stations.error_m.max() < 0.01 and res.stations.error_deg.max() < 0.1
+
+
+def test_small_gicp_reference_transform() -> None:
+    src = read_cloud(data_path("pointclouds", "small_gicp_source.ply"))
+    tgt = read_cloud(data_path("pointclouds", "small_gicp_target.ply"))
+    ref = np.loadtxt(data_path("pointclouds", "small_gicp_T_target_source.txt"))
+    for init in ("identity", "features"):
+        r = register_pair(src, tgt, init=init)
+        dt, da = pose_difference(ref, r.transform)
+        assert dt < 0.02 and da < 0.2, (init, dt, da)
+        assert r.fitness > 0.5 and r.inlier_rmse_m < 0.03
+
+
+def test_amsterdam_runs_register_and_report_distances() -> None:
+    a = read_cloud(data_path("pointclouds", "amsterdam_mls_run1_sidewalk_2386_9702.laz"))
+    b = read_cloud(data_path("pointclouds", "amsterdam_mls_run2_sidewalk_2386_9702.laz"))
+    r = register_pair(b, a)
+    # Both runs are georeferenced: the correction is small at the tile.
+    centre = a.xyz.mean(axis=0)
+    moved = apply_transform(r.transform, centre[None])[0] - centre
+    assert np.linalg.norm(moved) < 0.15
+    assert math.degrees(math.acos(min(1.0, (np.trace(r.transform[:3, :3]) - 1) / 2))) < 0.5
+    d = cloud_to_cloud(apply_transform(r.transform, b.xyz), a.xyz, max_distance_m=1.0)
+    finite = d[np.isfinite(d)]
+    assert len(finite) > 0.6 * len(b)
+    assert np.median(finite) < 0.1
+
+
+def test_constraint_analysis_of_simple_geometry() -> None:
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(-5, 5, (3000, 3))
+    one = np.tile([1.0, 0.0, 0.0], (3000, 1))  # a single wall facing x
+    w, _, wt, _vt = constraint_matrix(pts, one)
+    assert wt == pytest.approx([0, 0, 1], abs=1e-12) and w[:3] == pytest.approx(0, abs=1e-12)
+    corner = np.repeat(np.eye(3), 1000, axis=0)  # two walls and the ground, equal shares
+    _, _, wt, _ = constraint_matrix(pts, corner)
+    assert wt == pytest.approx([1 / 3] * 3)
+    h, d = horizontal_spread(one)
+    assert h[0] == pytest.approx(0.0) and abs(d[1]) == pytest.approx(1.0)  # slide along y
+
+
+def test_pose_graph_recovers_a_consistent_network() -> None:
+    rng = np.random.default_rng(1)
+    true = np.stack([yaw_pose(*rng.uniform(-20, 20, 2), 1.5, rng.uniform(0, 6)) for _ in range(5)])
+    edges = np.array([[0, 1], [1, 2], [2, 3], [3, 4], [4, 0], [0, 2]])
+    tr = np.stack([np.linalg.solve(true[a], true[b]) for a, b in edges])
+    info = np.stack([np.diag([1e4, 1e4, 1e4, 1e3, 1e3, 1e3])] * len(edges))
+    start = true.copy()
+    for i in range(1, 5):
+        start[i] = true[i] @ yaw_pose(0.3, -0.2, 0.05, 0.03)
+    out = optimise_pose_graph(start, edges, tr, info, fixed=0)
+    for i in range(5):
+        dt, da = pose_difference(true[i], out[i])
+        assert dt < 1e-6 and da < 1e-5
+    # A direction no edge constrains (zero information in y) does not drift: the constrained
+    # residual components vanish and the free one stays at the scale of the start error.
+    from planner.registration import _edge_residual
+
+    info_y = info.copy()
+    info_y[:, 4, 4] = 0.0
+    out = optimise_pose_graph(start[:2], edges[:1], tr[:1], info_y[:1], fixed=0)
+    r0 = _edge_residual(start[0], start[1], tr[0])
+    r1 = _edge_residual(out[0], out[1], tr[0])
+    assert np.abs(r1[[0, 1, 2, 3, 5]]).max() < 1e-6
+    assert abs(r1[4]) < abs(r0[4]) + 0.5
+
+
+def test_bad_edges_are_rejected(campus) -> None:  # type: ignore[no-untyped-def]
+    _, _, sim = campus
+    scans = scan_set_from_simulation(sim)
+    with pytest.raises(ParameterError, match="no scan"):
+        register_scans(scans, [[0, 99]])
+    with pytest.raises(ParameterError, match="itself"):
+        register_scans(scans, [[1, 1]])
+    with pytest.raises(ParameterError, match="true pose"):
+        register_scans(
+            ScanSet(
+                scans.station_ids,
+                scans.clouds,
+                scans.initial_poses,
+                np.full_like(scans.true_poses, np.nan),
+            ),
+            [[0, 2]],
+            anchor_pose="true",
+        )
+
+
+def test_cli_register(tmp_path: Path, samples: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "scans"
+    assert (
+        main(
+            [
+                "simulate",
+                str(CAMPUS_PLAN),
+                str(samples / "campus.geojson"),
+                "--out",
+                str(out),
+                "--angular-step-deg",
+                "1",
+            ]
+        )
+        == 0
+    )
+    reg = tmp_path / "registered.ply"
+    code = main(["register", str(out), "--plan", str(CAMPUS_PLAN), "--out", str(reg)])
+    text = capsys.readouterr().out
+    assert code in (0, 1)  # 1 only if a station is reported unregistrable
+    assert "| edge |" in text and "| station |" in text
+    report = json.loads(reg.with_suffix(".report.json").read_text())
+    assert report["format"] == "scanplan.registration/1" and len(report["edges"]) == 10
+    assert read_cloud(reg).crs == "EPSG:32632"
