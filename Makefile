@@ -19,6 +19,9 @@ $(STAMP): environment.txt
 	@touch $(STAMP)
 
 run: setup
+	$(PY) -m workbench $(SITE) --port $(PORT)
+
+plan: setup
 	$(PY) -m planner plan $(SITE) --out out/plan.json
 
 test: setup

@@ -571,7 +571,7 @@ from planner.visibility import compute_visibility
     brute = min((set(s) for r in range(1, 7) for s in itertools.combinations(range(6), r)
                  if scan[list(s)].any(axis=0).all()), key=len)
     print("greedy :", [names[i] for i in greedy])
-    print("MILP   :", [names[i] for i in best.chosen], f"({best.status}, by {best.model!r})")
+    print("MILP   :", [names[i] for i in best.chosen], f"({best.status}, by {best.solved_by!r})")
     print("all 63 subsets tried, smallest cover:", [names[i] for i in sorted(brute)])
     assert len(greedy) == 4 and best.objective == len(brute) == 2
     """),
@@ -831,7 +831,7 @@ def draw_network(ax, xy, edges, origin, *, labels=True):
         assert not check_solution(prob2, net.chosen, connectivity=conn)  # independent re-check
         nets[(conn, model)] = net
         ms = net.model_size
-        print(f"{net.model:7s} {net.objective:8d}     {net.status:9s} {net.seconds:6.2f}  "
+        print(f"{net.solved_by:7s} {net.objective:8d}     {net.status:9s} {net.seconds:6.2f}  "
               f"{ms.get('variables', '-'):>9}  {ms.get('constraints', '-'):>11}  "
               f"{ms.get('lazy_cuts', '-'):>9}  {ms.get('user_cuts', '-'):>9}")
     print(f"\\ngreedy baseline with connectivity: {nets[(True, 'cuts')].greedy_count} standpoints")
