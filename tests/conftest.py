@@ -12,6 +12,10 @@ SAMPLES = ROOT / "sample_sites"
 DATA = ROOT.parent / "shared" / "data"
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # tests/brute_force.py etc.
 
+# `square` / `block` (site + candidate grid) for the walking and route tests; a module that
+# defines its own fixture of the same name uses that one.
+pytest_plugins = ("walk_sites",)
+
 
 def data_path(*parts: str) -> Path:
     """A file under ../shared/data, or skip the test cleanly when it is absent."""

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import itertools
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
 import shapely
 from shapely.geometry import LineString, Point
+from walk_sites import CLEARANCE, SAMPLES, TOL  # fixtures square, block: conftest plugin
 
 from planner.errors import ParameterError, UnreachableError
 from planner.grid import Candidates, build_candidates
@@ -17,22 +17,6 @@ from planner.params import PlanParameters
 from planner.route import Route, plan_route, resolve_endpoint
 from planner.site import Site, load_site
 from planner.walking import polyline_length, walking_distances
-
-SAMPLES = Path(__file__).resolve().parents[1] / "sample_sites"
-CLEARANCE = 1.0
-TOL = 0.01
-
-
-@pytest.fixture(scope="module")
-def square() -> tuple[Site, Candidates]:
-    site = load_site(SAMPLES / "square.geojson")
-    return site, build_candidates(site, PlanParameters(clearance_m=CLEARANCE))
-
-
-@pytest.fixture(scope="module")
-def block() -> tuple[Site, Candidates]:
-    site = load_site(SAMPLES / "block.geojson")
-    return site, build_candidates(site, PlanParameters(clearance_m=CLEARANCE))
 
 
 def near(c: Candidates, xy: tuple[float, float]) -> np.ndarray:

@@ -2,17 +2,15 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 import shapely
 from shapely.geometry import LineString
+from walk_sites import CLEARANCE, TOL  # fixtures square, block: conftest plugin
 
 from planner.errors import ParameterError, UnreachableError
-from planner.grid import Candidates, build_candidates
-from planner.params import PlanParameters
-from planner.site import Site, load_site
+from planner.grid import Candidates
+from planner.site import Site
 from planner.walking import (
     astar_distance,
     astar_matrix,
@@ -21,22 +19,6 @@ from planner.walking import (
     walking_distances,
     walking_graph,
 )
-
-SAMPLES = Path(__file__).resolve().parents[1] / "sample_sites"
-CLEARANCE = 1.0
-TOL = 0.01  # metres: the clearance buffer is a polygon (16 segments per quarter circle)
-
-
-@pytest.fixture(scope="module")
-def square() -> tuple[Site, Candidates]:
-    site = load_site(SAMPLES / "square.geojson")
-    return site, build_candidates(site, PlanParameters(clearance_m=CLEARANCE))
-
-
-@pytest.fixture(scope="module")
-def block() -> tuple[Site, Candidates]:
-    site = load_site(SAMPLES / "block.geojson")
-    return site, build_candidates(site, PlanParameters(clearance_m=CLEARANCE))
 
 
 def nearest_candidate(c: Candidates, xy: tuple[float, float]) -> np.ndarray:

@@ -21,23 +21,12 @@ import pytest
 from planner.params import PlanParameters
 from planner.site import load_site
 from workbench.app import GIZMO_SCALE_M, App, AppOptions, running_app
+from workbench.screenshot import CHROMIUM, FLAGS
 
 pytestmark = pytest.mark.e2e
 
-CHROMIUM = Path("/usr/bin/chromium")
 ROOT = Path(__file__).resolve().parents[1]
 ARTIFACTS = ROOT / "artifacts"
-FLAGS = [
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--use-angle=swiftshader",
-    "--enable-unsafe-swiftshader",
-]
 VIEWPORT = {"width": 960, "height": 600}
 
 if not CHROMIUM.exists():

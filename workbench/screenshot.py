@@ -14,6 +14,9 @@ from pathlib import Path
 
 from workbench.app import SAMPLES_DIR
 
+#: Debian's chromium, and the flags that give WebGL 2 through SwiftShader on these machines
+#: (``shared/notes/viser-testing.md``); the e2e tests and the benchmark use them too.
+CHROMIUM = Path("/usr/bin/chromium")
 FLAGS = [
     "--no-sandbox",
     "--disable-gpu",
