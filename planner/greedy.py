@@ -36,7 +36,9 @@ MAX_COMPONENTS = 8
 MAX_SEEDS = 8
 
 
-def _gain(cover: sp.csr_matrix, weight: NDArray[np.float64], uncovered: NDArray[np.bool_]):
+def _gain(
+    cover: sp.csr_matrix, weight: NDArray[np.float64], uncovered: NDArray[np.bool_]
+) -> NDArray[np.float64]:
     """Uncovered target length each candidate scans, metres, shape (m,)."""
     return cover @ np.where(uncovered, weight, 0.0)
 
@@ -268,7 +270,7 @@ def best_connected_heuristic(
     else:
         return np.zeros(0, np.int64)
     # The baseline inside one component (the first seed's, or the forced nodes').
-    n_comp, labels = connected_components(adjacency, directed=False)
+    labels = connected_components(adjacency, directed=False)[1]
     for res in results[:1]:
         comp = np.flatnonzero(labels == labels[res[0]])
         local = cover_then_repair(

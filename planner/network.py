@@ -28,10 +28,16 @@ standpoint.
 (3) ``x_p = 1``  for ``p ∈ F``  (variable bounds)
 (4) ``Σ_{p∈V} x_p <= UB``
 
+Only the rows (2) of the rarest pieces start in the model; the others are added when violated
+(lazy constraints on integer solutions, user cuts on LP solutions). A geometric cover needs few
+of them, and the LP stays small: on the 300 m Helsinki sample this took the plain cover from a
+18 % gap after 120 s to proven optimal in 30 s.
+
 Connectivity (only with ``connectivity=True``). Both models also use
 
 (5) ``x_u <= Σ_{w∈N(u)} x_w``  for every ``u ∈ V``, valid when no single candidate is a
-    solution (then every solution has >= 2 nodes and a connected one gives each a neighbour).
+    solution (then every solution has >= 2 nodes and a connected one gives each a neighbour);
+    separated like (2) (these rows are dense).
 
 *Flow model* (Shirabe 2005, as in Dehbi et al. 2021), single commodity, ``M = UB``.
 Root set ``R0 = {ρ}`` for one forced ``ρ`` if ``F ≠ ∅``, else ``R0 = Scan(t*)`` for the target
@@ -39,7 +45,7 @@ Root set ``R0 = {ρ}`` for one forced ``ρ`` if ``F ≠ ∅``, else ``R0 = Scan(
 
 (6) ``Σ_{p∈R0} y_p = 1``,  ``y_p <= x_p``,  ``y_p ∈ {0, 1}``  (``y_ρ = 1`` when forced)
 (7) ``Σ_{(q,p)∈A} f_qp − Σ_{(p,q)∈A} f_pq >= x_p − M·y_p``  for every ``p``  (``y_p = 0`` off R0)
-(8) ``Σ_{(q,p)∈A} f_qp <= (M − 1)·(x_p − y_p)``  for every ``p``,  ``f >= 0``
+(8) ``Σ_{(q,p)∈A} f_qp <= (M − 1)·(x_p − y_p)``  for every ``p``,  ``0 <= f <= M − 1``
 
 The root emits up to ``M − 1`` units, every other chosen node absorbs one, and flow only
 passes chosen nodes, so the chosen nodes are all reachable from the root in ``G``. (8) with
@@ -48,21 +54,23 @@ passes chosen nodes, so the chosen nodes are all reachable from the root in ``G`
 *Cut model* (node-separator cuts, added lazily in a MathOpt callback). For a node set ``Q`` of
 which every solution contains a node ("anchor": ``Scan(t)`` for a target ``t``, or ``F``):
 
-(9)  ``x_u <= Σ_{s∈S} x_s``  for ``u ∉ Q`` and every ``S ⊆ V \\ {u}`` that meets every
+(9)  ``x_u <= Σ_{s∈S} x_s``  for ``u ∉ Q`` and every ``S ⊆ V ∖ {u}`` that meets every
      ``u``–``Q`` path in ``G`` (``S`` may contain nodes of ``Q``);
 (10) ``x_u + x_v − 1 <= Σ_{s∈S} x_s``  for non-adjacent ``u, v`` and every ``u``–``v`` node
      separator ``S``.
 
-(9) and (10) together with (2)-(3) are exactly connectivity of the chosen set. Separation:
-
-* on every integer solution (event ``MIP_SOLUTION``, lazy): the components ``C`` of the chosen
-  set; for a component ``C`` missing a forced node use ``Q = F``, else missing a target ``t``
-  (the one with fewest scanners) use ``Q = Scan(t)``, and add (9) for every ``u ∈ C`` with the
-  *minimal* separator ``S ⊆ N(C)`` (the nodes of ``N(C)`` that are in ``Q`` or adjacent to the
-  part of ``G − N(C)`` reachable from ``Q``); when all components are complete covers, add (10)
-  between them with the same construction;
-* on fractional LP solutions (event ``MIP_NODE``, user cuts): the same construction on the
-  components of ``{p : x*_p > θ}`` for a few thresholds ``θ``; a cut is added when violated.
+(9) and (10) together with (2)-(3) are exactly connectivity of the chosen set: a disconnected
+chosen set has a component ``C``; either it misses a forced node or a target (then (9) with
+``u ∈ C`` and ``S = N(C)`` is violated, ``N(C)`` being unchosen) or another component is a
+complete cover too (then (10) is). Separation on every integer solution (event
+``MIP_SOLUTION``, lazy): for each component ``C`` of the chosen set missing a forced node use
+``Q = F``, else missing a target ``t`` (the one with fewest scanners) use ``Q = Scan(t)``, and
+add (9) for every ``u ∈ C`` with the *minimal* separator ``S ⊆ N(C)`` (the nodes of ``N(C)``
+that are in ``Q`` or adjacent to the part of ``G − N(C)`` reachable from ``Q``); between
+complete components add (10) with the same construction. Separating (9) on fractional points
+as well (components of ``{x* > θ}``, and exactly by node-capacitated max-flow from a root) was
+measured on the sample sites: the LP bound hardly moved and SCIP got slower, so fractional
+points only get (2) and (5).
 
 Reported bounds: ``bound`` is SCIP's dual bound rounded up (the objective is an integer),
 ``gap = (objective − bound) / objective``; status ``optimal`` iff ``gap == 0``.
@@ -93,16 +101,18 @@ from planner.problem import CoverProblem
 CONNECTIVITY_MODELS = ("flow", "cuts")
 #: Default formulation (measured faster in ``bench/bench_network.py``).
 DEFAULT_CONNECTIVITY_MODEL = "cuts"
-#: Support thresholds used by the fractional separation.
-FRACTIONAL_THRESHOLDS = (1e-6, 0.25, 0.5)
 #: Violation a fractional cut must have to be added.
 MIN_VIOLATION = 0.05
 #: At most this many cuts per callback call.
 MAX_CUTS_PER_CALL = 400
+#: Pair cuts (10) use at most this many nodes of each of the two components.
+PAIR_CUTS_PER_SIDE = 5
 #: At most this many lazy cover rows per callback call.
 MAX_ROWS_PER_CALL = 100
 #: Cover rows (2) in the initial model: this many (or a tenth of the pieces if more).
 INITIAL_PIECES = 300
+#: Largest flow model that gets a complete warm start (every arc); larger ones a partial one.
+MAX_FULL_HINT = 200_000
 #: Shortest time handed to the MILP even when the time limit is (almost) used up, seconds.
 MIN_SOLVER_SECONDS = 0.2
 
@@ -181,9 +191,11 @@ class NetworkResult:
     greedy_count : int or None
         Standpoints of the greedy baseline (``None`` if infeasible).
     model_size : dict
-        ``candidates_before/after``, ``pieces_before/after``, ``edges_before/after``,
-        ``fixed``, ``rounds``, ``seconds`` of presolve, plus ``variables``/``constraints``
-        of the MILP and ``lazy_cuts``/``user_cuts`` added.
+        ``candidates_before/after``, ``pieces_before/after`` (target pieces),
+        ``edges_before/after`` (overlap-graph edges), ``fixed`` (forced candidates), ``rounds``
+        and ``seconds`` of presolve; when a MILP ran, its initial ``variables`` and
+        ``constraints`` and the rows/cuts the callback added (``lazy_rows``, ``lazy_cuts``,
+        ``user_cuts``, ``callbacks``).
     max_connectable_overlap_m : float or None
         Largest ``min_overlap_m`` with a connected cover (``inf``: one standpoint suffices;
         ``None`` without connectivity or when no positive value links the targets).
@@ -342,17 +354,18 @@ def _anchor_for(g: _Graph, comp: NDArray[np.bool_]) -> NDArray[np.bool_] | None:
 
 
 def _separate(
-    g: _Graph, values: NDArray[np.float64], support: NDArray[np.bool_], integral: bool
+    g: _Graph, chosen: NDArray[np.bool_]
 ) -> list[tuple[NDArray[np.int64], NDArray[np.int64], int]]:
-    """Violated cuts ``Σ_{a∈lhs} x_a − Σ_{s∈S} x_s <= rhs`` for the chosen/support set.
+    """Cuts (9)/(10) violated by an integer solution ``chosen``.
 
-    Returns a list of ``(lhs_nodes, separator_nodes, rhs)``: rhs 0 for (9), 1 for (10).
+    Returns ``(plus, S, rhs)`` meaning ``Σ_{a∈plus} x_a − Σ_{s∈S} x_s <= rhs``: rhs 0 for (9)
+    (one node ``u`` in ``plus``), rhs 1 for (10) (``plus = [u, v]``). Empty when the chosen set
+    is connected.
     """
-    idx = np.flatnonzero(support)
+    idx = np.flatnonzero(chosen)
     if len(idx) <= 1:
         return []
-    sub = g.adj[idx][:, idx]
-    n_comp, labels = connected_components(sub, directed=False)
+    n_comp, labels = connected_components(g.adj[idx][:, idx], directed=False)
     if n_comp == 1:
         return []
     m = g.adj.shape[0]
@@ -366,19 +379,16 @@ def _separate(
             complete.append(comp)
             continue
         sep = _minimal_separator(g, comp, anchor)
-        rhs_val = float(values[sep].sum())
-        for u in np.flatnonzero(comp):
-            if integral or values[u] - rhs_val > MIN_VIOLATION:
-                cuts.append((np.array([u], np.int64), sep, 0))
+        cuts.extend((np.array([u], np.int64), sep, 0) for u in np.flatnonzero(comp))  # (9)
         if len(cuts) >= MAX_CUTS_PER_CALL:
             return cuts
-    if integral and len(complete) > 1:
-        # (10) between complete components: separate each from the first one.
-        target = complete[0]
+    if len(complete) > 1:
+        # (10) between complete covers: separate each from the first one.
+        first = complete[0]
         for comp in complete[1:]:
-            sep = _minimal_separator(g, comp, target)
-            for u in np.flatnonzero(comp)[:20]:
-                for v in np.flatnonzero(target)[:5]:
+            sep = _minimal_separator(g, comp, first)
+            for u in np.flatnonzero(comp)[:PAIR_CUTS_PER_SIDE]:
+                for v in np.flatnonzero(first)[:PAIR_CUTS_PER_SIDE]:
                     cuts.append((np.array([u, v], np.int64), sep, 1))
     return cuts
 
@@ -520,29 +530,12 @@ def _build_flow(pre: Presolved, ub: int, hint: NDArray[np.int64]) -> _Built:
     x = _x_vars(lp, pre)
     _base_rows(lp, pre, x, ub, initial_pieces(pre))
     big_m = float(ub)
-    if pre.forced.any():
-        roots = np.array([int(np.flatnonzero(pre.forced)[0])])
-        fixed_root = int(roots[0])
-    else:
-        csc = pre.cover.tocsc()
-        t = int(np.argmin(np.diff(csc.indptr)))
-        roots = csc.indices[csc.indptr[t] : csc.indptr[t + 1]].astype(np.int64)
-        fixed_root = -1
+    roots, fixed = _root_set(pre)
+    fixed_root = int(roots[0]) if fixed else -1
     # y: root choice (6); y_of[p] = variable id or -1.
     y_of = np.full(m, -1, np.int64)
     if fixed_root < 0:
-        y = lp.add_vars(len(roots), lb=0.0, ub=1.0, integer=True)
-        y_of[roots] = y
-        k = len(roots)
-        lp.add_rows(
-            np.repeat(np.arange(k), 2),
-            np.stack([y, x[roots]], 1).ravel(),
-            np.tile([1.0, -1.0], k),
-            n_rows=k,
-            lb=-math.inf,
-            ub=0.0,
-        )  # (6) y_p <= x_p
-        lp.add_rows(np.zeros(k, np.int64), y, 1.0, n_rows=1, lb=1.0, ub=1.0)  # (6) Σ y = 1
+        y_of[roots] = _add_root_rows(lp, x, roots)
     coo = sp.triu(pre.adjacency, k=1).tocoo()
     tail = np.concatenate([coo.row, coo.col]).astype(np.int64)
     head = np.concatenate([coo.col, coo.row]).astype(np.int64)
@@ -583,11 +576,43 @@ def _build_flow(pre: Presolved, ub: int, hint: NDArray[np.int64]) -> _Built:
         if fixed_root < 0:
             val[y_of[root]] = 1.0
         flows = _flow_hint(pre, hint, root)
-        arc_id = {(int(a), int(b)): int(v) for a, b, v in zip(tail, head, f, strict=True)}
-        for arc, amount in flows.items():
-            val[arc_id[arc]] = amount
-        values = {model.get_variable(i): float(val[i]) for i in range(lp.n_vars)}
+        if flows:
+            keys = tail * m + head
+            order = np.argsort(keys)
+            want = np.array([a * m + b for a, b in flows], np.int64)
+            val[f[order[np.searchsorted(keys[order], want)]]] = list(flows.values())
+        # A complete hint (flows included) unless the graph is huge; SCIP completes a partial
+        # one (x, y and the flows of the arborescence) itself.
+        ids = np.arange(lp.n_vars) if lp.n_vars <= MAX_FULL_HINT else np.flatnonzero(val)
+        if lp.n_vars > MAX_FULL_HINT:
+            ids = np.union1d(ids, np.concatenate([x, y_of[y_of >= 0]]))
+        values = {model.get_variable(int(i)): float(val[i]) for i in ids}
     return _Built(model, xv, values, lp.n_vars, lp.n_rows)
+
+
+def _root_set(pre: Presolved) -> tuple[NDArray[np.int64], bool]:
+    """``R0`` of (6): one forced candidate (fixed root) or the scanners of the rarest piece."""
+    if pre.forced.any():
+        return np.array([int(np.flatnonzero(pre.forced)[0])]), True
+    csc = pre.cover.tocsc()
+    t = int(np.argmin(np.diff(csc.indptr)))
+    return csc.indices[csc.indptr[t] : csc.indptr[t + 1]].astype(np.int64), False
+
+
+def _add_root_rows(lp: _Lp, x: NDArray[np.int64], roots: NDArray[np.int64]) -> NDArray[np.int64]:
+    """Root variables ``y`` with (6): ``y_p <= x_p`` and ``Σ y = 1``."""
+    k = len(roots)
+    y = lp.add_vars(k, lb=0.0, ub=1.0, integer=True)
+    lp.add_rows(
+        np.repeat(np.arange(k), 2),
+        np.stack([y, x[roots]], 1).ravel(),
+        np.tile([1.0, -1.0], k),
+        n_rows=k,
+        lb=-math.inf,
+        ub=0.0,
+    )  # (6) y_p <= x_p
+    lp.add_rows(np.zeros(k, np.int64), y, 1.0, n_rows=1, lb=1.0, ub=1.0)  # (6) Σ y = 1
+    return y
 
 
 def _build_cuts(pre: Presolved, ub: int, hint: NDArray[np.int64]) -> _Built:
@@ -607,8 +632,10 @@ def _build_cuts(pre: Presolved, ub: int, hint: NDArray[np.int64]) -> _Built:
 class _Separator:
     """The callback: lazy cover rows (2), neighbour rows (5) and separator cuts (9)/(10)."""
 
-    def __init__(self, pre: Presolved, x: list, *, separator_cuts: bool, neighbour_rows: bool):
-        self.x = x
+    def __init__(
+        self, pre: Presolved, built: _Built, *, separator_cuts: bool, neighbour_rows: bool
+    ):
+        self.x = built.x
         self.scanners = pre.cover.T.tocsr()  # (q, m)
         self.size = np.diff(self.scanners.indptr)
         self.separator_cuts = separator_cuts
@@ -662,18 +689,11 @@ class _Separator:
             for u in bad:
                 nb = g.adj.indices[g.adj.indptr[u] : g.adj.indptr[u + 1]]
                 add(self._expr(np.array([u]), nb) <= 0, "cut")
-        if not self.separator_cuts:
+        if not self.separator_cuts or not integral:
             return result
-        # (9)/(10) separator cuts on the components of the chosen set / LP support.
-        supports = [vals > 0.5] if integral else [vals > t for t in FRACTIONAL_THRESHOLDS]
-        seen: set[tuple] = set()
-        for support in supports:
-            for plus, sep, rhs in _separate(g, vals, support, integral):
-                key = (tuple(plus), tuple(sep))
-                if key in seen:
-                    continue
-                seen.add(key)
-                add(self._expr(plus, sep) <= rhs, "cut")
+        # (9)/(10) separator cuts on the components of the chosen set (integer solutions).
+        for plus, sep, rhs in _separate(g, vals > 0.5):
+            add(self._expr(plus, sep) <= rhs, "cut")
         return result
 
 
@@ -698,7 +718,7 @@ def _solve_milp(
     model_params = mathopt.ModelSolveParameters(
         solution_hints=[mathopt.SolutionHint(variable_values=built.hint)] if built.hint else []
     )
-    sep = _Separator(pre, built.x, separator_cuts=separator_cuts, neighbour_rows=neighbour_rows)
+    sep = _Separator(pre, built, separator_cuts=separator_cuts, neighbour_rows=neighbour_rows)
     registration = mathopt.CallbackRegistration(
         events={mathopt.Event.MIP_SOLUTION, mathopt.Event.MIP_NODE},
         add_lazy_constraints=True,
@@ -713,7 +733,7 @@ def _solve_milp(
             callback_reg=registration,
             cb=sep,
         )
-    except Exception as exc:  # noqa: BLE001 - re-raised as SolverError with the real cause
+    except Exception as exc:  # re-raised as SolverError with the real cause
         cause = exc.__context__ if isinstance(exc, AttributeError) and exc.__context__ else exc
         raise SolverError(f"SCIP (OR-Tools MathOpt GSCIP) failed: {cause}") from exc
     return result, sep.counters
@@ -791,6 +811,7 @@ def solve_network(problem: CoverProblem, options: NetworkOptions) -> NetworkResu
         report = analyse_connectivity(problem)
         lstar = report.max_connectable_overlap_m
         if not report.feasible:
+            say("done: connectivity is infeasible", 1.0)
             return NetworkResult(
                 chosen=np.zeros(0, np.int64),
                 status="infeasible",
@@ -822,12 +843,17 @@ def solve_network(problem: CoverProblem, options: NetworkOptions) -> NetworkResu
     q = pre.cover.shape[1]
     lb = float(max(int(pre.forced.sum()), 1 if q else 0))
     single = _single_solution(pre)
-    if conn:
-        hint_local = best_connected_heuristic(pre.cover, pre.weight_m, pre.adjacency, pre.forced)
-        if hint_local is None:
-            hint_local = np.zeros(0, np.int64)
-    else:
-        hint_local = cover_then_repair(pre.cover, pre.weight_m, None, pre.forced)
+    # Warm start on the reduced problem, weighting pieces by length and by count (the minimal
+    # pieces left by presolve are often slivers, so length alone is a poor guide).
+    tries = []
+    for weight in (pre.weight_m, np.ones(q)):
+        if conn:
+            got = best_connected_heuristic(pre.cover, weight, pre.adjacency, pre.forced)
+        else:
+            got = cover_then_repair(pre.cover, weight, None, pre.forced)
+        if got is not None:
+            tries.append(got)
+    hint_local = min(tries, key=len) if tries else np.zeros(0, np.int64)
     incumbent = greedy
     if len(hint_local) and len(hint_local) < len(incumbent):
         incumbent = pre.rows[hint_local]

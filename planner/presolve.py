@@ -248,9 +248,7 @@ def _neighbour_passes(
 
 
 @numba.njit(cache=True)
-def _subset_sorted(
-    idx: NDArray[np.int32], a0: int, a1: int, b0: int, b1: int, skip: int
-) -> bool:
+def _subset_sorted(idx: NDArray[np.int32], a0: int, a1: int, b0: int, b1: int, skip: int) -> bool:
     """Whether sorted ``idx[a0:a1]`` (ignoring the value ``skip``) lies in sorted ``idx[b0:b1]``."""
     pb = b0
     for pa in range(a0, a1):
@@ -364,7 +362,6 @@ def minimal_pieces(sub: sp.csr_matrix) -> NDArray[np.bool_]:
     dominated = np.zeros(n_alive, bool)
     batch = 1024
     kept_idx: list[NDArray[np.int64]] = []
-    sz = size[order]
     for s in range(0, n_alive, batch):
         blk = rows[s : s + batch]
         d = np.zeros(blk.shape[0], bool)
@@ -524,7 +521,8 @@ def presolve(
     rounds = 0
     if enabled:
         state = {"pieces_minimal": False, "last_round": False}
-        for rounds in range(1, MAX_ROUNDS + 1):
+        while rounds < MAX_ROUNDS:
+            rounds += 1
             changed = _round(tmat, full_adj, alive, forced, tgt_alive, connectivity, state)
             if not changed or state["last_round"]:
                 break
@@ -612,10 +610,7 @@ def _round(
         alive[rows[drop]] = False
         state["pieces_minimal"] = False
         return True
-    if connectivity:
-        drop = _graph_dominance(sub, adj, fr)
-    else:
-        drop = _plain_dominance(sub, fr)
+    drop = _graph_dominance(sub, adj, fr) if connectivity else _plain_dominance(sub, fr)
     if drop.any():
         alive[rows[drop]] = False
         state["pieces_minimal"] = False

@@ -1,0 +1,144 @@
+"""Benchmark of the standpoint network: presolve, greedy baseline, both connectivity models.
+
+Run from the repository root: ``.venv/bin/python bench/bench_network.py [--sites campus,block,
+helsinki] [--time-limit-s 120]``. Prints a Markdown table (about 15 minutes for every row).
+
+Rows: the campus sample with the paper's parameters (grid 1.5 m, range 1-50 m, incidence 70
+degrees, min overlap 50 m); the block sample; Helsinki 300 m x 300 m (OSM, when
+``../shared/data`` is present). Where the paper's 50 m cannot be connected (the planner says so
+and reports the largest connectable overlap), the site is also run at a connectable
+``min_overlap_m`` (the largest multiple of 5 m below it) and without connectivity.
+
+Columns: candidates and pieces before/after presolve, greedy count, MILP count, proven lower
+bound, gap, and seconds for each connectivity model (``solve``: :func:`solve_network` alone;
+``e2e``: plus the geometry, i.e. grid, exact visibility and pieces).
+
+Targets: campus solved to proven optimality in <= 10 s end to end; Helsinki proven optimal or
+gap <= 5 % within 120 s; the MILP never uses more standpoints than greedy (checked: the script
+fails otherwise).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import sys
+import time
+
+from _common import HELSINKI, SAMPLES, helsinki_bbox, table
+
+from planner.coverage import cover_problem
+from planner.network import CONNECTIVITY_MODELS, NetworkOptions, NetworkResult, solve_network
+from planner.params import PlanParameters
+from planner.pipeline import prepare
+from planner.problem import CoverProblem
+from planner.site import Site, load_site
+
+HEADERS = (
+    "site", "min overlap", "cands before/after", "pieces before/after", "greedy", "model",
+    "status", "MILP", "bound", "gap %", "solve s", "e2e s", "max conn. overlap",
+)  # fmt: skip
+
+
+def load(name: str) -> Site | None:
+    if name == "helsinki":
+        if not HELSINKI.exists():
+            return None
+        site = load_site(HELSINKI, bbox=helsinki_bbox(300.0))
+        if len(site.buildings) == 0:
+            raise SystemExit("The Helsinki cut has no buildings: check the bbox.")
+        return site
+    return load_site(SAMPLES / f"{name}.geojson")
+
+
+def solve(problem: CoverProblem, model: str, time_limit_s: float, seed: int) -> NetworkResult:
+    conn = model != "cover"
+    opts = NetworkOptions(
+        connectivity=conn,
+        connectivity_model=model if conn else "cuts",
+        time_limit_s=time_limit_s,
+        seed=seed,
+    )
+    res = solve_network(problem, opts)
+    print(
+        f"  {model:5s} overlap {problem.min_overlap_m:g}: {res.status} {res.objective} "
+        f"({res.seconds:.1f} s)",
+        file=sys.stderr,
+        flush=True,
+    )
+    return res
+
+
+def row(name: str, label: str, model: str, res: NetworkResult, geometry_s: float) -> list:
+    size = res.model_size
+    gap = "-" if res.objective is None else f"{100 * res.gap:.1f}"
+    lstar = res.max_connectable_overlap_m
+    return [
+        name,
+        label,
+        f"{size.get('candidates_before')} / {size.get('candidates_after', '-')}",
+        f"{size.get('pieces_before')} / {size.get('pieces_after', '-')}",
+        "-" if res.greedy_count is None else res.greedy_count,
+        model,
+        res.status,
+        "-" if res.objective is None else res.objective,
+        "-" if math.isinf(res.bound) else f"{res.bound:.0f}",
+        gap,
+        round(res.seconds, 1),
+        round(res.seconds + geometry_s, 1),
+        "-" if lstar is None else f"{lstar:.2f}",
+    ]
+
+
+def run_site(name: str, models: list[str], time_limit_s: float, seed: int) -> list[list]:
+    site = load(name)
+    if site is None:
+        print(f"{name}: ../shared/data not available, skipped", file=sys.stderr)
+        return []
+    params = PlanParameters()  # the paper's parameters
+    t = time.perf_counter()
+    prep = prepare(site, params)
+    problem = cover_problem(prep.coverage, params, n_walls=len(site.walls))
+    geometry_s = time.perf_counter() - t
+    print(f"{name}: geometry {geometry_s:.1f} s", file=sys.stderr, flush=True)
+    out = []
+    first = None
+    for model in models:
+        res = solve(problem, model, time_limit_s, seed)
+        out.append(row(name, f"{params.min_overlap_m:g} (paper)", model, res, geometry_s))
+        first = first or res
+        if res.status == "infeasible":
+            break  # the same analysis for both models
+    lstar = first.max_connectable_overlap_m if first else None
+    if first and first.status == "infeasible" and lstar is not None and lstar >= 5.0:
+        connectable = 5.0 * math.floor(lstar / 5.0)
+        lower = dataclasses.replace(problem, min_overlap_m=connectable)
+        for model in models:
+            res = solve(lower, model, time_limit_s, seed)
+            out.append(row(name, f"{connectable:g}", model, res, geometry_s))
+    res = solve(problem, "cover", time_limit_s, seed)
+    out.append(row(name, "none (no connectivity)", "cover", res, geometry_s))
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description="Benchmark of the standpoint network MILP.")
+    ap.add_argument("--sites", default="campus,block,helsinki")
+    ap.add_argument("--models", default=",".join(CONNECTIVITY_MODELS))
+    ap.add_argument("--time-limit-s", type=float, default=120.0)
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args(argv)
+    rows: list[list] = []
+    for name in args.sites.split(","):
+        rows += run_site(name, args.models.split(","), args.time_limit_s, args.seed)
+    print(table(HEADERS, rows))
+    worse = [r for r in rows if isinstance(r[7], int) and isinstance(r[4], int) and r[7] > r[4]]
+    if worse:
+        print(f"MILP uses more standpoints than greedy: {worse}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,141 @@
+"""Tests of planner.greedy: valid plans, never better than the optimum, repair and pruning."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+from test_network import exhaustive_optimum, random_problem
+
+from planner.connectivity import overlap_adjacency, target_matrix
+from planner.errors import InfeasibleError, ParameterError
+from planner.greedy import (
+    best_connected_heuristic,
+    cover_then_repair,
+    greedy_cover,
+    grow_connected,
+    is_connected,
+    prune,
+    shortest_link,
+)
+from planner.network import check_solution
+from planner.problem import CoverProblem, problem_from_matrix
+
+
+@pytest.mark.parametrize("seed", range(15))
+@pytest.mark.parametrize("connectivity", [False, True])
+def test_greedy_is_valid_and_not_better_than_the_optimum(seed: int, connectivity: bool) -> None:
+    problem = random_problem(seed, pinned=seed % 3 == 0)
+    best = exhaustive_optimum(problem, connectivity=connectivity)
+    if best is None:
+        with pytest.raises(InfeasibleError):
+            greedy_cover(problem, connectivity=connectivity)
+        return
+    chosen = greedy_cover(problem, connectivity=connectivity)
+    assert chosen.dtype == np.int64 and np.all(np.diff(chosen) > 0)
+    assert check_solution(problem, chosen, connectivity=connectivity) == []
+    assert len(chosen) >= best
+
+
+def test_greedy_takes_the_largest_uncovered_length_first_then_prunes() -> None:
+    # Candidate 2 scans the most (12 m) and is taken first; 0 and 1 are then needed for the end
+    # pieces and make 2 redundant, so pruning removes it.
+    scan = np.array(
+        [
+            [1, 1, 1, 0, 0, 0],
+            [0, 0, 0, 1, 1, 1],
+            [0, 1, 1, 1, 1, 0],
+        ],
+        bool,
+    )
+    problem = problem_from_matrix(scan, np.array([1.0, 3.0, 3.0, 3.0, 3.0, 1.0]))
+    assert greedy_cover(problem, connectivity=False).tolist() == [0, 1]
+    assert exhaustive_optimum(problem, connectivity=False) == 2
+
+
+def test_repair_links_two_far_standpoints() -> None:
+    # Pieces 0 and 1 are only scanned by candidates 0 and 3; 1 and 2 relay between them.
+    scan = np.array(
+        [
+            [1, 0, 1, 0, 0],
+            [0, 0, 1, 1, 0],
+            [0, 0, 0, 1, 1],
+            [0, 1, 0, 0, 1],
+        ],
+        bool,
+    )
+    target = np.array([True, True, False, False, False])
+    problem = problem_from_matrix(scan, np.full(5, 5.0), target=target, min_overlap_m=5.0)
+    plain = greedy_cover(problem, connectivity=False)
+    assert plain.tolist() == [0, 3]
+    linked = greedy_cover(problem, connectivity=True)
+    assert linked.tolist() == [0, 1, 2, 3]
+    assert check_solution(problem, linked) == []
+
+
+def test_shortest_link_and_is_connected() -> None:
+    path = sp.diags([np.ones(4), np.ones(4)], [1, -1], shape=(5, 5), format="csr").astype(bool)
+    src = np.zeros(5, bool)
+    src[0] = True
+    goal = np.zeros(5, bool)
+    goal[4] = True
+    assert shortest_link(path, src, goal).tolist() == [1, 2, 3, 4]
+    assert is_connected(path, np.array([1, 2, 3]))
+    assert not is_connected(path, np.array([0, 2]))
+    cut = path.tolil()
+    cut[2, 3] = cut[3, 2] = False
+    assert shortest_link(cut.tocsr(), src, goal) is None
+
+
+def test_prune_removes_redundant_standpoints() -> None:
+    cover = sp.csr_matrix(np.array([[1, 1, 0], [0, 1, 1], [1, 1, 1]], bool))
+    weight = np.ones(3)
+    forced = np.zeros(3, bool)
+    assert prune(cover, weight, None, np.array([0, 1, 2]), forced).tolist() == [2]
+    forced[0] = True
+    assert prune(cover, weight, None, np.array([0, 1, 2]), forced).tolist() == [0, 2]
+
+
+def _arrays(problem: CoverProblem):
+    n = problem.n_candidates
+    forced = np.zeros(n, bool)
+    forced[problem.pinned] = True
+    w = problem.piece_target_length_m[problem.targets]
+    return target_matrix(problem), w, overlap_adjacency(problem), forced
+
+
+@pytest.mark.parametrize("seed", range(10))
+def test_connected_heuristics_are_valid(seed: int) -> None:
+    problem = random_problem(seed, min_overlap_m=1.0)
+    best = exhaustive_optimum(problem, connectivity=True)
+    cover, w, adj, forced = _arrays(problem)
+    got = best_connected_heuristic(cover, w, adj, forced)
+    if best is None:
+        assert got is None or check_solution(problem, got) != []
+        return
+    if got is not None:
+        assert check_solution(problem, got) == []
+        assert len(got) >= best
+    seed_node = int(np.flatnonzero(np.diff(cover.indptr) > 0)[0])
+    grown = grow_connected(cover, w, adj, forced, seed=seed_node)
+    if grown is not None:
+        assert check_solution(problem, grown) == []
+    baseline = cover_then_repair(cover, w, None, forced)
+    assert check_solution(problem, baseline, connectivity=False) == []
+
+
+def test_unscanned_target_is_rejected() -> None:
+    good = random_problem(0)
+    bad = CoverProblem(
+        xy=good.xy,
+        candidate=good.candidate,
+        scan=sp.csr_matrix((good.n_candidates, 1), dtype=bool),
+        piece_length_m=np.ones(1),
+        piece_target_length_m=np.ones(1),
+        targets=np.array([0]),
+        overlap_m=sp.csr_matrix((good.n_candidates, good.n_candidates)),
+        min_overlap_m=0.0,
+        pinned=np.zeros(0, np.int64),
+    )
+    with pytest.raises(ParameterError):
+        greedy_cover(bad, connectivity=False)
