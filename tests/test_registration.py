@@ -262,5 +262,6 @@ def test_cli_register(tmp_path: Path, samples: Path, capsys: pytest.CaptureFixtu
     assert code in (0, 1)  # 1 only if a station is reported unregistrable
     assert "| edge |" in text and "| station |" in text
     report = json.loads(reg.with_suffix(".report.json").read_text())
-    assert report["format"] == "scanplan.registration/1" and len(report["edges"]) == 10
+    n_edges = len(json.loads(CAMPUS_PLAN.read_text())["overlap_edges"])
+    assert report["format"] == "scanplan.registration/1" and len(report["edges"]) == n_edges
     assert read_cloud(reg).crs == "EPSG:32632"

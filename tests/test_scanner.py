@@ -155,7 +155,8 @@ def test_cli_simulate(tmp_path: Path, samples: Path, capsys: pytest.CaptureFixtu
         ]
     )
     assert code == 0
-    assert "7 stations simulated" in capsys.readouterr().out
+    n = len(json.loads(CAMPUS_PLAN.read_text())["standpoints"])
+    assert f"{n} stations simulated" in capsys.readouterr().out
     doc = json.loads((out / "poses.json").read_text())
-    assert len(doc["stations"]) == 7 and doc["pose_error"]["translation_m"] == 0.5
+    assert len(doc["stations"]) == n and doc["pose_error"]["translation_m"] == 0.5
     assert doc["scanner"]["max_incidence_deg"] == 70.0  # from the plan's parameters
