@@ -260,17 +260,6 @@ def analyse_connectivity(problem: CoverProblem) -> ConnectivityReport:
     groups.sort(key=lambda g: -float(length[g].sum()))
     total = float(length[problem.targets].sum())
     lmin = problem.min_overlap_m
-    parts = []
-    for i, g in enumerate(groups[:MESSAGE_GROUPS]):
-        parts.append(f"group {i + 1}: {len(g)} wall pieces, {float(length[g].sum()):.1f} m")
-    if len(groups) > MESSAGE_GROUPS:
-        parts.append(f"and {len(groups) - MESSAGE_GROUPS} smaller groups")
-    pin_note = ""
-    if len(pinned) and len(np.unique(labels[pinned])) > 1:
-        pin_note = (
-            " The pinned standpoints themselves lie in different parts of the overlap graph, "
-            "so no registrable network can contain all of them."
-        )
     if lstar is None:
         advice = (
             "No positive min_overlap_m links them: some parts of the site share no scanned "
@@ -278,20 +267,41 @@ def analyse_connectivity(problem: CoverProblem) -> ConnectivityReport:
         )
     else:
         advice = (
-            f"The largest min_overlap_m at which one registrable network scans all target "
-            f"walls is {lstar:.2f} m; lower --min-overlap-m to at most that, or plan without "
+            f"The largest min_overlap_m at which one registrable network "
+            f"{'holds the pins and ' if len(pinned) else ''}scans all target walls is "
+            f"{lstar:.2f} m; lower --min-overlap-m to at most that, or plan without "
             "connectivity (--no-connectivity)."
         )
+    head = f"Connectivity is infeasible at min_overlap_m = {lmin:g} m: "
+    covers_all = np.diff(comp_cover.indptr) == cover.shape[1]
+    if covers_all.any():
+        # Only the pins are the problem: the walls alone could be scanned by one network.
+        rows = ", ".join(str(int(p)) for p in pinned[:10])
+        message = (
+            head + f"the pinned standpoints (rows {rows}) cannot all be part of one network "
+            f"whose neighbours share at least {lmin:g} m of scanned wall (they lie in different "
+            "parts of the overlap graph, or apart from every part that scans all walls). "
+            "Remove or move a pin. " + advice
+        )
+        return ConnectivityReport(False, labels, feasible, lstar, groups, message)
+    parts = [
+        f"group {i + 1}: {len(g)} wall pieces, {float(length[g].sum()):.1f} m"
+        for i, g in enumerate(groups[:MESSAGE_GROUPS])
+    ]
+    if len(groups) > MESSAGE_GROUPS:
+        parts.append(f"and {len(groups) - MESSAGE_GROUPS} smaller groups")
     message = (
-        f"Connectivity is infeasible at min_overlap_m = {lmin:g} m: no set of standpoints "
-        f"linked pairwise by at least {lmin:g} m of shared scanned wall can scan all "
-        f"{len(problem.targets)} target wall pieces ({total:.1f} m). The target walls fall into "
-        f"{len(groups)} groups that cannot be linked (each can be scanned by one registrable "
-        f"network, no network scans two of them): "
+        head + f"no set of standpoints linked pairwise by at least {lmin:g} m of shared "
+        f"scanned wall can scan all {len(problem.targets)} target wall pieces ({total:.1f} m). "
+        f"The target walls fall into {len(groups)} groups that cannot be linked (each can be "
+        "scanned by one registrable network, no network scans two of them): "
         + "; ".join(parts)
-        + "."
-        + pin_note
-        + " "
+        + ". "
+        + (
+            "The pinned standpoints also lie in different parts of the overlap graph. "
+            if len(pinned) and len(np.unique(labels[pinned])) > 1
+            else ""
+        )
         + advice
     )
     return ConnectivityReport(False, labels, feasible, lstar, groups, message)

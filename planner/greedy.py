@@ -193,23 +193,15 @@ def cover_then_repair(
     return prune(cover, weight, adjacency, chosen, forced)
 
 
-def grow_connected(
+def _grow(
     cover: sp.csr_matrix,
     weight: NDArray[np.float64],
     adjacency: sp.csr_matrix,
+    start: NDArray[np.int64],
     forced: NDArray[np.bool_],
-    seed: int | None = None,
 ) -> NDArray[np.int64] | None:
-    """Grow one connected cover from ``seed`` (or from the forced nodes).
-
-    Returns the chosen local rows (sorted), or ``None`` when the seed's component cannot cover
-    every target.
-    """
-    chosen = np.flatnonzero(forced).astype(np.int64)
-    if seed is not None:
-        chosen = np.union1d(chosen, [seed])
-    if len(chosen) == 0:
-        raise ParameterError("grow_connected needs a seed or a forced candidate.")
+    """Connect ``start`` (and the forced nodes), grow it into a cover, then prune."""
+    chosen = np.union1d(np.flatnonzero(forced), start).astype(np.int64)
     try:
         chosen = repair_connectivity(adjacency, chosen, forced)
     except InfeasibleError:
@@ -239,6 +231,62 @@ def grow_connected(
         for a in add:
             uncovered[cover[a].indices] = False
     return prune(cover, weight, adjacency, np.flatnonzero(inset), forced)
+
+
+def grow_connected(
+    cover: sp.csr_matrix,
+    weight: NDArray[np.float64],
+    adjacency: sp.csr_matrix,
+    forced: NDArray[np.bool_],
+    seed: int | None = None,
+) -> NDArray[np.int64] | None:
+    """Grow one connected cover from ``seed`` (or from the forced nodes).
+
+    Returns the chosen local rows (sorted), or ``None`` when the seed's component cannot cover
+    every target.
+    """
+    start = np.zeros(0, np.int64) if seed is None else np.array([seed], np.int64)
+    if len(start) == 0 and not forced.any():
+        raise ParameterError("grow_connected needs a seed or a forced candidate.")
+    return _grow(cover, weight, adjacency, start, forced)
+
+
+def improve_connected(
+    cover: sp.csr_matrix,
+    weight: NDArray[np.float64],
+    adjacency: sp.csr_matrix,
+    forced: NDArray[np.bool_],
+    chosen: NDArray[np.int64],
+    *,
+    max_tries: int,
+) -> NDArray[np.int64]:
+    """Local search on a connected cover: drop one standpoint, repair, keep it if smaller.
+
+    Tries the standpoints that scan the least target length alone first; stops after
+    ``max_tries`` repairs or when no single drop helps. Returns a connected cover no larger
+    than ``chosen``.
+    """
+    best = np.asarray(chosen, np.int64)
+    tries = 0
+    improved = True
+    while improved and tries < max_tries:
+        improved = False
+        counts = _covered_counts(cover, best)
+        sole = cover[best].multiply(counts == 1).tocsr()  # targets only this one scans
+        own = sole @ weight
+        for i in np.argsort(own, kind="stable"):
+            u = best[i]
+            if forced[u]:
+                continue
+            tries += 1
+            got = _grow(cover, weight, adjacency, best[best != u], forced)
+            if got is not None and len(got) < len(best):
+                best = got
+                improved = True
+                break
+            if tries >= max_tries:
+                break
+    return best
 
 
 def best_connected_heuristic(

@@ -8,7 +8,8 @@ Input is a :class:`~planner.problem.CoverProblem`; :func:`solve_network` returns
    ``min_overlap_m`` that links them (never a disconnected plan);
 2. the greedy baseline (:func:`planner.greedy.greedy_cover`) on the original problem;
 3. presolve (:mod:`planner.presolve`, exact: rules P1-P8);
-4. warm start (best greedy heuristic on the reduced problem), then the MILP below with SCIP
+4. warm start (greedy heuristics on the reduced problem, improved by a drop-and-repair local
+   search), then the MILP below with SCIP
    through OR-Tools MathOpt (``SolverType.GSCIP``: its lazy-constraint callbacks work; HiGHS
    ignores them and CP-SAT refuses them);
 5. an independent re-check of the plan (:func:`check_solution`) from the problem's own
@@ -93,7 +94,12 @@ from scipy.sparse.csgraph import breadth_first_order, connected_components
 
 from planner.connectivity import analyse_connectivity
 from planner.errors import ParameterError, SolverError
-from planner.greedy import best_connected_heuristic, cover_then_repair, greedy_cover
+from planner.greedy import (
+    best_connected_heuristic,
+    cover_then_repair,
+    greedy_cover,
+    improve_connected,
+)
 from planner.presolve import Presolved, presolve
 from planner.problem import CoverProblem
 
@@ -111,6 +117,8 @@ PAIR_CUTS_PER_SIDE = 5
 MAX_ROWS_PER_CALL = 100
 #: Cover rows (2) in the initial model: this many (or a tenth of the pieces if more).
 INITIAL_PIECES = 300
+#: Repairs the local search of the warm start may try (drop one standpoint, repair, prune).
+LOCAL_SEARCH_TRIES = 200
 #: Largest flow model that gets a complete warm start (every arc); larger ones a partial one.
 MAX_FULL_HINT = 200_000
 #: Shortest time handed to the MILP even when the time limit is (almost) used up, seconds.
@@ -131,7 +139,9 @@ class NetworkOptions:
         ``"flow"`` (single-commodity flow) or ``"cuts"`` (lazy node-separator cuts).
     time_limit_s : float
         Wall-clock limit for the whole call, seconds (> 0). On expiry the best plan found is
-        returned with status ``feasible`` and the proven bound.
+        returned with status ``feasible`` and the proven bound. The stages before the MILP
+        (analysis, greedy, presolve, warm start) are not interrupted; the MILP gets what is left
+        (at least ``MIN_SOLVER_SECONDS``).
     seed : int
         Random seed handed to SCIP (>= 0).
     presolve : bool
@@ -296,7 +306,9 @@ def check_solution(
 # --------------------------------------------------------------------------------------------
 
 
-def _reach(adj: sp.csr_matrix, start: NDArray[np.bool_], blocked: NDArray[np.bool_]):
+def _reach(
+    adj: sp.csr_matrix, start: NDArray[np.bool_], blocked: NDArray[np.bool_]
+) -> NDArray[np.bool_]:
     """Nodes reachable from ``start`` in ``G`` minus ``blocked`` (start nodes not blocked)."""
     seen = start & ~blocked
     frontier = np.flatnonzero(seen)
@@ -845,10 +857,15 @@ def solve_network(problem: CoverProblem, options: NetworkOptions) -> NetworkResu
     single = _single_solution(pre)
     # Warm start on the reduced problem, weighting pieces by length and by count (the minimal
     # pieces left by presolve are often slivers, so length alone is a poor guide).
+    # With connectivity each start is then improved by local search (drop one, repair).
     tries = []
     for weight in (pre.weight_m, np.ones(q)):
         if conn:
             got = best_connected_heuristic(pre.cover, weight, pre.adjacency, pre.forced)
+            if got is not None:
+                got = improve_connected(
+                    pre.cover, weight, pre.adjacency, pre.forced, got, max_tries=LOCAL_SEARCH_TRIES
+                )
         else:
             got = cover_then_repair(pre.cover, weight, None, pre.forced)
         if got is not None:

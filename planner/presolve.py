@@ -41,6 +41,10 @@ P7. *Dominated candidates with connectivity, by neighbourhoods*: drop ``u`` (not
     forced). The relation is not transitive, so later rounds recompute it on the smaller graph.
     A candidate that is isolated in ``G`` and scans no remaining target is useless (it could only
     be a one-node solution covering nothing) and is dropped as well.
+
+    P5 and P7 are found in two stages too: candidates next to each other in index order (grid
+    neighbours along a grid row, whose scans differ little) in cheap linear passes, with the
+    same witness rule applied sequentially; then all pairs by sparse or dense products.
 P8. *Components* (connectivity): a connected solution lies inside one component of the graph on
     the remaining candidates; components that miss a remaining target or a forced candidate
     are dropped.
@@ -635,7 +639,7 @@ def _component_filter(
     cols = np.flatnonzero(tgt_alive)
     adj = full_adj[rows][:, rows]
     n_comp, labels = connected_components(adj, directed=False)
-    if n_comp == 1:
+    if n_comp <= 1:
         return False
     sub = tmat[rows][:, cols].astype(np.float64)
     member = sp.csr_matrix(

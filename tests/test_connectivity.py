@@ -68,6 +68,12 @@ def test_pins_in_separate_parts_are_infeasible() -> None:
     problem = dataclasses.replace(_two_corners(), pinned=np.array([0, 2]))
     rep = analyse_connectivity(problem)
     assert not rep.feasible and "pinned" in rep.message
+    # At 10 m the walls alone can be linked, but a pin outside every useful part cannot.
+    scan = np.array([[1, 1, 0], [0, 1, 1], [0, 0, 0]], bool)
+    lone = problem_from_matrix(scan, np.full(3, 10.0), min_overlap_m=10.0, pinned=np.array([2]))
+    rep = analyse_connectivity(lone)
+    assert not rep.feasible
+    assert "pinned standpoints (rows 2)" in rep.message
 
 
 @pytest.mark.parametrize("seed", range(12))

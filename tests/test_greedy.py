@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
 from test_network import exhaustive_optimum, random_problem
 
 from planner.connectivity import overlap_adjacency, target_matrix
@@ -14,6 +15,7 @@ from planner.greedy import (
     cover_then_repair,
     greedy_cover,
     grow_connected,
+    improve_connected,
     is_connected,
     prune,
     shortest_link,
@@ -139,3 +141,27 @@ def test_unscanned_target_is_rejected() -> None:
     )
     with pytest.raises(ParameterError):
         greedy_cover(bad, connectivity=False)
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_local_search_keeps_a_valid_connected_cover(seed: int) -> None:
+    for attempt in range(20):  # the first instance from this seed with a connected cover
+        problem = random_problem(seed + 1000 * attempt, n_cand=11, min_overlap_m=1.0)
+        cover, w, adj, forced = _arrays(problem)
+        start = best_connected_heuristic(cover, w, adj, forced)
+        if start is not None and check_solution(problem, start) == []:
+            break
+    else:
+        raise AssertionError("no instance with a connected cover")
+    # A deliberately bad start: every candidate of the start's component.
+    comp = connected_components(adj, directed=False)[1]
+    bloated = np.flatnonzero(comp == comp[start[0]])
+    assert check_solution(problem, bloated) == []
+    got = improve_connected(cover, w, adj, forced, bloated, max_tries=100)
+    assert check_solution(problem, got) == []
+    assert len(got) <= len(bloated)
+    assert len(got) >= exhaustive_optimum(problem, connectivity=True)
+    # The result is pruned: no single standpoint can be left out.
+    for u in got:
+        if not forced[u]:
+            assert check_solution(problem, got[got != u]) != []

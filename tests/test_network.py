@@ -258,13 +258,15 @@ def test_time_limit_returns_a_valid_plan_with_a_correct_gap() -> None:
     problem = _sample_problem("block", grid_step_m=4.0, min_overlap_m=10.0)
     quick = solve_network(problem, NetworkOptions(connectivity=False, time_limit_s=0.5))
     full = solve_network(problem, NetworkOptions(connectivity=False, time_limit_s=120))
-    assert full.status == "optimal"
-    assert quick.status in ("feasible", "optimal")
+    assert full.status == "optimal" and full.gap == 0.0
+    # 0.5 s is far from enough on these 2-core machines (the full solve takes seconds).
+    assert quick.status == "feasible"
+    assert quick.seconds < 0.5 + 2.0
     assert check_solution(problem, quick.chosen, connectivity=False) == []
-    assert quick.bound <= full.objective <= quick.objective
+    assert quick.bound <= full.objective <= quick.objective  # a proven bound, a valid plan
+    assert quick.bound == int(quick.bound) >= 1
     assert quick.gap == pytest.approx((quick.objective - quick.bound) / quick.objective)
-    if quick.status == "feasible":
-        assert quick.gap > 0 and "time limit" in quick.message
+    assert quick.gap > 0 and "time limit" in quick.message
     assert quick.objective <= quick.greedy_count
 
 
