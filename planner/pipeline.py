@@ -224,7 +224,9 @@ def make_plan(
         "connectivity_model": getattr(net, "connectivity_model", connectivity_model),
     }
     if net.max_connectable_overlap_m is not None:
-        solver["max_connectable_overlap_m"] = round(float(net.max_connectable_overlap_m), 3)
+        # inf: one standpoint scans every target wall, so any min_overlap_m links the site
+        solver["max_connectable_overlap_m"] = _finite(net.max_connectable_overlap_m, 3)
+        solver["single_standpoint_suffices"] = not np.isfinite(net.max_connectable_overlap_m)
     if net.status == "infeasible":
         solver["message"] = net.message
         solver["unlinked_wall_groups"] = _unlinked_walls(prep, problem, net.unlinked)

@@ -108,3 +108,22 @@ def test_prepared_geometry_is_reused(square):
     res = make_plan(square, PlanParameters(connectivity=False), prepared=prep, route=False)
     assert res.prepared is prep
     assert len(res.plan["standpoints"]) == 2
+
+
+def test_one_standpoint_site_writes_valid_json(tmp_path):
+    # only the south wall of a lone building lies inside the boundary: one standpoint suffices,
+    # so the largest connectable overlap is unbounded and must not break the JSON
+    from shapely.geometry import box
+
+    from planner.planfile import write_plan
+    from planner.site import site_from_metric
+
+    site = site_from_metric([box(0, 0, 20, 20)], boundary=box(1, -30, 19, 0.2))
+    res = make_plan(site, PlanParameters(), route=False)
+    assert res.plan["solver"]["status"] == "optimal"
+    assert len(res.plan["standpoints"]) == 1
+    if "max_connectable_overlap_m" in res.plan["solver"]:
+        assert res.plan["solver"]["max_connectable_overlap_m"] is None
+        assert res.plan["solver"]["single_standpoint_suffices"] is True
+    write_plan(res.plan, tmp_path / "plan.json")
+    assert json.loads((tmp_path / "plan.json").read_text())["standpoints"]
