@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
-from test_network import exhaustive_optimum, random_problem
+from test_network import exhaustive_optimum, random_problem, unscanned_target_problem
 
 from planner.connectivity import overlap_adjacency, target_matrix
 from planner.errors import InfeasibleError, ParameterError
@@ -127,18 +127,7 @@ def test_connected_heuristics_are_valid(seed: int) -> None:
 
 
 def test_unscanned_target_is_rejected() -> None:
-    good = random_problem(0)
-    bad = CoverProblem(
-        xy=good.xy,
-        candidate=good.candidate,
-        scan=sp.csr_matrix((good.n_candidates, 1), dtype=bool),
-        piece_length_m=np.ones(1),
-        piece_target_length_m=np.ones(1),
-        targets=np.array([0]),
-        overlap_m=sp.csr_matrix((good.n_candidates, good.n_candidates)),
-        min_overlap_m=0.0,
-        pinned=np.zeros(0, np.int64),
-    )
+    bad = unscanned_target_problem(0)
     with pytest.raises(ParameterError):
         greedy_cover(bad, connectivity=False)
 

@@ -297,9 +297,10 @@ def test_options_are_keyword_only() -> None:
         NetworkOptions(True)  # type: ignore[misc]
 
 
-def test_unscanned_target_is_a_parameter_error() -> None:
-    good = random_problem(1)
-    bad = CoverProblem(
+def unscanned_target_problem(seed: int) -> CoverProblem:
+    """A problem whose only target piece no candidate scans (malformed input)."""
+    good = random_problem(seed)
+    return CoverProblem(
         xy=good.xy,
         candidate=good.candidate,
         scan=sp.csr_matrix((good.n_candidates, 1), dtype=bool),
@@ -310,6 +311,10 @@ def test_unscanned_target_is_a_parameter_error() -> None:
         min_overlap_m=0.0,
         pinned=np.zeros(0, np.int64),
     )
+
+
+def test_unscanned_target_is_a_parameter_error() -> None:
+    bad = unscanned_target_problem(1)
     with pytest.raises(ParameterError, match="no candidate"):
         solve_network(bad, NetworkOptions())
 
