@@ -28,12 +28,12 @@ import time
 
 from _common import HELSINKI, SAMPLES, helsinki_bbox, table
 
-from planner.coverage import cover_problem
-from planner.network import CONNECTIVITY_MODELS, NetworkOptions, NetworkResult, solve_network
+from planner.coverage.pieces import cover_problem
+from planner.network.milp import CONNECTIVITY_MODELS, NetworkOptions, NetworkResult, solve_network
+from planner.network.problem import CoverProblem
 from planner.params import PlanParameters
 from planner.pipeline import prepare
-from planner.problem import CoverProblem
-from planner.site import Site, load_site
+from planner.site.model import Site, load_site
 
 HEADERS = (
     "site", "min overlap", "cands before/after", "pieces before/after", "greedy", "model",

@@ -21,9 +21,9 @@ from pathlib import Path
 import numpy as np
 from _common import ROOT, SAMPLES, table
 
-from planner.compare import compare
-from planner.mesh3d import extrude_site
-from planner.registration import (
+from planner.rehearsal.compare import compare
+from planner.rehearsal.mesh3d import extrude_site
+from planner.rehearsal.registration import (
     ScanSet,
     edges_from_plan,
     register_scans,
@@ -31,8 +31,8 @@ from planner.registration import (
     scan_set_from_simulation,
     standpoints_from_plan,
 )
-from planner.scanner import ScannerModel, simulate_scans
-from planner.site import load_site
+from planner.rehearsal.scanner import ScannerModel, simulate_scans
+from planner.site.model import load_site
 
 FIXTURE = ROOT / "tests" / "data" / "campus_plan.json"
 

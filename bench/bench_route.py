@@ -28,11 +28,11 @@ import time
 import numpy as np
 from _common import HELSINKI, SAMPLES, helsinki_bbox, table
 
-from planner.grid import Candidates, build_candidates
+from planner.coverage.grid import Candidates, build_candidates
 from planner.params import PlanParameters
-from planner.site import load_site
-from planner.tsp import nearest_neighbour_tour, ortools_routing_tour, solve_tsp
-from planner.walking import astar_distance, walking_distances, walking_graph
+from planner.route.tsp import nearest_neighbour_tour, ortools_routing_tour, solve_tsp
+from planner.route.walking import astar_distance, walking_distances, walking_graph
+from planner.site.model import load_site
 
 
 def plan_standpoints(name: str, network_s: float) -> tuple[str, Candidates, np.ndarray]:

@@ -12,11 +12,11 @@ from __future__ import annotations
 import numpy as np
 from _common import HELSINKI, SAMPLES, helsinki_bbox, table, timed
 
-from planner.coverage import build_coverage, cover_problem
-from planner.grid import build_candidates
+from planner.coverage.grid import build_candidates
+from planner.coverage.pieces import build_coverage, cover_problem
+from planner.coverage.visibility import compute_visibility
 from planner.params import PlanParameters
-from planner.site import load_site
-from planner.visibility import compute_visibility
+from planner.site.model import load_site
 
 
 def run_site(name: str, site, params: PlanParameters) -> list:

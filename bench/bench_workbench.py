@@ -13,7 +13,7 @@ start. Measured:
 * **re-plan**: setting a slider from Python (as a browser would) until the new plan is in the
   scene: debounce + worker process (prepare when the geometry changes, network, route) +
   applying the result;
-* **viewshed**: :func:`planner.viewshed.viewshed` per standpoint.
+* **viewshed**: :func:`planner.coverage.viewshed.viewshed` per standpoint.
 
 Usage: ``.venv/bin/python bench/bench_workbench.py [--drags 200] [--no-browser]``
 """
@@ -109,8 +109,8 @@ def main() -> int:
     ap.add_argument("--no-browser", action="store_true")
     args = ap.parse_args()
 
-    from planner.site import load_site
-    from planner.viewshed import occluder_index, viewshed
+    from planner.coverage.viewshed import occluder_index, viewshed
+    from planner.site.model import load_site
     from workbench.app import AppOptions, running_app
 
     site_path = SAMPLES / "campus.geojson"

@@ -139,11 +139,11 @@ sys.path.insert(0, str(ROOT / "tests"))  # tests/brute_force.py: the ray-samplin
 from brute_force import sampled_visibility
 from shapely.geometry import box
 
-from planner.coverage import build_coverage
-from planner.grid import build_candidates
+from planner.coverage.pieces import build_coverage
+from planner.coverage.grid import build_candidates
 from planner.params import PlanParameters
-from planner.site import load_site, site_from_metric
-from planner.visibility import compute_visibility
+from planner.site.model import load_site, site_from_metric
+from planner.coverage.visibility import compute_visibility
 """
     ),
     md(r"""
@@ -203,7 +203,7 @@ from planner.visibility import compute_visibility
 
     Below we compute these intervals by hand for three standpoints of a *short-range* scanner
     ($d_{max}$ = 20 m, so that the range limit shows; $d_{min}$ = 1 m, $\alpha$ = 70°) and
-    compare them with `planner.visibility.compute_visibility`. (A single convex building cannot
+    compare them with `planner.coverage.visibility.compute_visibility`. (A single convex building cannot
     occlude its own front walls, so occlusion plays no role yet.) Standpoint C stands only
     0.6 m from the north wall — closer than a real standpoint may (clearance), but it shows the
     range hole.
@@ -272,7 +272,7 @@ from planner.visibility import compute_visibility
     ## Occlusion: shadows are central projections
 
     Now a small site with two buildings, built directly in metres with
-    `planner.site.site_from_metric`: a long hall and a kiosk in front of it. Seen from $p$, the
+    `planner.site.model.site_from_metric`: a long hall and a kiosk in front of it. Seen from $p$, the
     kiosk hides the part of the hall's facade that lies behind it: the **central projection**
     of the kiosk from $p$ onto the facade's line. For a convex occluder the shadow runs between
     the projections of its two extreme corners, so it is again an interval, and the scanned
@@ -392,7 +392,7 @@ from planner.visibility import compute_visibility
     one representative per such **piece** is enough: a set of standpoints that scans every
     piece scans the whole continuous wall. Pieces scanned by exactly the same candidates are
     merged into **groups** (their lengths add): the columns of the set-cover matrix.
-    `planner.coverage.build_coverage` does all of this with one sweep per wall.
+    `planner.coverage.pieces.build_coverage` does all of this with one sweep per wall.
     """),
     code("""
     import time
@@ -467,21 +467,21 @@ NB02: list[Cell] = [
 import itertools
 import time
 
-from planner.coverage import cover_problem
-from planner.greedy import greedy_cover
-from planner.network import NetworkOptions, check_solution, solve_network
+from planner.coverage.pieces import cover_problem
+from planner.network.greedy import greedy_cover
+from planner.network.milp import NetworkOptions, check_solution, solve_network
 from planner.params import PlanParameters
 from planner.pipeline import make_plan, prepare
-from planner.problem import problem_from_matrix
-from planner.site import load_site
-from planner.visibility import compute_visibility
+from planner.network.problem import problem_from_matrix
+from planner.site.model import load_site
+from planner.coverage.visibility import compute_visibility
 """
     ),
     md(r"""
     ## The coverage matrix of the square
 
     `planner.pipeline.prepare` builds the candidate grid (1.5 m, at least `clearance_m` = 1 m
-    from the building) and the exact coverage; `planner.coverage.cover_problem` turns it into
+    from the building) and the exact coverage; `planner.coverage.pieces.cover_problem` turns it into
     the frozen MILP input: the boolean matrix `scan` (candidates × merged pieces). It also drops
     every candidate whose scanned set lies inside another candidate's (such a candidate is
     never needed — swap it for the bigger one; of several identical rows one is kept). On the
@@ -548,7 +548,7 @@ from planner.visibility import compute_visibility
     md(r"""
     ## Greedy is not optimal: a hand-made instance
 
-    The classic baseline (`planner.greedy.greedy_cover`) repeatedly takes the candidate that
+    The classic baseline (`planner.network.greedy.greedy_cover`) repeatedly takes the candidate that
     scans the most still-uncovered wall length. Here is a matrix on which it fails badly. Eight
     pieces form two rows of four columns with lengths 1, 2, 4, 8 m. Candidates `R0` and `R1`
     scan one row each (15 m); candidates `C0`–`C3` scan one column in both rows (2, 4, 8,
@@ -687,12 +687,12 @@ NB03: list[Cell] = [
         + """
 from shapely.geometry import box
 
-from planner.coverage import cover_problem
-from planner.evaluate import evaluate_standpoints
-from planner.network import NetworkOptions, check_solution, solve_network
+from planner.coverage.pieces import cover_problem
+from planner.plan.evaluate import evaluate_standpoints
+from planner.network.milp import NetworkOptions, check_solution, solve_network
 from planner.params import PlanParameters
 from planner.pipeline import make_plan, prepare
-from planner.site import load_site, site_from_metric
+from planner.site.model import load_site, site_from_metric
 
 
 def draw_network(ax, xy, edges, origin, *, labels=True):
@@ -801,7 +801,7 @@ def draw_network(ax, xy, edges, origin, *, labels=True):
     md(r"""
     ## Two formulations of connectivity
 
-    `planner.network` writes both out in its module docstring (numbers refer to it). With
+    `planner.network.milp` writes both out in its module docstring (numbers refer to it). With
     candidates $V$, overlap edges $E$ and neighbourhoods $N(u)$:
 
     * **Flow** (Shirabe 2005, as in the paper): one root $y_p$ among the scanners of the
@@ -874,12 +874,12 @@ NB04: list[Cell] = [
     buildings, keeping `clearance_m` and staying out of restricted areas. This is a
     **travelling-salesperson problem (TSP)** on *walking* distances:
 
-    1. an **octilinear walking graph** on the candidate grid (`planner.grid`),
-    2. walking distances between the standpoints on it (`planner.walking`),
-    3. the exact TSP: Dantzig–Fulkerson–Johnson ILP with lazy subtour cuts (`planner.tsp`),
+    1. an **octilinear walking graph** on the candidate grid (`planner.coverage.grid`),
+    2. walking distances between the standpoints on it (`planner.route.walking`),
+    3. the exact TSP: Dantzig–Fulkerson–Johnson ILP with lazy subtour cuts (`planner.route.tsp`),
        compared with nearest neighbour and OR-Tools' routing heuristic, and checked by brute
        force on 7 points,
-    4. the route polyline actually to be walked (`planner.route`).
+    4. the route polyline actually to be walked (`planner.route.route`).
 
     We use the town block sample: 13 buildings, a closed courtyard and a restricted
     construction site.
@@ -889,12 +889,12 @@ NB04: list[Cell] = [
         + """
 import itertools
 
-from planner.grid import build_candidates
+from planner.coverage.grid import build_candidates
 from planner.params import PlanParameters
-from planner.route import plan_route
-from planner.site import load_site
-from planner.tsp import check_tour, nearest_neighbour_tour, ortools_routing_tour, solve_tsp
-from planner.walking import walking_distances
+from planner.route.route import plan_route
+from planner.site.model import load_site
+from planner.route.tsp import check_tour, nearest_neighbour_tour, ortools_routing_tour, solve_tsp
+from planner.route.walking import walking_distances
 """
     ),
     md(r"""
@@ -1026,7 +1026,7 @@ from planner.walking import walking_distances
     md(r"""
     ## The route to walk
 
-    `planner.route.plan_route` puts it together: walking distances, the exact TSP, and the
+    `planner.route.route.plan_route` puts it together: walking distances, the exact TSP, and the
     legs' shortest walks concatenated into the **polyline** the robot drives. Every move of
     the walking graph keeps clearance, so the polyline never cuts a building corner or enters
     the construction site.

@@ -1,13 +1,15 @@
 """Scan planning for stop-and-go terrestrial laser scanning (pure core library, no UI).
 
-Pipeline: :func:`~planner.site.load_site` -> :func:`~planner.grid.build_candidates` ->
-:func:`~planner.visibility.compute_visibility` -> :func:`~planner.coverage.build_coverage` ->
-standpoint network (:mod:`planner.network`) -> route (:mod:`planner.route`).
+Pipeline: :func:`~planner.site.model.load_site` -> :func:`~planner.coverage.grid.build_candidates`
+->
+:func:`~planner.coverage.visibility.compute_visibility` ->
+:func:`~planner.coverage.pieces.build_coverage` ->
+standpoint network (:mod:`planner.network.milp`) -> route (:mod:`planner.route.route`).
 """
 
 from planner.errors import PlannerError
 from planner.params import PlanParameters
-from planner.site import Site, load_site, site_from_geojson
+from planner.site.model import Site, load_site, site_from_geojson
 
 __all__ = ["PlanParameters", "PlannerError", "Site", "load_site", "site_from_geojson"]
 __version__ = "0.1.0"

@@ -1,7 +1,7 @@
 """Scanner and planning parameters (names as in ``plan-format.md``: CLI flags, JSON and GUI).
 
 All lengths are metres, all angles degrees. The dataclass is frozen: a planning run is a pure
-function of a :class:`~planner.site.Site` and a :class:`PlanParameters`.
+function of a :class:`~planner.site.model.Site` and a :class:`PlanParameters`.
 """
 
 from __future__ import annotations

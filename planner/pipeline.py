@@ -2,7 +2,7 @@
 
 :func:`prepare` does the geometry (candidate grid, exact visibility, pieces), :func:`check`
 judges a given set of standpoints, :func:`make_plan` solves the standpoint network and the route
-and returns the plan in the public format, re-checked by :func:`planner.evaluate`.
+and returns the plan in the public format, re-checked by :func:`planner.plan.evaluate`.
 """
 
 from __future__ import annotations
@@ -17,14 +17,14 @@ import shapely
 from numpy.typing import NDArray
 from shapely.geometry.base import BaseGeometry
 
-from planner.coverage import Coverage, build_coverage, cover_problem
+from planner.coverage.grid import Candidates, build_candidates
+from planner.coverage.pieces import Coverage, build_coverage, cover_problem
 from planner.errors import InfeasibleError, ParameterError
-from planner.evaluate import Evaluation, evaluate_standpoints
-from planner.grid import Candidates, build_candidates
+from planner.network.problem import CoverProblem
 from planner.params import PlanParameters
-from planner.planfile import plan_dict
-from planner.problem import CoverProblem
-from planner.site import Site
+from planner.plan.evaluate import Evaluation, evaluate_standpoints
+from planner.plan.planfile import plan_dict
+from planner.site.model import Site
 
 ProgressFn = Callable[[str, "float | None"], None]
 
@@ -119,7 +119,7 @@ def forbid_geometry(site: Site, polygons_lonlat: BaseGeometry | None) -> BaseGeo
     """Project WGS84 forbidden areas into the site CRS."""
     if polygons_lonlat is None:
         return None
-    from planner.site import _transformer
+    from planner.site.model import _transformer
 
     fwd = _transformer("EPSG:4326", site.crs)
     return shapely.transform(
@@ -168,20 +168,20 @@ def make_plan(
     forbid : shapely geometry, optional
         Areas (site CRS) where no standpoint may be chosen.
     connectivity_model : {"flow", "cuts"}, optional
-        Default: the faster one (see :mod:`planner.network`).
+        Default: the faster one (see :mod:`planner.network.milp`).
     time_limit_s : float
         Network solver time limit, seconds.
     start, end : int or (x, y), optional
         Fix the route's first / last standpoint (index into the chosen standpoints, or a point).
     """
-    from planner.network import NetworkOptions, solve_network
+    from planner.network.milp import NetworkOptions, solve_network
 
     if time_limit_s <= 0:
         raise ParameterError(f"time_limit_s must be > 0 s, got {time_limit_s}.")
     timings: dict[str, float] = {}
     pins = None if pins_xy is None else np.atleast_2d(np.asarray(pins_xy, float))
     if pins is not None and len(pins):
-        from planner.evaluate import clearance_violations
+        from planner.plan.evaluate import clearance_violations
 
         bad = clearance_violations(site, pins, params)
         if bad:
@@ -265,7 +265,7 @@ def make_plan(
     route_json = None
     route_obj = None
     if route and len(xy):
-        from planner.route import plan_route
+        from planner.route.route import plan_route
 
         progress(f"route through {len(xy)} standpoints", None)
         t = time.perf_counter()

@@ -3,7 +3,7 @@
 Every sample point along a wall is tested on its own: front side, incidence, range, and whether
 the straight segment from the viewer hits any building or obstacle (shapely ``intersects``).
 Slow and approximate by construction (resolution = the sample step) — that is the point: it
-shares no code with :mod:`planner.visibility`.
+shares no code with :mod:`planner.coverage.visibility`.
 """
 
 from __future__ import annotations
@@ -14,9 +14,9 @@ import numpy as np
 import shapely
 from numpy.typing import NDArray
 
+from planner.coverage.visibility import WALL_TOL_M
 from planner.params import PlanParameters
-from planner.site import Site
-from planner.visibility import WALL_TOL_M
+from planner.site.model import Site
 
 
 def sampled_visibility(

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from conftest import data_path
 
-from planner.citygml import load_city_model, parse_crs, triangulate_polygon
 from planner.errors import CRSError, SiteFileError
-from planner.mesh3d import KIND_GROUND, KIND_ROOF, KIND_WALL
+from planner.rehearsal.citygml import load_city_model, parse_crs, triangulate_polygon
+from planner.rehearsal.mesh3d import KIND_GROUND, KIND_ROOF, KIND_WALL
 
 
 def _volume(mesh) -> float:  # type: ignore[no-untyped-def]

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 from conftest import data_path
 
-from planner.clouds import (
+from planner.errors import ParameterError, SiteFileError, SiteNotFoundError
+from planner.rehearsal.clouds import (
     PointCloud,
     apply_transform,
     display_indices,
@@ -18,7 +19,6 @@ from planner.clouds import (
     voxel_downsample_indices,
     write_cloud,
 )
-from planner.errors import ParameterError, SiteFileError, SiteNotFoundError
 
 
 def _cloud(n: int = 500, big: bool = False, seed: int = 1) -> PointCloud:

@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 from conftest import data_path
 
-from planner.cli import main
-from planner.clouds import PointCloud, apply_transform, write_cloud
-from planner.compare import (
+from planner.cli.main import main
+from planner.errors import ParameterError, SiteFileError
+from planner.rehearsal.clouds import PointCloud, apply_transform, write_cloud
+from planner.rehearsal.compare import (
     cloud_to_cloud,
     cloud_to_mesh,
     colour_by_distance,
@@ -21,10 +22,15 @@ from planner.compare import (
     histogram_png,
     load_reference,
 )
-from planner.errors import ParameterError, SiteFileError
-from planner.mesh3d import KIND_GROUND, SceneMesh, concatenate_meshes, export_mesh, extrude_site
-from planner.scanner import ScannerModel, simulate_scans
-from planner.site import load_site
+from planner.rehearsal.mesh3d import (
+    KIND_GROUND,
+    SceneMesh,
+    concatenate_meshes,
+    export_mesh,
+    extrude_site,
+)
+from planner.rehearsal.scanner import ScannerModel, simulate_scans
+from planner.site.model import load_site
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -86,7 +92,7 @@ def test_statistics_and_colours() -> None:
 def test_simulated_scan_of_citygml_house_lies_on_the_model() -> None:
     """Cloud-to-mesh against a CityGML LoD2 model: a scan of the model itself is within the
     range noise of it (walls and roof), in the model's CRS."""
-    from planner.citygml import load_city_model
+    from planner.rehearsal.citygml import load_city_model
 
     house = load_city_model(data_path("citygml", "FZK-House-LoD2-KIT-IAI-KHH-V2.gml"))
     ground = SceneMesh(

@@ -1,4 +1,4 @@
-"""Tests of planner.connectivity: exact feasibility, bottleneck overlap, unlinked groups."""
+"""Tests of planner.network.connectivity: exact feasibility, bottleneck overlap, unlinked groups."""
 
 from __future__ import annotations
 
@@ -10,13 +10,13 @@ import numpy as np
 import pytest
 from test_network import exhaustive_optimum, random_problem
 
-from planner.connectivity import (
+from planner.network.connectivity import (
     analyse_connectivity,
     max_connectable_overlap,
     maximum_spanning_forest,
     overlap_adjacency,
 )
-from planner.problem import problem_from_matrix
+from planner.network.problem import problem_from_matrix
 
 
 def _two_corners() -> object:

@@ -12,11 +12,11 @@ from hypothesis import strategies as st
 from shapely import affinity
 from shapely.geometry import box
 
-from planner.coverage import build_coverage, cover_problem, merge_runs, subtract_intervals
-from planner.grid import build_candidates
-from planner.overlap import dominated_viewers, pairwise_overlap
+from planner.coverage.grid import build_candidates
+from planner.coverage.overlap import dominated_viewers, pairwise_overlap
+from planner.coverage.pieces import build_coverage, cover_problem, merge_runs, subtract_intervals
 from planner.params import PlanParameters
-from planner.site import load_site, site_from_metric
+from planner.site.model import load_site, site_from_metric
 
 PAPER = PlanParameters()
 
@@ -70,9 +70,9 @@ def test_groups_equal_brute_force_sets(seed):
 @pytest.mark.parametrize("dense_max", [0, 3000])  # the sparse and the dense summation paths
 @pytest.mark.parametrize("seed", [0, 3])
 def test_overlap_and_dominance_against_dense_reference(seed, dense_max, monkeypatch):
-    import planner.overlap
+    import planner.coverage.overlap
 
-    monkeypatch.setattr(planner.overlap, "DENSE_MAX", dense_max)
+    monkeypatch.setattr(planner.coverage.overlap, "DENSE_MAX", dense_max)
     site = small_site(seed)
     params = PAPER.replace(grid_step_m=4.0, max_range_m=35.0)
     cands = build_candidates(site, params)

@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 from conftest import ROOT, SAMPLES
 
-from planner.cli import main
+from planner.cli.main import main
 from planner.errors import ParameterError, SiteFileError
 from planner.params import PlanParameters
 from planner.pipeline import check, prepare
-from planner.planfile import read_standpoints
-from planner.site import load_site
+from planner.plan.planfile import read_standpoints
+from planner.site.model import load_site
 
 P = PlanParameters()
 

@@ -13,13 +13,13 @@ import pyproj
 import pytest
 from shapely.geometry import LineString, Point, shape
 
-from planner.cli import main
+from planner.cli.main import main
+from planner.coverage.grid import build_candidates
 from planner.errors import SiteFileError, SiteNotFoundError
-from planner.export import CSV_COLUMNS, GPX_NS, export_plan
-from planner.grid import build_candidates
 from planner.params import PlanParameters
-from planner.route import plan_route
-from planner.site import load_site
+from planner.plan.export import CSV_COLUMNS, GPX_NS, export_plan
+from planner.route.route import plan_route
+from planner.site.model import load_site
 
 SAMPLES = Path(__file__).resolve().parents[1] / "sample_sites"
 G = f"{{{GPX_NS}}}"

@@ -1,4 +1,5 @@
-"""Tests of planner.greedy: valid plans, never better than the optimum, repair and pruning."""
+"""Tests of planner.network.greedy: valid plans, never better than the optimum, repair and
+pruning."""
 
 from __future__ import annotations
 
@@ -8,9 +9,9 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 from test_network import exhaustive_optimum, random_problem, unscanned_target_problem
 
-from planner.connectivity import overlap_adjacency, target_matrix
 from planner.errors import InfeasibleError, ParameterError
-from planner.greedy import (
+from planner.network.connectivity import overlap_adjacency, target_matrix
+from planner.network.greedy import (
     best_connected_heuristic,
     cover_then_repair,
     greedy_cover,
@@ -20,8 +21,8 @@ from planner.greedy import (
     prune,
     shortest_link,
 )
-from planner.network import check_solution
-from planner.problem import CoverProblem, problem_from_matrix
+from planner.network.milp import check_solution
+from planner.network.problem import CoverProblem, problem_from_matrix
 
 
 @pytest.mark.parametrize("seed", range(15))

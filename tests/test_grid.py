@@ -8,10 +8,10 @@ import shapely
 from conftest import SAMPLES
 from shapely.geometry import box
 
+from planner.coverage.grid import build_candidates
 from planner.errors import SiteGeometryError, TooManyCandidatesError
-from planner.grid import build_candidates
 from planner.params import PlanParameters
-from planner.site import load_site, site_from_metric
+from planner.site.model import load_site, site_from_metric
 
 PAPER = PlanParameters()
 

@@ -9,7 +9,7 @@ import pytest
 import shapely
 
 from planner.errors import ParameterError
-from planner.mesh3d import (
+from planner.rehearsal.mesh3d import (
     KIND_GROUND,
     KIND_OBSTACLE,
     KIND_ROOF,
@@ -18,7 +18,7 @@ from planner.mesh3d import (
     extrude_site,
     load_mesh,
 )
-from planner.site import load_site
+from planner.site.model import load_site
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-"""Tests of planner.network: optimality, both connectivity models, statuses, the teaching case.
+"""Tests of planner.network.milp: optimality, both connectivity models, statuses, the teaching case.
 
 The helpers ``random_problem`` and ``exhaustive_optimum`` are also used by the presolve and
 greedy tests.
@@ -15,14 +15,14 @@ import pytest
 import scipy.sparse as sp
 
 from planner.errors import ParameterError, SolverError
-from planner.network import (
+from planner.network.milp import (
     CONNECTIVITY_MODELS,
     DEFAULT_CONNECTIVITY_MODEL,
     NetworkOptions,
     check_solution,
     solve_network,
 )
-from planner.problem import CoverProblem, problem_from_matrix
+from planner.network.problem import CoverProblem, problem_from_matrix
 
 SAMPLES = Path(__file__).resolve().parents[1] / "sample_sites"
 
@@ -108,10 +108,10 @@ def exhaustive_optimum(problem: CoverProblem, *, connectivity: bool) -> int | No
 
 
 def _sample_problem(name: str, **params: float):
-    from planner.coverage import cover_problem
+    from planner.coverage.pieces import cover_problem
     from planner.params import PlanParameters
     from planner.pipeline import prepare
-    from planner.site import load_site
+    from planner.site.model import load_site
 
     site = load_site(SAMPLES / f"{name}.geojson")
     par = PlanParameters(**params)
@@ -320,7 +320,7 @@ def test_unscanned_target_is_a_parameter_error() -> None:
 
 
 def test_backend_failure_is_a_solver_error(monkeypatch: pytest.MonkeyPatch) -> None:
-    import planner.network as network
+    import planner.network.milp as network
 
     def broken(*args, **kwargs):
         try:

@@ -15,13 +15,13 @@ import scipy.sparse as sp
 from conftest import SAMPLES
 from scipy.sparse.csgraph import connected_components
 
-from planner.coverage import cover_problem
-from planner.greedy import greedy_cover
-from planner.network import NetworkOptions, solve_network
+from planner.coverage.pieces import cover_problem
+from planner.network.greedy import greedy_cover
+from planner.network.milp import NetworkOptions, solve_network
+from planner.network.problem import CoverProblem, problem_from_matrix
 from planner.params import PlanParameters
 from planner.pipeline import prepare
-from planner.problem import CoverProblem, problem_from_matrix
-from planner.site import load_site
+from planner.site.model import load_site
 
 
 def is_connected_cover(problem: CoverProblem, chosen) -> bool:

@@ -9,11 +9,11 @@ import pytest
 import shapely
 from conftest import SAMPLES
 
-from planner.cli import main
+from planner.cli.main import main
 from planner.errors import ParameterError
 from planner.params import PlanParameters
 from planner.pipeline import make_plan, prepare
-from planner.site import load_site
+from planner.site.model import load_site
 
 SPEC_KEYS = {"format", "crs", "parameters", "standpoints", "overlap_edges", "route", "coverage",
              "solver", "timings_s"}  # fmt: skip
@@ -115,8 +115,8 @@ def test_one_standpoint_site_writes_valid_json(tmp_path):
     # so the largest connectable overlap is unbounded and must not break the JSON
     from shapely.geometry import box
 
-    from planner.planfile import write_plan
-    from planner.site import site_from_metric
+    from planner.plan.planfile import write_plan
+    from planner.site.model import site_from_metric
 
     site = site_from_metric([box(0, 0, 20, 20)], boundary=box(1, -30, 19, 0.2))
     res = make_plan(site, PlanParameters(), route=False)

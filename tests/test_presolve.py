@@ -1,4 +1,4 @@
-"""Tests of planner.presolve: every reduction keeps the optimum (checked by enumeration)."""
+"""Tests of planner.network.presolve: every reduction keeps the optimum (checked by enumeration)."""
 
 from __future__ import annotations
 
@@ -10,10 +10,10 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 from test_network import exhaustive_optimum, random_problem
 
-import planner.presolve as presolve_module
+import planner.network.presolve as presolve_module
 from planner.errors import ParameterError
-from planner.presolve import Presolved, containment_pairs, minimal_pieces, presolve
-from planner.problem import problem_from_matrix
+from planner.network.presolve import Presolved, containment_pairs, minimal_pieces, presolve
+from planner.network.problem import problem_from_matrix
 
 
 def reduced_optimum(pre: Presolved, *, connectivity: bool) -> int | None:
@@ -52,7 +52,7 @@ def test_presolve_keeps_the_optimum(seed: int, connectivity: bool) -> None:
     assert expected is not None
     allowed = None
     if connectivity:
-        from planner.connectivity import analyse_connectivity
+        from planner.network.connectivity import analyse_connectivity
 
         rep = analyse_connectivity(problem)
         allowed = np.isin(rep.component, rep.feasible_components)

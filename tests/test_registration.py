@@ -10,13 +10,13 @@ import numpy as np
 import pytest
 from conftest import data_path
 
-from planner.cli import main
-from planner.clouds import apply_transform, read_cloud
-from planner.compare import cloud_to_cloud
+from planner.cli.main import main
 from planner.errors import ParameterError
-from planner.mesh3d import extrude_site
 from planner.params import PlanParameters
-from planner.registration import (
+from planner.rehearsal.clouds import apply_transform, read_cloud
+from planner.rehearsal.compare import cloud_to_cloud
+from planner.rehearsal.mesh3d import extrude_site
+from planner.rehearsal.registration import (
     EDGE_OK,
     EDGE_WEAK,
     ScanSet,
@@ -31,8 +31,8 @@ from planner.registration import (
     scan_set_from_simulation,
     standpoints_from_plan,
 )
-from planner.scanner import ScannerModel, simulate_scans, yaw_pose
-from planner.site import load_site
+from planner.rehearsal.scanner import ScannerModel, simulate_scans, yaw_pose
+from planner.site.model import load_site
 
 ROOT = Path(__file__).resolve().parents[1]
 #: `python -m planner plan sample_sites/campus.geojson` (7 standpoints, connected, 10 edges);
@@ -209,7 +209,7 @@ def test_pose_graph_recovers_a_consistent_network() -> None:
         assert dt < 1e-6 and da < 1e-5
     # A direction no edge constrains (zero information in y) does not drift: the constrained
     # residual components vanish and the free one stays at the scale of the start error.
-    from planner.registration import _edge_residual
+    from planner.rehearsal.registration import _edge_residual
 
     info_y = info.copy()
     info_y[:, 4, 4] = 0.0

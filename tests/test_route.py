@@ -11,12 +11,12 @@ import shapely
 from shapely.geometry import LineString, Point
 from walk_sites import CLEARANCE, SAMPLES, TOL  # fixtures square, block: conftest plugin
 
+from planner.coverage.grid import Candidates, build_candidates
 from planner.errors import ParameterError, UnreachableError
-from planner.grid import Candidates, build_candidates
 from planner.params import PlanParameters
-from planner.route import Route, plan_route, resolve_endpoint
-from planner.site import Site, load_site
-from planner.walking import polyline_length, walking_distances
+from planner.route.route import Route, plan_route, resolve_endpoint
+from planner.route.walking import polyline_length, walking_distances
+from planner.site.model import Site, load_site
 
 
 def near(c: Candidates, xy: tuple[float, float]) -> np.ndarray:

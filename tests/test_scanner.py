@@ -9,14 +9,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from planner.cli import main
-from planner.clouds import apply_transform
+from planner.cli.main import main
 from planner.errors import ParameterError
-from planner.mesh3d import KIND_GROUND, KIND_WALL, extrude_site
 from planner.params import PlanParameters
-from planner.registration import load_scan_dir, pose_difference
-from planner.scanner import ScannerModel, simulate_scans, write_simulation
-from planner.site import load_site
+from planner.rehearsal.clouds import apply_transform
+from planner.rehearsal.mesh3d import KIND_GROUND, KIND_WALL, extrude_site
+from planner.rehearsal.registration import load_scan_dir, pose_difference
+from planner.rehearsal.scanner import ScannerModel, simulate_scans, write_simulation
+from planner.site.model import load_site
 
 ROOT = Path(__file__).resolve().parents[1]
 CAMPUS_PLAN = ROOT / "tests" / "data" / "campus_plan.json"

@@ -17,7 +17,7 @@ from planner.errors import (
     SiteGeometryError,
     SiteNotFoundError,
 )
-from planner.site import DEFAULT_HEIGHT_M, load_site, site_from_geojson, utm_crs_for
+from planner.site.model import DEFAULT_HEIGHT_M, load_site, site_from_geojson, utm_crs_for
 
 
 def fc(*features) -> dict:

@@ -9,7 +9,7 @@ import pytest
 from scipy.sparse.csgraph import shortest_path
 
 from planner.errors import ParameterError
-from planner.tsp import (
+from planner.route.tsp import (
     check_tour,
     improve_tour,
     mincut_subtours,

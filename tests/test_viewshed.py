@@ -1,4 +1,4 @@
-"""Tests of planner.viewshed: the display visibility polygon of a standpoint."""
+"""Tests of planner.coverage.viewshed: the display visibility polygon of a standpoint."""
 
 from __future__ import annotations
 
@@ -11,9 +11,9 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from shapely.geometry import box
 
+from planner.coverage.viewshed import occluder_index, viewshed, viewsheds
 from planner.errors import ParameterError
-from planner.site import load_site, site_from_metric
-from planner.viewshed import occluder_index, viewshed, viewsheds
+from planner.site.model import load_site, site_from_metric
 
 
 @pytest.fixture(scope="module")

@@ -13,9 +13,9 @@ from hypothesis import strategies as st
 from shapely import affinity
 from shapely.geometry import Polygon, box
 
+from planner.coverage.visibility import compute_visibility
 from planner.params import PlanParameters
-from planner.site import site_from_metric
-from planner.visibility import compute_visibility
+from planner.site.model import site_from_metric
 
 PAPER = PlanParameters()
 

@@ -8,10 +8,9 @@ import shapely
 from shapely.geometry import LineString
 from walk_sites import CLEARANCE, TOL  # fixtures square, block: conftest plugin
 
+from planner.coverage.grid import Candidates
 from planner.errors import ParameterError, UnreachableError
-from planner.grid import Candidates
-from planner.site import Site
-from planner.walking import (
+from planner.route.walking import (
     astar_distance,
     astar_matrix,
     polyline_length,
@@ -19,6 +18,7 @@ from planner.walking import (
     walking_distances,
     walking_graph,
 )
+from planner.site.model import Site
 
 
 def nearest_candidate(c: Candidates, xy: tuple[float, float]) -> np.ndarray:

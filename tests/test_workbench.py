@@ -23,7 +23,7 @@ import shapely
 
 from planner.params import PlanParameters
 from planner.pipeline import check, prepare
-from planner.site import load_site
+from planner.site.model import load_site
 from workbench import scene as sc
 from workbench.__main__ import _is_loopback, main, parse_bbox
 from workbench.app import AppOptions, metrics_markdown, parse_upload, running_app
@@ -489,7 +489,7 @@ def test_process_runner_cancels_a_stale_run(square):
     newer job starts; only the newer result is delivered."""
     from shapely.geometry import box
 
-    from planner.site import site_from_metric
+    from planner.site.model import site_from_metric
 
     town = site_from_metric(
         [box(x, y, x + 15, y + 15) for x in range(0, 400, 40) for y in range(0, 400, 40)],
@@ -623,7 +623,7 @@ def test_inspect_simulate_register_and_display(app):
 
 
 def test_inspect_uploaded_cloud_and_bad_files(app, tmp_path):
-    from planner.clouds import PointCloud, write_cloud
+    from planner.rehearsal.clouds import PointCloud, write_cloud
 
     panel = app.inspect
     # points on the square's west wall (in the site CRS), 1 cm off, plus a far outlier

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from planner.params import PlanParameters
-from planner.site import load_site
+from planner.site.model import load_site
 from workbench.app import GIZMO_SCALE_M, App, AppOptions, running_app
 from workbench.screenshot import CHROMIUM, FLAGS
 
@@ -180,7 +180,7 @@ def test_changing_a_slider_replans(page: Any, app: App) -> None:
 
 def _drag_direction(app: App, i: int, dist: float) -> np.ndarray:
     """An axis move of standpoint ``i`` by ``dist`` that stays free and changes what it scans."""
-    from planner.evaluate import clearance_violations
+    from planner.plan.evaluate import clearance_violations
     from workbench.live import standpoint_visibility
 
     xy0 = app.standpoints.xy[i]

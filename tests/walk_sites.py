@@ -6,9 +6,9 @@ from pathlib import Path
 
 import pytest
 
-from planner.grid import Candidates, build_candidates
+from planner.coverage.grid import Candidates, build_candidates
 from planner.params import PlanParameters
-from planner.site import Site, load_site
+from planner.site.model import Site, load_site
 
 SAMPLES = Path(__file__).resolve().parents[1] / "sample_sites"
 CLEARANCE = 1.0

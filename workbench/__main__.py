@@ -81,7 +81,7 @@ def _is_loopback(host: str) -> bool:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from planner.errors import PlannerError
-    from planner.site import load_site
+    from planner.site.model import load_site
 
     if not _is_loopback(args.host):
         print(

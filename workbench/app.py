@@ -12,9 +12,9 @@ State flow:
   (debounced, cancels stale runs) -> :meth:`App._apply_outcome` (newest result only; an error
   or an infeasible plan is shown as a message and the previous plan stays);
 * edits (drag, add, remove) change the *edited set* of standpoints: the moved standpoint's exact
-  intervals are recomputed (:func:`planner.visibility.compute_visibility`), the walls
+  intervals are recomputed (:func:`planner.coverage.visibility.compute_visibility`), the walls
   re-coloured, the overlap edges and the viewshed redrawn at once; the route is recomputed on
-  release (:func:`planner.route.plan_route`);
+  release (:func:`planner.route.route.plan_route`);
 * "check my plan" runs :func:`planner.pipeline.check` on the edited set; "re-optimise" plans
   again with the pinned standpoints kept.
 """
@@ -36,13 +36,13 @@ import numpy as np
 import viser
 from numpy.typing import NDArray
 
+from planner.coverage.viewshed import OccluderIndex, occluder_index, viewshed
+from planner.coverage.visibility import Visibility
 from planner.errors import ParameterError, PlannerError, SiteFileError
-from planner.evaluate import clearance_violations
 from planner.params import NUMERIC_PARAMETERS, PlanParameters
 from planner.pipeline import Prepared
-from planner.site import Site, load_site, site_from_geojson
-from planner.viewshed import OccluderIndex, occluder_index, viewshed
-from planner.visibility import Visibility
+from planner.plan.evaluate import clearance_violations
+from planner.site.model import Site, load_site, site_from_geojson
 from workbench import scene as sc
 from workbench.live import (
     WallClasses,
@@ -864,7 +864,7 @@ class App:
 
     def recompute_route(self) -> None:
         """Recompute the route through the edited set (exact TSP on walking distances)."""
-        from planner.route import plan_route
+        from planner.route.route import plan_route
 
         with self._lock:
             version = self._edit_version
@@ -993,7 +993,7 @@ class App:
 
     def load_standpoints(self, name: str, content: bytes) -> bool:
         """Load standpoints from an uploaded CSV / GeoJSON / plan.json (see ``planner check``)."""
-        from planner.planfile import read_standpoints
+        from planner.plan.planfile import read_standpoints
 
         try:
             if len(content) > self.options.upload_limit_bytes:
@@ -1047,7 +1047,7 @@ class App:
 
         The summary goes to the "Edit" panel and, with ``announce``, to a notification.
         """
-        from planner.commands.check import summary
+        from planner.cli.commands.check import summary
         from planner.pipeline import check
 
         with self._lock:
@@ -1171,7 +1171,7 @@ class App:
 
     def export_bytes(self, kind: str) -> tuple[str, bytes]:
         """``(filename, content)`` of an export: ``plan.json``, ``geojson``, ``csv``, ``gpx``."""
-        from planner.export import plan_to_csv, plan_to_geojson, plan_to_gpx, plan_view
+        from planner.plan.export import plan_to_csv, plan_to_geojson, plan_to_gpx, plan_view
 
         if kind not in EXPORT_KINDS:
             raise ParameterError(f"Unknown export {kind!r}; use one of {', '.join(EXPORT_KINDS)}.")

@@ -1,14 +1,17 @@
 """The "inspect" panel: simulated or uploaded point clouds, registration and residuals.
 
 * **Simulate**: the current standpoints are scanned in the extruded site
-  (:func:`planner.mesh3d.extrude_site`, :func:`planner.scanner.simulate_scans`) and registered
-  along the current overlap edges (:func:`planner.registration.register_scans`, the anchor at its
+  (:func:`planner.rehearsal.mesh3d.extrude_site`,
+  :func:`planner.rehearsal.scanner.simulate_scans`) and registered
+  along the current overlap edges (:func:`planner.rehearsal.registration.register_scans`, the
+  anchor at its
   true pose); the registered cloud is compared with the site model
-  (:func:`planner.compare.compare`).
-* **Upload** a cloud (PLY, PCD, LAS/LAZ, E57, XYZ; :func:`planner.clouds.read_cloud`) in the
+  (:func:`planner.rehearsal.compare.compare`).
+* **Upload** a cloud (PLY, PCD, LAS/LAZ, E57, XYZ; :func:`planner.rehearsal.clouds.read_cloud`) in
+the
   site's CRS: it is compared with the extruded site; a ``station`` field colours it by station.
 
-The cloud is shown voxel-downsampled (:func:`planner.clouds.display_indices`, at most
+The cloud is shown voxel-downsampled (:func:`planner.rehearsal.clouds.display_indices`, at most
 ``max_points``), coloured by station or by distance to the reference; each station can be
 hidden; the residual histogram is a plotly figure; the registration edges are drawn between the
 stations coloured by their status (``ok`` green, ``weak`` orange, ``failed`` red,
@@ -31,11 +34,11 @@ from numpy.typing import NDArray
 
 from planner.errors import ParameterError, PlannerError, SiteFileError
 from planner.params import PlanParameters
-from planner.site import Site
+from planner.site.model import Site
 
 if TYPE_CHECKING:
-    from planner.clouds import PointCloud
-    from planner.registration import RegistrationResult
+    from planner.rehearsal.clouds import PointCloud
+    from planner.rehearsal.registration import RegistrationResult
     from workbench.app import App
 
 #: Largest number of points sent to the browser.
@@ -83,7 +86,7 @@ class InspectData:
     distances_m : ndarray, shape (n,)
         Distance of every point to the reference (the extruded site), metres (``inf`` beyond
         the comparison limit).
-    stats : planner.compare.DistanceStats
+    stats : planner.rehearsal.compare.DistanceStats
     station_ids : ndarray, shape (s,), int64
         Stations present (empty when the cloud has no ``station`` field).
     station_xy : ndarray, shape (s, 2)
@@ -121,8 +124,8 @@ def _finish(
     max_points: int,
     max_distance_m: float | None,
 ) -> InspectData:
-    from planner.clouds import display_indices
-    from planner.compare import compare
+    from planner.rehearsal.clouds import display_indices
+    from planner.rehearsal.compare import compare
 
     if len(cloud) == 0:
         raise SiteFileError(f"{source}: the cloud has no points.")
@@ -140,7 +143,7 @@ def _placed_cloud(scans: Any, result: RegistrationResult | None) -> PointCloud:
     """Every station's points in the CRS: registered stations at their optimised pose, the
     others at their initial (odometry) pose, so a failed registration shows as misalignment.
     Fields ``station`` and ``registered`` (1/0)."""
-    from planner.clouds import PointCloud, apply_transform
+    from planner.rehearsal.clouds import PointCloud, apply_transform
 
     xyz, st, reg = [], [], []
     for i, sid in enumerate(scans.station_ids.tolist()):
@@ -188,9 +191,9 @@ def simulate_and_register(
     angular_step_deg : float
         Scanner resolution, degrees (coarser is faster).
     """
-    from planner.mesh3d import extrude_site
-    from planner.registration import register_scans, scan_set_from_simulation
-    from planner.scanner import ScannerModel, simulate_scans
+    from planner.rehearsal.mesh3d import extrude_site
+    from planner.rehearsal.registration import register_scans, scan_set_from_simulation
+    from planner.rehearsal.scanner import ScannerModel, simulate_scans
 
     xy = np.asarray(standpoints_xy, float).reshape(-1, 2)
     if len(xy) == 0:
@@ -237,7 +240,7 @@ def inspect_cloud(
 
     Points farther than ``max_distance_m`` from the model (vegetation, cars) are not counted.
     """
-    from planner.mesh3d import extrude_site
+    from planner.rehearsal.mesh3d import extrude_site
 
     if cloud.crs is not None and cloud.crs.upper() != site.crs.upper():
         raise SiteFileError(
@@ -259,8 +262,9 @@ def inspect_cloud(
 
 
 def read_uploaded_cloud(name: str, content: bytes, *, limit_bytes: int = CLOUD_UPLOAD_LIMIT_BYTES):
-    """Read an uploaded point cloud file (any format :func:`planner.clouds.read_cloud` reads)."""
-    from planner.clouds import PointCloud, read_cloud
+    """Read an uploaded point cloud file (any format :func:`planner.rehearsal.clouds.read_cloud`
+    reads)."""
+    from planner.rehearsal.clouds import PointCloud, read_cloud
 
     if len(content) > limit_bytes:
         raise SiteFileError(
@@ -282,7 +286,7 @@ def point_colours(
     data: InspectData, mode: str, *, vmax_m: float | None = None
 ) -> NDArray[np.uint8]:
     """Colours of the displayed points, shape (k, 3): by station or by distance (viridis)."""
-    from planner.compare import colour_by_distance
+    from planner.rehearsal.compare import colour_by_distance
 
     if mode not in COLOUR_MODES:
         raise ParameterError(f"Colour mode must be one of {COLOUR_MODES}, got {mode!r}.")

@@ -1,7 +1,8 @@
 """Fast evaluation of edited standpoints for the live scene (wall colours, overlap edges).
 
 These functions are the drag path: they must run in a few milliseconds for a handful of
-standpoints. They use the exact intervals of :func:`planner.visibility.compute_visibility` and
+standpoints. They use the exact intervals of
+:func:`planner.coverage.visibility.compute_visibility` and
 the grid coverage's raw pieces (which wall is a target, observable, unobservable or reachable
 only from pockets); the independent check of a whole plan stays :func:`planner.pipeline.check`.
 
@@ -21,12 +22,12 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from planner.coverage import Coverage
-from planner.overlap import pairwise_overlap
+from planner.coverage.overlap import pairwise_overlap
+from planner.coverage.pieces import Coverage
+from planner.coverage.visibility import Visibility, compute_visibility
 from planner.params import PlanParameters
-from planner.site import Site
-from planner.visibility import Visibility, compute_visibility
-from planner.walls import Walls
+from planner.site.model import Site
+from planner.site.walls import Walls
 
 #: Wall class codes (``WallClasses.cls``).
 OUTSIDE, UNOBSERVABLE, UNREACHABLE, OBSERVABLE = 0, 1, 2, 3

@@ -36,11 +36,11 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
+from planner.coverage.visibility import Visibility
 from planner.errors import ParameterError, PlannerError
 from planner.params import PlanParameters
 from planner.pipeline import Prepared
-from planner.site import Site
-from planner.visibility import Visibility
+from planner.site.model import Site
 
 #: Parameters that change the geometry (candidates, visibility); the others only the solve.
 GEOMETRY_FIELDS = ("grid_step_m", "min_range_m", "max_range_m", "max_incidence_deg", "clearance_m")
@@ -112,7 +112,7 @@ def display_copy(prep: Prepared) -> Prepared:
     """``prep`` without the coverage matrix and the candidates' intervals (the large parts).
 
     The copy keeps the candidates and every raw piece array, which is all that wall colouring,
-    :func:`planner.pipeline.check` and :func:`planner.route.plan_route` read; it must not be
+    :func:`planner.pipeline.check` and :func:`planner.route.route.plan_route` read; it must not be
     passed to :func:`planner.pipeline.make_plan` (which needs ``scan``).
     """
     cov = prep.coverage

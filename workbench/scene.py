@@ -28,8 +28,8 @@ import viser
 from numpy.typing import NDArray
 from shapely.geometry.base import BaseGeometry
 
-from planner.site import Site
-from planner.walls import Walls
+from planner.site.model import Site
+from planner.site.walls import Walls
 from workbench.live import WallColouring
 
 LAYERS = ("site", "walls", "candidates", "standpoints", "visibility", "overlap", "route")

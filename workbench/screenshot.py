@@ -43,7 +43,7 @@ def take(
     import numpy as np
     from playwright.sync_api import sync_playwright
 
-    from planner.site import load_site
+    from planner.site.model import load_site
     from workbench import scene as sc
     from workbench.app import AppOptions, running_app
 

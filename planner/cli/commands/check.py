@@ -1,0 +1,79 @@
+"""``planner check SITE STANDPOINTS``: judge any set of standpoints (e.g. an expert's)."""
+
+from __future__ import annotations
+
+import argparse
+
+from planner.cli.commands._common import (
+    Progress,
+    add_output_args,
+    add_param_args,
+    add_site_args,
+    emit,
+    load_site_from_args,
+    params_from_args,
+)
+
+
+def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    p = sub.add_parser(
+        "check",
+        help="judge a given set of standpoints: coverage, gaps, overlap graph, clearance",
+        description=(
+            "Report what a given set of standpoints achieves: coverage of the observable walls "
+            "(%), every uncovered wall stretch with coordinates, the overlap graph between the "
+            "standpoints and its connected components, and standpoints that break clearance. "
+            "The report uses the plan format with solver.status = 'given' and route = null."
+        ),
+    )
+    add_site_args(p)
+    p.add_argument(
+        "standpoints",
+        metavar="STANDPOINTS",
+        help="CSV with x,y (site CRS) or lon,lat header; GeoJSON points; or a plan.json",
+    )
+    add_param_args(p)
+    add_output_args(p, "report")
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    from planner.pipeline import check
+    from planner.plan.planfile import read_standpoints
+
+    progress = Progress(not (args.quiet or args.json))
+    params = params_from_args(args)
+    site = load_site_from_args(args)
+    for note in site.notes:
+        progress(f"note: {note}")
+    xy = read_standpoints(args.standpoints, site)
+    ev, report = check(site, params, xy, force=args.force, progress=progress)
+    emit(args, report)
+    if not args.json:
+        print(summary(ev, site.crs))
+    return 0
+
+
+def summary(ev, crs: str) -> str:
+    lines = [
+        f"{len(ev.xy)} standpoints ({crs})",
+        f"coverage of observable walls: {ev.coverage_pct:.1f} % "
+        f"({ev.covered_length_m:.1f} of {ev.observable_length_m:.1f} m; "
+        f"unobservable {ev.unobservable_length_m:.1f} m, unreachable "
+        f"{ev.unreachable_length_m:.1f} m)",
+        f"uncovered stretches: {len(ev.uncovered)} ({ev.uncovered_length_m:.1f} m)",
+    ]
+    for x0, y0, x1, y1 in ev.uncovered[:10]:
+        lines.append(f"  ({x0:.2f}, {y0:.2f}) -> ({x1:.2f}, {y1:.2f})")
+    if len(ev.uncovered) > 10:
+        lines.append(f"  ... {len(ev.uncovered) - 10} more (see --out / --json)")
+    lines.append(
+        f"overlap graph: {len(ev.edges)} edges, {len(ev.components)} component(s)"
+        + ("" if ev.connected else " — NOT registrable as one network")
+    )
+    if not ev.connected:
+        for c in ev.components:
+            lines.append(f"  component: standpoints {c.tolist()}")
+    for i, why in ev.clearance_violations:
+        lines.append(f"standpoint {i} {why}")
+    return "\n".join(lines)

@@ -1,0 +1,173 @@
+"""``planner plan SITE``: the optimal standpoint network and route, written as plan.json."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from typing import Any
+
+import numpy as np
+
+from planner.cli.commands._common import (
+    Progress,
+    add_output_args,
+    add_param_args,
+    add_site_args,
+    emit,
+    load_site_from_args,
+    params_from_args,
+    xy_arg,
+)
+
+
+def _start_arg(text: str) -> int | tuple[float, float]:
+    if "," in text:
+        return xy_arg(text)
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected a standpoint id or x,y in the site CRS, got {text!r}"
+        ) from None
+
+
+def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    p = sub.add_parser(
+        "plan",
+        help="optimal standpoint network (MILP) and walking route (exact TSP)",
+        description=(
+            "Find the fewest standpoints that scan every observable wall such that every scan "
+            "can be registered to the network (overlap >= min_overlap_m, connected), and the "
+            "shortest walkable route through them. Writes the plan format (plan.json)."
+        ),
+    )
+    add_site_args(p)
+    add_param_args(p)
+    g = p.add_argument_group("network")
+    g.add_argument(
+        "--no-connectivity",
+        action="store_true",
+        help="plain set cover: do not require a registrable (connected) network",
+    )
+    g.add_argument(
+        "--connectivity-model",
+        choices=("flow", "cuts"),
+        help="connectivity formulation (default: the faster one)",
+    )
+    g.add_argument(
+        "--time-limit-s",
+        type=float,
+        default=60.0,
+        metavar="S",
+        help="solver time limit, seconds (best plan + bound + gap when hit); default 60",
+    )
+    g.add_argument(
+        "--pin",
+        type=xy_arg,
+        action="append",
+        default=[],
+        metavar="X,Y",
+        help="standpoint that must be used (site CRS); repeatable",
+    )
+    g.add_argument(
+        "--forbid",
+        metavar="FILE",
+        help="GeoJSON polygons (WGS84) where no standpoint may be chosen",
+    )
+    g.add_argument("--seed", type=int, default=0, help="solver random seed (default 0)")
+    r = p.add_argument_group("route")
+    r.add_argument(
+        "--open-route",
+        action="store_true",
+        help="an open path instead of a closed loop (solved exactly)",
+    )
+    r.add_argument(
+        "--start",
+        type=_start_arg,
+        metavar="ID|X,Y",
+        help="first standpoint (id, or x,y: the nearest standpoint; also picks the "
+        "walkable area the robot is unloaded in)",
+    )
+    r.add_argument("--end", type=_start_arg, metavar="ID|X,Y", help="last standpoint (open route)")
+    r.add_argument(
+        "--split-unreachable",
+        action="store_true",
+        help="route each reachable group separately instead of failing",
+    )
+    r.add_argument("--no-route", action="store_true", help="skip the route")
+    add_output_args(p, "plan")
+    return p  # fmt: skip
+
+
+def run(args: argparse.Namespace) -> int:
+    from planner.errors import ParameterError
+    from planner.pipeline import forbid_geometry, make_plan
+    from planner.site.model import _boundary_lonlat
+
+    progress = Progress(not (args.quiet or args.json))
+    if args.end is not None and not args.open_route:
+        raise ParameterError("--end only makes sense with --open-route.")
+    params = params_from_args(
+        args, connectivity=not args.no_connectivity, closed_route=not args.open_route
+    )
+    t0 = time.perf_counter()
+    site = load_site_from_args(args)
+    for note in site.notes:
+        progress(f"note: {note}")
+    forbid = forbid_geometry(site, _boundary_lonlat(None, args.forbid)) if args.forbid else None
+    start = (
+        args.start if isinstance(args.start, int) or args.start is None else np.array(args.start)
+    )
+    end = args.end if isinstance(args.end, int) or args.end is None else np.array(args.end)
+    result = make_plan(
+        site,
+        params,
+        pins_xy=np.array(args.pin, float) if args.pin else None,
+        forbid=forbid,
+        connectivity_model=args.connectivity_model,
+        time_limit_s=args.time_limit_s,
+        seed=args.seed,
+        route=not args.no_route,
+        start=start,
+        end=end,
+        split_unreachable=args.split_unreachable,
+        force=args.force,
+        progress=progress,
+    )
+    plan = result.plan
+    plan["timings_s"]["total"] = round(time.perf_counter() - t0, 3)
+    emit(args, plan)
+    if not args.json:
+        print(summary(plan))
+    return 0 if plan["solver"]["status"] != "infeasible" else 3
+
+
+def summary(plan: dict[str, Any]) -> str:
+    s = plan["solver"]
+    c = plan["coverage"]
+    if s["status"] == "infeasible":
+        lines = [f"INFEASIBLE: {s.get('message', '')}"]
+        if s.get("max_connectable_overlap_m") is not None:
+            lines.append(
+                f"largest min_overlap_m that links the site: {s['max_connectable_overlap_m']} m"
+            )
+        return "\n".join(lines)
+    gap = s.get("gap")
+    lines = [
+        f"{len(plan['standpoints'])} standpoints ({s['status']}; lower bound {s.get('bound')}, "
+        f"gap {'-' if gap is None else f'{100 * gap:.1f} %'}; greedy {s.get('greedy_count')})",
+        f"coverage of observable walls: {c['coverage_pct']:.1f} % of "
+        f"{c['observable_length_m']:.1f} m (unobservable {c['unobservable_length_m']:.1f} m, "
+        f"unreachable {c['unreachable_length_m']:.1f} m)",
+        f"overlap edges: {len(plan['overlap_edges'])} "
+        f"(network {'connected' if plan['network']['connected'] else 'NOT connected'})",
+    ]
+    r = plan.get("route")
+    if r:
+        lines.append(
+            f"route: {'closed loop' if r['closed'] else 'open path'} of {r['length_m']:.1f} m, "
+            f"order {r['order']}"
+        )
+    t = plan["timings_s"]
+    lines.append("seconds: " + ", ".join(f"{k} {v:.2f}" for k, v in t.items()))
+    return "\n".join(lines)

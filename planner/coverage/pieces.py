@@ -1,0 +1,413 @@
+"""Critical points, wall pieces, the coverage relation and the overlap graph.
+
+Per wall, the end points of every candidate's scanned intervals (the *critical points*) cut the
+wall into pieces; on each piece the set of candidates that scan it is constant, so covering one
+point per piece covers the continuous walls. Pieces with identical candidate sets are merged
+(their lengths add) into *groups*; the coverage relation is a sparse candidates x groups matrix.
+
+Merging uses a sweep over the critical points: each candidate gets two random 64-bit keys, and
+a piece's signature is (sum of keys, sum of other keys, count) of the candidates scanning it,
+accumulated with prefix sums (wrapping arithmetic). Two different sets share a signature with
+probability about ``2**-128`` per pair. The members of each group are then listed exactly by a
+second sweep that keeps the active set of candidates.
+
+Overlap between two candidates is the total length of the groups both scan (every wall, targets
+or not: ICP registers on any shared surface) = ``S diag(len) S^T``, computed sparsely so only
+pairs that share a piece are ever formed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+import scipy.sparse as sp
+import shapely
+from numpy.typing import NDArray
+from shapely.geometry.base import BaseGeometry
+
+from planner.coverage.grid import Candidates
+from planner.coverage.overlap import dominated_viewers, pairwise_overlap
+from planner.coverage.visibility import T_RESOLUTION_M, Visibility, compute_visibility
+from planner.errors import ParameterError
+from planner.network.problem import CoverProblem
+from planner.params import PlanParameters
+from planner.site.model import Site
+
+_TICK_BITS = 40  # t in micrometres < 2**40 um = 1 100 km per wall
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class Coverage:
+    """Which candidate scans which part of which wall.
+
+    Attributes
+    ----------
+    xy : ndarray, shape (n, 2)
+        Viewer positions: the grid candidates, then any extra points (site CRS, metres).
+    reachable : ndarray, shape (n,), bool
+        Viewer may be chosen (in the walking component; extra points count as reachable).
+    candidate : ndarray, shape (n,), int64
+        Index into the :class:`~planner.coverage.grid.Candidates`, ``-1`` for extra points.
+    visibility : Visibility
+        Exact intervals of every viewer.
+    piece_wall, piece_t0, piece_t1 : ndarray, shape (p,)
+        Raw pieces between consecutive critical points (wall index, metres along the wall).
+    piece_count : ndarray, shape (p,), int64
+        Number of viewers scanning the piece.
+    piece_group : ndarray, shape (p,), int64
+        Merged group of the piece, ``-1`` when no viewer scans it.
+    piece_reachable : ndarray, shape (p,), bool
+        Some reachable viewer scans the piece.
+    piece_target : ndarray, shape (p,), bool
+        The piece lies on a target wall (inside the boundary).
+    scan : scipy.sparse.csr_matrix, shape (n, g), bool
+        ``scan[v, k]``: viewer ``v`` scans group ``k``.
+    group_length_m, group_target_length_m : ndarray, shape (g,)
+        Total (and on-target) length of each group, metres.
+    """
+
+    xy: NDArray[np.float64]
+    reachable: NDArray[np.bool_]
+    candidate: NDArray[np.int64]
+    visibility: Visibility
+    piece_wall: NDArray[np.int64]
+    piece_t0: NDArray[np.float64]
+    piece_t1: NDArray[np.float64]
+    piece_count: NDArray[np.int64]
+    piece_group: NDArray[np.int64]
+    piece_reachable: NDArray[np.bool_]
+    piece_target: NDArray[np.bool_]
+    scan: sp.csr_matrix
+    group_length_m: NDArray[np.float64]
+    group_target_length_m: NDArray[np.float64]
+
+    @property
+    def piece_length_m(self) -> NDArray[np.float64]:
+        return self.piece_t1 - self.piece_t0
+
+    @property
+    def wall_length_m(self) -> float:
+        """Total target wall length, metres."""
+        return float(self.piece_length_m[self.piece_target].sum())
+
+    @property
+    def unobservable_length_m(self) -> float:
+        """Target wall length that no viewer anywhere in free space scans, metres."""
+        m = self.piece_target & (self.piece_count == 0)
+        return float(self.piece_length_m[m].sum())
+
+    @property
+    def unreachable_length_m(self) -> float:
+        """Target wall length scanned only from unreachable pockets, metres."""
+        m = self.piece_target & (self.piece_count > 0) & ~self.piece_reachable
+        return float(self.piece_length_m[m].sum())
+
+    @property
+    def observable_length_m(self) -> float:
+        m = self.piece_target & self.piece_reachable
+        return float(self.piece_length_m[m].sum())
+
+    def segments(self, mask: NDArray[np.bool_], walls_start: NDArray[np.float64],
+                 walls_dir: NDArray[np.float64]) -> NDArray[np.float64]:  # fmt: skip
+        """Pieces selected by ``mask`` merged along each wall, as ``(k, 4)`` x0, y0, x1, y1."""
+        if not mask.any():
+            return np.zeros((0, 4))
+        w, t0, t1 = merge_runs(self.piece_wall[mask], self.piece_t0[mask], self.piece_t1[mask])
+        p0 = walls_start[w] + walls_dir[w] * t0[:, None]
+        p1 = walls_start[w] + walls_dir[w] * t1[:, None]
+        return np.concatenate([p0, p1], axis=1)
+
+    def observable_intervals(
+        self,
+    ) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]:
+        """Observable target wall parts, merged: ``(wall, t0, t1)``."""
+        m = self.piece_target & self.piece_reachable
+        return merge_runs(self.piece_wall[m], self.piece_t0[m], self.piece_t1[m])
+
+    def overlap(self, rows: NDArray[np.int64]) -> sp.csr_matrix:
+        """Shared scanned length (metres) between viewers ``rows``, from the exact intervals."""
+        return pairwise_overlap(self.visibility.subset(np.asarray(rows, np.int64)))
+
+
+def merge_runs(
+    wall: NDArray[np.int64], t0: NDArray[np.float64], t1: NDArray[np.float64]
+) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64]]:
+    """Union of intervals per wall: returns sorted, disjoint, maximal ``(wall, t0, t1)``."""
+    if len(wall) == 0:
+        return np.zeros(0, np.int64), np.zeros(0), np.zeros(0)
+    order = np.lexsort((t0, wall))
+    w, a, b = wall[order], t0[order], t1[order]
+    # running max of ends within each wall
+    out_w, out_a, out_b = [], [], []
+    starts = np.flatnonzero(np.r_[True, w[1:] != w[:-1]])
+    ends = np.r_[starts[1:], len(w)]
+    for s, e in zip(starts, ends, strict=True):
+        aa, bb = a[s:e], b[s:e]
+        run_end = np.maximum.accumulate(bb)
+        new = np.r_[True, aa[1:] > run_end[:-1] + 0.5 * T_RESOLUTION_M]
+        idx = np.flatnonzero(new)
+        out_a.append(aa[idx])
+        out_b.append(run_end[np.r_[idx[1:] - 1, len(aa) - 1]])
+        out_w.append(np.full(len(idx), w[s]))
+    return (
+        np.concatenate(out_w).astype(np.int64),
+        np.concatenate(out_a),
+        np.concatenate(out_b),
+    )
+
+
+def subtract_intervals(
+    a: tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]],
+    b: tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]],
+) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]:
+    """``a - b`` for interval sets given as ``(wall, t0, t1)`` (each merged by wall)."""
+    aw, a0, a1 = merge_runs(*a)
+    bw, b0, b1 = merge_runs(*b)
+    ow, o0, o1 = [], [], []
+    bstart = np.searchsorted(bw, aw, side="left")
+    bend = np.searchsorted(bw, aw, side="right")
+    for k in range(len(aw)):
+        cur, end = a0[k], a1[k]
+        for j in range(bstart[k], bend[k]):
+            if b1[j] <= cur:
+                continue
+            if b0[j] >= end:
+                break
+            if b0[j] > cur + 0.5 * T_RESOLUTION_M:
+                ow.append(aw[k])
+                o0.append(cur)
+                o1.append(b0[j])
+            cur = max(cur, b1[j])
+            if cur >= end:
+                break
+        if cur < end - 0.5 * T_RESOLUTION_M:
+            ow.append(aw[k])
+            o0.append(cur)
+            o1.append(end)
+    return np.array(ow, np.int64), np.array(o0, float), np.array(o1, float)
+
+
+@numba.njit(cache=True)
+def _members(
+    crit_n: int,
+    ev_pos: NDArray[np.int64],
+    ev_viewer: NDArray[np.int64],
+    ev_add: NDArray[np.bool_],
+    rep_piece: NDArray[np.int64],
+    rep_ptr: NDArray[np.int64],
+    n_viewers: int,
+) -> NDArray[np.int64]:
+    """Sweep critical points in order; emit the active viewers at each representative piece.
+
+    Events are sorted by position, removals before additions at equal positions. Piece ``j``
+    lies between critical points ``j`` and ``j + 1``.
+    """
+    out = np.empty(rep_ptr[-1], np.int64)
+    pos = np.full(n_viewers, -1, np.int64)
+    active = np.empty(n_viewers, np.int64)
+    size = 0
+    e = 0
+    r = 0
+    n_ev = ev_pos.shape[0]
+    n_rep = rep_piece.shape[0]
+    for j in range(crit_n):
+        while e < n_ev and ev_pos[e] == j:
+            v = ev_viewer[e]
+            if ev_add[e]:
+                if pos[v] < 0:
+                    pos[v] = size
+                    active[size] = v
+                    size += 1
+            elif pos[v] >= 0:
+                k = pos[v]
+                last = active[size - 1]
+                active[k] = last
+                pos[last] = k
+                pos[v] = -1
+                size -= 1
+            e += 1
+        while r < n_rep and rep_piece[r] == j:
+            s = rep_ptr[r]
+            for k in range(size):
+                out[s + k] = active[k]
+            r += 1
+    return out
+
+
+def build_coverage(
+    site: Site,
+    params: PlanParameters,
+    candidates: Candidates,
+    *,
+    extra_xy: NDArray[np.float64] | None = None,
+    visibility: Visibility | None = None,
+    seed: int = 0,
+) -> Coverage:
+    """Pieces, groups, coverage matrix for the candidates (plus extra viewers, e.g. pins).
+
+    Parameters
+    ----------
+    site, params, candidates
+        The site, scanner parameters and candidate grid.
+    extra_xy : ndarray, shape (k, 2), optional
+        More viewers (site CRS) appended after the grid candidates, counted as reachable.
+    visibility : Visibility, optional
+        Precomputed visibility of exactly these viewers (grid then extra).
+    seed : int
+        Seed of the random signature keys (any seed gives the same result with overwhelming
+        probability).
+    """
+    extra = np.zeros((0, 2)) if extra_xy is None else np.atleast_2d(np.asarray(extra_xy, float))
+    xy = np.concatenate([candidates.xy, extra]) if len(extra) else candidates.xy
+    n = len(xy)
+    reachable = np.concatenate([candidates.reachable, np.ones(len(extra), bool)])
+    cand_idx = np.concatenate([np.arange(len(candidates)), -np.ones(len(extra), np.int64)])
+    vis = compute_visibility(site, xy, params) if visibility is None else visibility
+    if vis.n_viewers != n:
+        raise ParameterError("build_coverage: visibility does not match the viewers.")
+    walls = site.walls
+    nw = len(walls)
+    wl_tick = np.round(walls.length / T_RESOLUTION_M).astype(np.int64)
+    # --- critical points as integer keys (wall << bits | tick) -------------------------------
+    k0 = (vis.wall << _TICK_BITS) | np.round(vis.t0 / T_RESOLUTION_M).astype(np.int64)
+    k1 = (vis.wall << _TICK_BITS) | np.round(vis.t1 / T_RESOLUTION_M).astype(np.int64)
+    wall_ids = np.arange(nw, dtype=np.int64)
+    crit = np.unique(
+        np.concatenate([k0, k1, wall_ids << _TICK_BITS, (wall_ids << _TICK_BITS) | wl_tick])
+    )
+    cw = crit >> _TICK_BITS
+    ct = (crit & ((1 << _TICK_BITS) - 1)).astype(np.float64) * T_RESOLUTION_M
+    is_piece = np.r_[cw[1:] == cw[:-1], False]  # piece j between crit j and j+1
+    i0 = np.searchsorted(crit, k0)
+    i1 = np.searchsorted(crit, k1)
+    # --- signatures by prefix sums -------------------------------------------------------------
+    rng = np.random.default_rng(seed)
+    r1 = rng.integers(0, 2**63, size=n, dtype=np.int64).astype(np.uint64)
+    r2 = rng.integers(0, 2**63, size=n, dtype=np.int64).astype(np.uint64)
+    m = len(crit)
+    h1 = np.zeros(m, np.uint64)
+    h2 = np.zeros(m, np.uint64)
+    cnt = np.zeros(m, np.int64)
+    with np.errstate(over="ignore"):
+        np.add.at(h1, i0, r1[vis.viewer])
+        np.add.at(h1, i1, (~r1[vis.viewer]) + np.uint64(1))  # two's complement negation
+        np.add.at(h2, i0, r2[vis.viewer])
+        np.add.at(h2, i1, (~r2[vis.viewer]) + np.uint64(1))
+        h1 = np.cumsum(h1, dtype=np.uint64)
+        h2 = np.cumsum(h2, dtype=np.uint64)
+    np.add.at(cnt, i0, 1)
+    np.add.at(cnt, i1, -1)
+    cnt = np.cumsum(cnt)
+    pj = np.flatnonzero(is_piece)
+    p_wall, p_t0, p_t1 = cw[pj], ct[pj], ct[pj + 1]
+    p_cnt = cnt[pj]
+    # --- groups ---------------------------------------------------------------------------------
+    scanned = p_cnt > 0
+    sig = np.stack([h1[pj].view(np.int64), h2[pj].view(np.int64), p_cnt], axis=1)
+    group = np.full(len(pj), -1, np.int64)
+    if scanned.any():
+        uniq, first, inv = np.unique(sig[scanned], axis=0, return_index=True, return_inverse=True)
+        group[scanned] = inv.ravel()
+        rep_local = np.flatnonzero(scanned)[first]  # representative piece (index into pj)
+        n_groups = len(uniq)
+    else:
+        rep_local = np.zeros(0, np.int64)
+        n_groups = 0
+    # --- members of each group by a sweep ------------------------------------------------------
+    # Number groups in the order of their representative piece along the walls.
+    order_rep = np.argsort(pj[rep_local], kind="stable")
+    relabel = np.empty(n_groups, np.int64)
+    relabel[order_rep] = np.arange(n_groups)
+    group[scanned] = relabel[group[scanned]]
+    rep_piece = pj[rep_local][order_rep]
+    rep_count = p_cnt[rep_local][order_rep]
+    rep_ptr = np.concatenate([[0], np.cumsum(rep_count)]).astype(np.int64)
+    ev_pos = np.concatenate([i1, i0])
+    ev_add = np.concatenate([np.zeros(len(i1), bool), np.ones(len(i0), bool)])
+    ev_viewer = np.concatenate([vis.viewer, vis.viewer])
+    ev_order = np.lexsort((ev_add, ev_pos))  # removals first at equal positions
+    members = _members(
+        m, ev_pos[ev_order], ev_viewer[ev_order], ev_add[ev_order], rep_piece, rep_ptr, n
+    )
+    scan = sp.csc_matrix(
+        (np.ones(len(members), bool), members, rep_ptr), shape=(n, n_groups)
+    ).tocsr()
+    length = p_t1 - p_t0
+    target = walls.target[p_wall]
+    glen = np.bincount(group[scanned], weights=length[scanned], minlength=n_groups)
+    gtl = np.bincount(
+        group[scanned], weights=np.where(target, length, 0.0)[scanned], minlength=n_groups
+    )
+    reach_groups = np.asarray(scan[reachable].sum(axis=0)).ravel() > 0
+    p_reach = np.zeros(len(pj), bool)
+    p_reach[scanned] = reach_groups[group[scanned]]
+    return Coverage(
+        xy=xy,
+        reachable=reachable,
+        candidate=cand_idx.astype(np.int64),
+        visibility=vis,
+        piece_wall=p_wall.astype(np.int64),
+        piece_t0=p_t0,
+        piece_t1=p_t1,
+        piece_count=p_cnt.astype(np.int64),
+        piece_group=group,
+        piece_reachable=p_reach,
+        piece_target=target,
+        scan=scan,
+        group_length_m=glen,
+        group_target_length_m=gtl,
+    )
+
+
+def cover_problem(
+    coverage: Coverage,
+    params: PlanParameters,
+    *,
+    n_walls: int,
+    pinned: NDArray[np.int64] | None = None,
+    forbid: BaseGeometry | None = None,
+    reduce: bool = True,
+) -> CoverProblem:
+    """The set-cover input: reachable, undominated viewers and the observable pieces.
+
+    Parameters
+    ----------
+    coverage : Coverage
+    params : PlanParameters
+        Uses ``min_overlap_m``.
+    n_walls : int
+        ``len(site.walls)``.
+    pinned : ndarray of int, optional
+        Viewer indices (rows of ``coverage``) that must be chosen (kept even if dominated).
+    forbid : shapely geometry, optional
+        Areas where no standpoint may be chosen (pinned viewers are kept).
+    reduce : bool
+        Drop dominated candidates (exact for the plain and the connected cover, see
+        :mod:`planner.coverage.overlap`).
+    """
+    keep = coverage.reachable.copy()
+    pinned = np.zeros(0, np.int64) if pinned is None else np.asarray(pinned, np.int64)
+    if forbid is not None and not forbid.is_empty:
+        keep &= ~shapely.contains_xy(forbid, coverage.xy[:, 0], coverage.xy[:, 1])
+    if reduce:
+        keep &= ~dominated_viewers(coverage.visibility, n_walls, allowed=keep)
+    keep[pinned] = True
+    rows = np.flatnonzero(keep).astype(np.int64)
+    scan = coverage.scan[rows].tocsr()
+    scanned = np.asarray(scan.sum(axis=0)).ravel() > 0
+    targets = np.flatnonzero(scanned & (coverage.group_target_length_m > 0)).astype(np.int64)
+    row_of = np.full(len(coverage.xy), -1, np.int64)
+    row_of[rows] = np.arange(len(rows))
+    return CoverProblem(
+        xy=coverage.xy[rows],
+        candidate=rows,
+        scan=scan,
+        piece_length_m=coverage.group_length_m,
+        piece_target_length_m=coverage.group_target_length_m,
+        targets=targets,
+        overlap_m=pairwise_overlap(coverage.visibility.subset(rows)),
+        min_overlap_m=params.min_overlap_m,
+        pinned=row_of[pinned],
+    )

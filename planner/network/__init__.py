@@ -1,0 +1,7 @@
+"""Stage 3 — the optimal standpoint network (set cover + registrability + connectivity).
+
+:mod:`~planner.network.problem` (the frozen cover problem),
+:mod:`~planner.network.connectivity` (feasibility, largest connectable overlap),
+:mod:`~planner.network.presolve` (exact reductions), :mod:`~planner.network.greedy`
+(warm starts and baselines), :mod:`~planner.network.milp` (the MILP and its solve).
+"""

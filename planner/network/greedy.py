@@ -1,0 +1,389 @@
+"""Greedy standpoint networks: the baseline of the benchmark and the MILP's warm start.
+
+:func:`greedy_cover` is the classic baseline (Soudarissanane & Lindenbergh 2012, as the issue
+defines it): repeatedly take the candidate that scans the most still-uncovered target length;
+with connectivity, then *repair*: join the components of the chosen set in the overlap graph by
+shortest (fewest intermediate standpoints) paths, and finally *prune* standpoints whose removal
+keeps the cover (and connectivity).
+
+:func:`grow_connected` is a second heuristic used only as a warm start: it grows one connected
+set from a seed, taking the neighbour (in the overlap graph) with the largest uncovered gain,
+and walks to the nearest useful candidate when no neighbour helps.
+
+Both work on plain arrays (``cover`` rows = candidates, columns = target pieces), so they run on
+the original :class:`~planner.network.problem.CoverProblem` as well as on a presolved one.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import NDArray
+from scipy.sparse.csgraph import connected_components
+
+from planner.errors import InfeasibleError, ParameterError
+from planner.network.connectivity import (
+    ConnectivityReport,
+    analyse_connectivity,
+    overlap_adjacency,
+    target_matrix,
+)
+from planner.network.problem import CoverProblem
+
+#: Largest number of feasible overlap-graph components the baseline tries (largest first).
+MAX_COMPONENTS = 8
+#: Seeds tried by :func:`grow_connected` when nothing is forced.
+MAX_SEEDS = 8
+
+
+def _gain(
+    cover: sp.csr_matrix, weight: NDArray[np.float64], uncovered: NDArray[np.bool_]
+) -> NDArray[np.float64]:
+    """Uncovered target length each candidate scans, metres, shape (m,)."""
+    return cover @ np.where(uncovered, weight, 0.0)
+
+
+def _covered_counts(cover: sp.csr_matrix, chosen: NDArray[np.int64]) -> NDArray[np.int64]:
+    counts = np.zeros(cover.shape[1], np.int64)
+    if len(chosen):
+        np.add.at(counts, cover[chosen].indices, 1)
+    return counts
+
+
+def is_connected(adjacency: sp.csr_matrix, chosen: NDArray[np.int64]) -> bool:
+    """Whether ``chosen`` (local indices) induces a connected subgraph (empty: yes)."""
+    if len(chosen) <= 1:
+        return True
+    sub = adjacency[chosen][:, chosen]
+    return connected_components(sub, directed=False)[0] == 1
+
+
+def shortest_link(
+    adjacency: sp.csr_matrix, source: NDArray[np.bool_], goal: NDArray[np.bool_]
+) -> NDArray[np.int64] | None:
+    """Fewest-hop path from any ``source`` node to any ``goal`` node (breadth-first search).
+
+    Returns the path's nodes after the source up to and including the goal, or ``None`` when
+    no goal is reachable.
+    """
+    m = adjacency.shape[0]
+    pred = np.full(m, -1, np.int64)
+    visited = source.copy()
+    frontier = np.flatnonzero(source)
+    while len(frontier):
+        rows = adjacency[frontier]
+        nbr = rows.indices
+        par = np.repeat(frontier, np.diff(rows.indptr))
+        fresh = ~visited[nbr]
+        nbr, par = nbr[fresh], par[fresh]
+        nbr, first = np.unique(nbr, return_index=True)
+        par = par[first]
+        visited[nbr] = True
+        pred[nbr] = par
+        hit = nbr[goal[nbr]]
+        if len(hit):
+            path = [int(hit[0])]
+            while not source[path[-1]]:
+                path.append(int(pred[path[-1]]))
+            return np.array(path[-2::-1], dtype=np.int64)
+        frontier = nbr
+    return None
+
+
+def repair_connectivity(
+    adjacency: sp.csr_matrix, chosen: NDArray[np.int64], forced: NDArray[np.bool_]
+) -> NDArray[np.int64]:
+    """Join the components of ``chosen`` by shortest paths in the overlap graph.
+
+    Starts from the component holding a forced node (else the largest) and repeatedly adds the
+    interior of the shortest path to the nearest other chosen node.
+
+    Raises
+    ------
+    InfeasibleError
+        The chosen nodes lie in different components of the overlap graph.
+    """
+    m = adjacency.shape[0]
+    chosen = np.unique(chosen)
+    while len(chosen) > 1:
+        sub = adjacency[chosen][:, chosen]
+        n_comp, labels = connected_components(sub, directed=False)
+        if n_comp == 1:
+            break
+        if forced[chosen].any():
+            main = labels[np.flatnonzero(forced[chosen])[0]]
+        else:
+            main = np.argmax(np.bincount(labels))
+        source = np.zeros(m, bool)
+        source[chosen[labels == main]] = True
+        goal = np.zeros(m, bool)
+        goal[chosen[labels != main]] = True
+        path = shortest_link(adjacency, source, goal)
+        if path is None:
+            raise InfeasibleError(
+                "The chosen standpoints lie in different parts of the overlap graph and cannot "
+                "be linked at this min_overlap_m."
+            )
+        chosen = np.union1d(chosen, path)
+    return chosen
+
+
+def prune(
+    cover: sp.csr_matrix,
+    weight: NDArray[np.float64],
+    adjacency: sp.csr_matrix | None,
+    chosen: NDArray[np.int64],
+    forced: NDArray[np.bool_],
+) -> NDArray[np.int64]:
+    """Drop redundant standpoints (smallest scanned length first) while the plan stays valid."""
+    chosen = np.unique(chosen)
+    counts = _covered_counts(cover, chosen)
+    own = cover[chosen] @ weight
+    for u in chosen[np.argsort(own, kind="stable")]:
+        if forced[u]:
+            continue
+        cols = cover[u].indices
+        if np.any(counts[cols] <= 1):
+            continue
+        rest = chosen[chosen != u]
+        if adjacency is not None and not is_connected(adjacency, rest):
+            continue
+        chosen = rest
+        counts[cols] -= 1
+    return chosen
+
+
+def cover_then_repair(
+    cover: sp.csr_matrix,
+    weight: NDArray[np.float64],
+    adjacency: sp.csr_matrix | None,
+    forced: NDArray[np.bool_],
+) -> NDArray[np.int64]:
+    """The baseline on arrays: greedy cover, then (with ``adjacency``) repair, then prune.
+
+    Parameters
+    ----------
+    cover : scipy.sparse.csr_matrix, shape (m, q), bool
+        Candidate scans target piece.
+    weight : ndarray, shape (q,)
+        Target length of each piece, metres.
+    adjacency : scipy.sparse.csr_matrix, shape (m, m), bool, or None
+        Overlap graph; ``None`` for the plain cover. Must be connected on the candidates given
+        (the caller passes one feasible component).
+    forced : ndarray, shape (m,), bool
+        Candidates that must be chosen.
+
+    Returns
+    -------
+    ndarray, shape (k,), int64
+        Chosen local row indices, sorted.
+    """
+    chosen = np.flatnonzero(forced).astype(np.int64)
+    uncovered = _covered_counts(cover, chosen) == 0
+    cnt = cover.astype(np.float64)
+    while uncovered.any():
+        gain = _gain(cnt, weight, uncovered) + 1e-9 * (cnt @ uncovered.astype(np.float64))
+        best = int(np.argmax(gain))
+        if gain[best] <= 0:
+            raise ParameterError("A target piece has no candidate that scans it.")
+        chosen = np.append(chosen, best)
+        uncovered[cover[best].indices] = False
+    if adjacency is not None:
+        chosen = repair_connectivity(adjacency, chosen, forced)
+    return prune(cover, weight, adjacency, chosen, forced)
+
+
+def _grow(
+    cover: sp.csr_matrix,
+    weight: NDArray[np.float64],
+    adjacency: sp.csr_matrix,
+    start: NDArray[np.int64],
+    forced: NDArray[np.bool_],
+) -> NDArray[np.int64] | None:
+    """Connect ``start`` (and the forced nodes), grow it into a cover, then prune."""
+    chosen = np.union1d(np.flatnonzero(forced), start).astype(np.int64)
+    try:
+        chosen = repair_connectivity(adjacency, chosen, forced)
+    except InfeasibleError:
+        return None
+    m = cover.shape[0]
+    cnt = cover.astype(np.float64)
+    uncovered = _covered_counts(cover, chosen) == 0
+    inset = np.zeros(m, bool)
+    inset[chosen] = True
+    while uncovered.any():
+        gain = _gain(cnt, weight, uncovered) + 1e-9 * (cnt @ uncovered.astype(np.float64))
+        useful = gain > 0
+        if not useful.any():
+            return None
+        near = np.zeros(m, bool)
+        near[adjacency[np.flatnonzero(inset)].indices] = True
+        near &= ~inset & useful
+        if near.any():
+            cand = np.flatnonzero(near)
+            add = np.array([cand[np.argmax(gain[cand])]])
+        else:
+            path = shortest_link(adjacency, inset, useful & ~inset)
+            if path is None:
+                return None
+            add = path
+        inset[add] = True
+        for a in add:
+            uncovered[cover[a].indices] = False
+    return prune(cover, weight, adjacency, np.flatnonzero(inset), forced)
+
+
+def grow_connected(
+    cover: sp.csr_matrix,
+    weight: NDArray[np.float64],
+    adjacency: sp.csr_matrix,
+    forced: NDArray[np.bool_],
+    seed: int | None = None,
+) -> NDArray[np.int64] | None:
+    """Grow one connected cover from ``seed`` (or from the forced nodes).
+
+    Returns the chosen local rows (sorted), or ``None`` when the seed's component cannot cover
+    every target.
+    """
+    start = np.zeros(0, np.int64) if seed is None else np.array([seed], np.int64)
+    if len(start) == 0 and not forced.any():
+        raise ParameterError("grow_connected needs a seed or a forced candidate.")
+    return _grow(cover, weight, adjacency, start, forced)
+
+
+def improve_connected(
+    cover: sp.csr_matrix,
+    weight: NDArray[np.float64],
+    adjacency: sp.csr_matrix,
+    forced: NDArray[np.bool_],
+    chosen: NDArray[np.int64],
+    *,
+    max_tries: int,
+) -> NDArray[np.int64]:
+    """Local search on a connected cover: drop one standpoint, repair, keep it if smaller.
+
+    Tries the standpoints that scan the least target length alone first; stops after
+    ``max_tries`` repairs or when no single drop helps. Returns a connected cover no larger
+    than ``chosen``.
+    """
+    best = np.asarray(chosen, np.int64)
+    tries = 0
+    improved = True
+    while improved and tries < max_tries:
+        improved = False
+        counts = _covered_counts(cover, best)
+        sole = cover[best].multiply(counts == 1).tocsr()  # targets only this one scans
+        own = sole @ weight
+        for i in np.argsort(own, kind="stable"):
+            u = best[i]
+            if forced[u]:
+                continue
+            tries += 1
+            got = _grow(cover, weight, adjacency, best[best != u], forced)
+            if got is not None and len(got) < len(best):
+                best = got
+                improved = True
+                break
+            if tries >= max_tries:
+                break
+    return best
+
+
+def best_connected_heuristic(
+    cover: sp.csr_matrix,
+    weight: NDArray[np.float64],
+    adjacency: sp.csr_matrix,
+    forced: NDArray[np.bool_],
+) -> NDArray[np.int64] | None:
+    """Smallest of :func:`grow_connected` from a few seeds and :func:`cover_then_repair`.
+
+    ``adjacency`` may have several components; seeds are the scanners of the rarest target (or
+    the forced nodes). Returns ``None`` when no connected cover was found.
+    """
+    results: list[NDArray[np.int64]] = []
+    if forced.any():
+        got = grow_connected(cover, weight, adjacency, forced)
+        if got is not None:
+            results.append(got)
+    elif cover.shape[1]:
+        csc = cover.tocsc()
+        sizes = np.diff(csc.indptr)
+        rare = int(np.argmin(sizes))
+        seeds = csc.indices[csc.indptr[rare] : csc.indptr[rare + 1]]
+        own = cover[seeds] @ weight
+        for s in seeds[np.argsort(-own, kind="stable")][:MAX_SEEDS]:
+            got = grow_connected(cover, weight, adjacency, forced, seed=int(s))
+            if got is not None:
+                results.append(got)
+    else:
+        return np.zeros(0, np.int64)
+    # The baseline inside one component (the first seed's, or the forced nodes').
+    labels = connected_components(adjacency, directed=False)[1]
+    for res in results[:1]:
+        comp = np.flatnonzero(labels == labels[res[0]])
+        local = cover_then_repair(
+            cover[comp], weight, adjacency[comp][:, comp].tocsr(), forced[comp]
+        )
+        results.append(comp[local])
+    if not results:
+        return None
+    return min(results, key=len)
+
+
+def greedy_cover(
+    problem: CoverProblem,
+    *,
+    connectivity: bool,
+    report: ConnectivityReport | None = None,
+) -> NDArray[np.int64]:
+    """The greedy baseline on a :class:`CoverProblem` (see the module docstring).
+
+    Parameters
+    ----------
+    problem : CoverProblem
+    connectivity : bool
+        Repair connectivity in the overlap graph after the greedy cover.
+    report : ConnectivityReport, optional
+        A precomputed :func:`~planner.network.connectivity.analyse_connectivity` of ``problem``.
+
+    Returns
+    -------
+    ndarray, shape (k,), int64
+        Chosen rows of the problem, sorted; includes every pinned row.
+
+    Raises
+    ------
+    ParameterError
+        A target piece has no scanner (the problem was built wrongly).
+    InfeasibleError
+        With connectivity, no connected cover exists (message as from
+        :func:`planner.network.connectivity.analyse_connectivity`).
+    """
+    cover = target_matrix(problem)
+    if np.any(np.diff(cover.tocsc().indptr) == 0):
+        raise ParameterError(
+            "A target wall piece has no candidate that scans it; the CoverProblem lists as "
+            "targets only pieces some candidate scans (rebuild it with planner.coverage.pieces)."
+        )
+    n = problem.n_candidates
+    weight = problem.piece_target_length_m[problem.targets].astype(np.float64)
+    forced = np.zeros(n, bool)
+    forced[problem.pinned] = True
+    if not connectivity:
+        return cover_then_repair(cover, weight, None, forced).astype(np.int64)
+    if report is None:
+        report = analyse_connectivity(problem)
+    if not report.feasible:
+        raise InfeasibleError(report.message)
+    adjacency = overlap_adjacency(problem)
+    labels = report.component
+    comps = report.feasible_components
+    sizes = np.bincount(labels)[comps]
+    results = []
+    for c in comps[np.argsort(-sizes, kind="stable")][:MAX_COMPONENTS]:
+        rows = np.flatnonzero(labels == c)
+        local = cover_then_repair(
+            cover[rows], weight, adjacency[rows][:, rows].tocsr(), forced[rows]
+        )
+        results.append(rows[local])
+    return np.sort(min(results, key=len)).astype(np.int64)

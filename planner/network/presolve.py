@@ -1,0 +1,668 @@
+"""Optimality-preserving reductions of the standpoint-network problem.
+
+Notation: ``V`` candidates, ``R`` target pieces, ``Scan(t) ⊆ V`` the candidates that scan
+piece ``t``, ``T_u ⊆ R`` the targets candidate ``u`` scans, ``F ⊆ V`` the *forced* candidates
+(pinned by the user, or fixed below), ``G`` the overlap graph with neighbourhoods ``N(u)`` and
+``N[u] = N(u) ∪ {u}``. "Solution" means a cover (every target scanned, ``F`` chosen) that, with
+connectivity, induces a connected subgraph of ``G``. Every rule keeps at least one optimal
+solution, so the optimum of the reduced problem equals the original one.
+
+Rules, applied in rounds until nothing changes:
+
+P1. *Covered pieces*: a target scanned by a forced candidate is dropped (it is covered in every
+    solution).
+P2. *Identical pieces* (``Scan(t) = Scan(t')``): keep one (the lower index).
+P3. *Dominated pieces*: if ``Scan(t') ⊊ Scan(t)``, covering ``t'`` covers ``t``: drop ``t``.
+    P2/P3 use the strict order "``Scan(t') ⊊ Scan(t)``, or equal and ``t'`` first", so every
+    dropped piece is implied by a kept one. They are found in two stages: comparisons of
+    neighbouring pieces in index order (pieces along a wall differ by one critical point, so
+    this removes most of them in a few linear passes), then batches of the remaining pieces in
+    increasing ``|Scan|`` against the already-kept ones (sparse or dense products).
+P4. *Sole scanners*: if ``Scan(t) = {u}`` then ``u`` is in every solution: force ``u``.
+P5. *Dominated candidates without connectivity*: if ``T_u ⊆ T_v`` (``u ≠ v``, ``u`` not forced;
+    ties broken by index), replacing ``u`` by ``v`` in any solution keeps it a cover of no
+    larger size, so drop ``u``. Candidates scanning no remaining target are dropped too.
+P6. *Dominated candidates with connectivity, by scans*: ``u`` with ``scan[u] ⊆ scan[v]`` over
+    **every** piece (targets or not) is dominated. Proof: ``T_u ⊆ T_v``, and ``overlap(u, w) <=
+    overlap(v, w)`` for every ``w`` (``overlap = scan · diag(length) · scanᵀ``), so every edge
+    ``{u, w}`` of ``G`` gives an edge ``{v, w}``: ``N(u) ⊆ N[v]`` and P7 applies. P7 tests that
+    weaker condition on the graph itself, so it drops everything P6 drops (and more); it is
+    implemented through P7. (:func:`planner.coverage.pieces.cover_problem` already removes these
+    candidates from exact intervals before the problem reaches us.)
+P7. *Dominated candidates with connectivity, by neighbourhoods*: drop ``u`` (not forced) when
+    some ``v`` that is not dropped in the same round has ``T_u ⊆ T_v`` and ``N(u) ⊆ N[v]``.
+    Proof: let ``S`` be an optimal solution with ``u ∈ S``. If ``v ∈ S`` put ``S' = S \\ {u}``,
+    else ``S' = S \\ {u} ∪ {v}``; ``|S'| <= |S|``. ``S'`` covers every target (``T_u ⊆ T_v``)
+    and keeps ``F``. Every component of ``G[S \\ {u}]`` contains a neighbour ``w`` of ``u``
+    (``S`` is connected), and ``w ∈ N(u) ⊆ N[v]``, so ``w = v`` or ``w`` is adjacent to ``v``:
+    ``S'`` is connected. (If ``S = {u}`` then ``S' = {v}``.) Repeating the swap for every
+    dropped node of ``S`` gives an optimal solution avoiding them, as long as every witness
+    ``v`` survives the round; we only use witnesses that are themselves undominated (or
+    forced). The relation is not transitive, so later rounds recompute it on the smaller graph.
+    A candidate that is isolated in ``G`` and scans no remaining target is useless (it could only
+    be a one-node solution covering nothing) and is dropped as well.
+
+    P5 and P7 are found in two stages too: candidates next to each other in index order (grid
+    neighbours along a grid row, whose scans differ little) in cheap linear passes, with the
+    same witness rule applied sequentially; then all pairs by sparse or dense products.
+P8. *Components* (connectivity): a connected solution lies inside one component of the graph on
+    the remaining candidates; components that miss a remaining target or a forced candidate
+    are dropped.
+
+Each rule may be applied partially (large instances skip the most expensive comparisons when
+their estimated work exceeds a budget, and the rounds stop when the all-pairs candidate step
+removes less than 1 % of the candidates; budgets are deterministic work counts, not times),
+which never affects exactness, only the size of the reduced model.
+
+Mapping back is trivial: the reduced problem's candidates are a subset of the original ones
+(``rows``) and ``forced`` ones stay in the model with ``x = 1``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import NDArray
+from scipy.sparse.csgraph import connected_components
+
+from planner.errors import InfeasibleError, ParameterError
+from planner.network.connectivity import overlap_adjacency, target_matrix
+from planner.network.problem import CoverProblem
+
+#: Use dense float32 products when ``rows_a * rows_b * columns`` is at most this (flops).
+DENSE_FLOPS = 4e9
+#: ... and the dense operands have at most this many entries each.
+DENSE_ENTRIES = 3e7
+#: Skip a sparse containment product whose estimated multiply-adds exceed this.
+SPARSE_WORK = 3e9
+#: Rows per block of the sparse containment products.
+BLOCK_ROWS = 512
+#: Passes of the neighbouring-pieces stage of P2/P3.
+MAX_NEIGHBOUR_PASSES = 1000
+#: Run the batched stage of P2/P3 only on at most this many pieces (a later round, after
+#: candidates were dropped, usually gets below it).
+MAX_STAGE2_PIECES = 6000
+#: Stop after a round whose all-pairs candidate dominance removed fewer than this fraction of
+#: the candidates (the remaining rounds cost about as much and gain little).
+MIN_ROUND_GAIN = 0.01
+#: Upper bound on presolve rounds (each round removes something, so this is only a guard).
+MAX_ROUNDS = 100
+
+_NO_SCANNER = (
+    "A target wall piece has no candidate that scans it; the CoverProblem lists as targets only "
+    "pieces some candidate scans (rebuild it with planner.coverage.pieces)."
+)
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class Presolved:
+    """The reduced problem.
+
+    Attributes
+    ----------
+    rows : ndarray, shape (m,), int64
+        Candidates (rows of the original :class:`CoverProblem`) kept, ascending.
+    forced : ndarray, shape (m,), bool
+        Kept candidate must be chosen (pinned, or the only scanner of a piece).
+    targets : ndarray, shape (q,), int64
+        Pieces (indices into the problem's pieces) still to be covered.
+    cover : scipy.sparse.csr_matrix, shape (m, q), bool
+        ``cover[i, j]``: candidate ``rows[i]`` scans piece ``targets[j]``.
+    weight_m : ndarray, shape (q,)
+        Target length of each remaining piece, metres.
+    adjacency : scipy.sparse.csr_matrix, shape (m, m), bool, or None
+        Overlap graph on the kept candidates (``None`` without connectivity).
+    connectivity : bool
+        Whether the reductions were the connectivity-safe ones.
+    stats : dict
+        ``candidates_before/after``, ``pieces_before/after``, ``edges_before/after``,
+        ``fixed`` (forced candidates after presolve), ``rounds``, ``seconds``.
+    """
+
+    rows: NDArray[np.int64]
+    forced: NDArray[np.bool_]
+    targets: NDArray[np.int64]
+    cover: sp.csr_matrix
+    weight_m: NDArray[np.float64]
+    adjacency: sp.csr_matrix | None
+    connectivity: bool
+    stats: dict[str, float | int]
+
+    @property
+    def n_candidates(self) -> int:
+        return int(len(self.rows))
+
+
+def _bool_csr(m: sp.spmatrix) -> sp.csr_matrix:
+    out = sp.csr_matrix(m, dtype=bool)
+    out.eliminate_zeros()
+    out.sort_indices()
+    return out
+
+
+def containment_pairs(
+    a: sp.csr_matrix, b: sp.csr_matrix, *, same: bool
+) -> tuple[NDArray[np.int64], NDArray[np.int64]] | None:
+    """All pairs ``(i, j)`` with ``∅ ≠ row_i(a) ⊆ row_j(b)`` (and ``i ≠ j`` when ``same``).
+
+    Parameters
+    ----------
+    a : csr_matrix, shape (m, k), bool
+    b : csr_matrix, shape (p, k), bool
+    same : bool
+        ``a`` and ``b`` are the same matrix (skip the diagonal).
+
+    Returns
+    -------
+    (i, j) : two int64 arrays, or ``None`` when the product would exceed the work budget.
+    """
+    m, k = a.shape
+    p = b.shape[0]
+    size = np.diff(a.indptr)
+    if m == 0 or p == 0 or k == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    if m * p * k <= DENSE_FLOPS and max(m, p) * k <= DENSE_ENTRIES and m * p <= DENSE_ENTRIES:
+        ad = a.astype(np.float32).toarray()
+        bd = ad if same else b.astype(np.float32).toarray()
+        inter = ad @ bd.T
+        hit = (inter == size[:, None].astype(np.float32)) & (size[:, None] > 0)
+        if same:
+            np.fill_diagonal(hit, False)
+        i, j = np.nonzero(hit)
+        return i.astype(np.int64), j.astype(np.int64)
+    colcount = np.diff(b.tocsc().indptr).astype(np.float64)
+    work = float((a.astype(np.float64) @ colcount).sum())
+    if work > SPARSE_WORK:
+        return None
+    bt = b.astype(np.float32).T.tocsc()
+    out_i, out_j = [], []
+    for s in range(0, m, BLOCK_ROWS):
+        blk = a[s : s + BLOCK_ROWS].astype(np.float32)
+        inter = (blk @ bt).tocoo()
+        row = inter.row + s
+        hit = inter.data == size[row]
+        if same:
+            hit &= row != inter.col
+        out_i.append(row[hit])
+        out_j.append(inter.col[hit])
+    return (
+        np.concatenate(out_i).astype(np.int64),
+        np.concatenate(out_j).astype(np.int64),
+    )
+
+
+@numba.njit(cache=True)
+def _neighbour_passes(
+    indptr: NDArray[np.int64],
+    indices: NDArray[np.int32],
+    alive: NDArray[np.int64],
+    max_passes: int,
+) -> NDArray[np.int64]:
+    """P2/P3 stage 1: repeatedly compare each kept piece with the next kept one.
+
+    ``indptr``/``indices`` are a CSC pattern with sorted row indices (piece = column).
+    Returns the kept pieces, in their original order.
+    """
+    alive = alive.copy()
+    n_alive = alive.shape[0]
+    drop = np.zeros(n_alive, np.bool_)
+    for _ in range(max_passes):
+        any_drop = False
+        drop[:n_alive] = False
+        for i in range(n_alive - 1):
+            a = alive[i]
+            b = alive[i + 1]
+            pa, ea = indptr[a], indptr[a + 1]
+            pb, eb = indptr[b], indptr[b + 1]
+            sa, sb = ea - pa, eb - pb
+            c = 0
+            while pa < ea and pb < eb:
+                va, vb = indices[pa], indices[pb]
+                if va == vb:
+                    c += 1
+                    pa += 1
+                    pb += 1
+                elif va < vb:
+                    pa += 1
+                    if sa <= sb:
+                        break  # an element of the smaller set is missing from the other
+                else:
+                    pb += 1
+                    if sb <= sa:
+                        break
+            if c == sa and sa <= sb:
+                drop[i + 1] = True  # the later piece contains the earlier one (or equals it)
+                any_drop = True
+            elif c == sb and sb < sa:
+                drop[i] = True  # the earlier piece strictly contains the later one
+                any_drop = True
+        if not any_drop:
+            break
+        k = 0
+        for i in range(n_alive):
+            if not drop[i]:
+                alive[k] = alive[i]
+                k += 1
+        n_alive = k
+    return alive[:n_alive].copy()
+
+
+@numba.njit(cache=True)
+def _subset_sorted(idx: NDArray[np.int32], a0: int, a1: int, b0: int, b1: int, skip: int) -> bool:
+    """Whether sorted ``idx[a0:a1]`` (ignoring the value ``skip``) lies in sorted ``idx[b0:b1]``."""
+    pb = b0
+    for pa in range(a0, a1):
+        va = idx[pa]
+        if va == skip:
+            continue
+        while pb < b1 and idx[pb] < va:
+            pb += 1
+        if pb == b1 or idx[pb] != va:
+            return False
+    return True
+
+
+@numba.njit(cache=True)
+def _dominates(
+    t_ptr: NDArray[np.int64],
+    t_idx: NDArray[np.int32],
+    g_ptr: NDArray[np.int64],
+    g_idx: NDArray[np.int32],
+    use_graph: bool,
+    u: int,
+    v: int,
+) -> bool:
+    """``T_u ⊆ T_v`` and, with the graph, ``N(u) ⊆ N[v]``."""
+    if t_ptr[u + 1] - t_ptr[u] > t_ptr[v + 1] - t_ptr[v]:
+        return False
+    if not _subset_sorted(t_idx, t_ptr[u], t_ptr[u + 1], t_ptr[v], t_ptr[v + 1], -1):
+        return False
+    if use_graph:
+        return _subset_sorted(g_idx, g_ptr[u], g_ptr[u + 1], g_ptr[v], g_ptr[v + 1], v)
+    return True
+
+
+@numba.njit(cache=True)
+def _candidate_neighbour_passes(
+    t_ptr: NDArray[np.int64],
+    t_idx: NDArray[np.int32],
+    g_ptr: NDArray[np.int64],
+    g_idx: NDArray[np.int32],
+    use_graph: bool,
+    forced: NDArray[np.bool_],
+    max_passes: int,
+) -> NDArray[np.bool_]:
+    """P5/P7 on neighbouring candidates in index order (grid neighbours along a grid row).
+
+    Sequential rule: a candidate is dropped only in favour of a witness that is not dropped
+    and is then protected from being dropped in the same pass. Returns the drop mask.
+    """
+    n = forced.shape[0]
+    dropped = np.zeros(n, np.bool_)
+    alive = np.arange(n)
+    n_alive = n
+    for _ in range(max_passes):
+        protected = np.zeros(n, np.bool_)
+        any_drop = False
+        for i in range(n_alive - 1):
+            a = alive[i]
+            b = alive[i + 1]
+            if dropped[a] or dropped[b]:
+                continue
+            a_in_b = _dominates(t_ptr, t_idx, g_ptr, g_idx, use_graph, a, b)
+            b_in_a = _dominates(t_ptr, t_idx, g_ptr, g_idx, use_graph, b, a)
+            # Prefer dropping the later one on ties (as the global rule does).
+            if b_in_a and not forced[b] and not protected[b]:
+                dropped[b] = True
+                protected[a] = True
+                any_drop = True
+            elif a_in_b and not forced[a] and not protected[a]:
+                dropped[a] = True
+                protected[b] = True
+                any_drop = True
+        if not any_drop:
+            break
+        k = 0
+        for i in range(n_alive):
+            if not dropped[alive[i]]:
+                alive[k] = alive[i]
+                k += 1
+        n_alive = k
+    return dropped
+
+
+def minimal_pieces(sub: sp.csr_matrix) -> NDArray[np.bool_]:
+    """P2/P3: which columns (pieces) of ``sub`` (candidates x pieces) to keep.
+
+    Returns
+    -------
+    ndarray, shape (q,), bool
+        Kept pieces; every dropped piece's scanner set contains a kept piece's.
+    """
+    q = sub.shape[1]
+    cols = sp.csc_matrix(sub, dtype=bool)
+    cols.sort_indices()
+    size = np.diff(cols.indptr)
+    alive = _neighbour_passes(
+        cols.indptr.astype(np.int64), cols.indices, np.arange(q, dtype=np.int64),
+        MAX_NEIGHBOUR_PASSES,
+    )  # fmt: skip
+    if len(alive) > MAX_STAGE2_PIECES:
+        keep = np.zeros(q, bool)
+        keep[alive] = True
+        return keep
+    # Stage 2: increasing |Scan|, each batch against the kept ones and within itself.
+    order = alive[np.lexsort((alive, size[alive]))]
+    rows = _bool_csr(cols[:, order].T)  # pieces x candidates, in processing order
+    n_alive = len(order)
+    if n_alive < 2:
+        keep = np.zeros(q, bool)
+        keep[order] = True
+        return keep
+    dominated = np.zeros(n_alive, bool)
+    batch = 1024
+    kept_idx: list[NDArray[np.int64]] = []
+    for s in range(0, n_alive, batch):
+        blk = rows[s : s + batch]
+        d = np.zeros(blk.shape[0], bool)
+        if kept_idx:
+            kept = rows[np.concatenate(kept_idx)]
+            pairs = containment_pairs(kept, blk, same=False)
+            if pairs is None:  # over budget: keep the rest as they are
+                break
+            d[pairs[1]] = True
+        pairs = containment_pairs(blk, blk, same=True)
+        if pairs is None:
+            break
+        i, j = pairs
+        # Within the batch only earlier (smaller or equal and lower index) implies later.
+        d[j[i < j]] = True
+        dominated[s : s + batch] = d
+        kept_idx.append(s + np.flatnonzero(~d))
+    keep = np.zeros(q, bool)
+    keep[order[~dominated]] = True
+    return keep
+
+
+def _witness_drop(
+    n: int, u: NDArray[np.int64], v: NDArray[np.int64], forced: NDArray[np.bool_]
+) -> NDArray[np.bool_]:
+    """Rows to drop given dominance pairs ``u`` dominated by ``v`` (P5, P7).
+
+    ``u ≺ v`` when ``v`` dominates ``u`` and not vice versa, or both dominate each other and
+    ``v < u``. A row is dropped when it is not forced and some witness ``v`` with ``u ≺ v`` has
+    no ``≺``-dominator itself (or is forced); witnesses are therefore never dropped.
+    """
+    if len(u) == 0:
+        return np.zeros(n, bool)
+    key = u * n + v
+    rev = v * n + u
+    mutual = np.isin(rev, key)
+    strict = ~mutual | (v < u)
+    u, v = u[strict], v[strict]
+    has_dominator = np.zeros(n, bool)
+    has_dominator[u] = True
+    witness_ok = ~has_dominator | forced
+    ok = witness_ok[v] & ~forced[u]
+    drop = np.zeros(n, bool)
+    drop[u[ok]] = True
+    return drop
+
+
+def _neighbour_dominance(
+    sub: sp.csr_matrix, adj: sp.csr_matrix | None, forced: NDArray[np.bool_]
+) -> NDArray[np.bool_]:
+    """Cheap first stage of P5/P7: compare candidates with their index neighbours."""
+    g = adj if adj is not None else sp.csr_matrix((sub.shape[0], 1), dtype=bool)
+    return _candidate_neighbour_passes(
+        sub.indptr.astype(np.int64), sub.indices, g.indptr.astype(np.int64), g.indices,
+        adj is not None, forced, MAX_NEIGHBOUR_PASSES,
+    )  # fmt: skip
+
+
+def _plain_dominance(sub: sp.csr_matrix, forced: NDArray[np.bool_]) -> NDArray[np.bool_]:
+    """P5 on the current rows (``sub``: rows x remaining targets)."""
+    m = sub.shape[0]
+    size = np.diff(sub.indptr)
+    drop = (size == 0) & ~forced
+    pairs = containment_pairs(sub, sub, same=True)
+    if pairs is not None:
+        drop |= _witness_drop(m, pairs[0], pairs[1], forced)
+    return drop
+
+
+def _graph_dominance(
+    sub: sp.csr_matrix, adj: sp.csr_matrix, forced: NDArray[np.bool_]
+) -> NDArray[np.bool_]:
+    """P7 on the current rows (``sub``: rows x remaining targets, ``adj``: their graph)."""
+    m = sub.shape[0]
+    deg = np.diff(adj.indptr)
+    size = np.diff(sub.indptr)
+    drop = (deg == 0) & (size == 0) & ~forced
+    t_pairs = containment_pairs(sub, sub, same=True)  # T_u ⊆ T_v, T_u non-empty
+    if t_pairs is None:
+        return drop
+    tu, tv = t_pairs
+    # Rows with T_u empty: T-containment holds for every v; only their neighbourhoods matter.
+    empty = np.flatnonzero((size == 0) & (deg > 0) & ~forced)
+    if len(empty):
+        closed = _bool_csr(adj + sp.identity(m, dtype=bool, format="csr"))
+        got = containment_pairs(_bool_csr(adj[empty]), closed, same=False)
+        if got is not None:
+            eu, ev = empty[got[0]], got[1]
+            keep = eu != ev
+            tu = np.concatenate([tu, eu[keep]])
+            tv = np.concatenate([tv, ev[keep]])
+    # N(u) ⊆ N[v] for the candidate pairs (isolated u: always true).
+    check = deg[tu] > 0
+    ok = ~check
+    if check.any():
+        cu, cv = tu[check], tv[check]
+        inter = np.zeros(len(cu))
+        closed = _bool_csr(adj + sp.identity(m, dtype=bool, format="csr"))
+        step = max(1, int(2e7 // max(1, int(deg.max()))))
+        for s in range(0, len(cu), step):
+            a = adj[cu[s : s + step]]
+            b = closed[cv[s : s + step]]
+            inter[s : s + step] = np.asarray(a.multiply(b).sum(axis=1)).ravel()
+        ok[check] = inter == deg[cu]
+    return drop | _witness_drop(m, tu[ok], tv[ok], forced)
+
+
+def presolve(
+    problem: CoverProblem,
+    *,
+    connectivity: bool,
+    enabled: bool = True,
+    allowed: NDArray[np.bool_] | None = None,
+) -> Presolved:
+    """Reduce the problem without losing optimality (rules P1-P8 of the module docstring).
+
+    Parameters
+    ----------
+    problem : CoverProblem
+    connectivity : bool
+        Use only the reductions that are exact for connected covers.
+    enabled : bool
+        ``False`` returns the unreduced problem in the same form (for comparisons).
+    allowed : ndarray, shape (n,), bool, optional
+        Candidates that may be used at all (e.g. the feasible components of the overlap graph).
+
+    Returns
+    -------
+    Presolved
+
+    Raises
+    ------
+    ParameterError
+        A target piece has no (allowed) scanner: the problem was built wrongly.
+    InfeasibleError
+        With connectivity, no component of the reduced graph can hold a solution (only when
+        the caller did not restrict ``allowed`` to feasible components).
+    """
+    t0 = time.perf_counter()
+    n = problem.n_candidates
+    tmat = target_matrix(problem)
+    full_adj = overlap_adjacency(problem) if connectivity else None
+    alive = np.ones(n, bool) if allowed is None else np.asarray(allowed, bool).copy()
+    if alive.shape != (n,):
+        raise ParameterError(f"presolve: allowed must have shape ({n},), got {alive.shape}.")
+    forced = np.zeros(n, bool)
+    forced[problem.pinned] = True
+    if np.any(forced & ~alive):
+        raise ParameterError("presolve: a pinned candidate is not among the allowed ones.")
+    r = tmat.shape[1]
+    tgt_alive = np.ones(r, bool)
+    stats: dict[str, float | int] = {
+        "candidates_before": int(n),
+        "pieces_before": int(r),
+        "edges_before": int(full_adj.nnz // 2) if full_adj is not None else 0,
+    }
+    rounds = 0
+    if enabled:
+        state = {"pieces_minimal": False, "last_round": False}
+        while rounds < MAX_ROUNDS:
+            rounds += 1
+            changed = _round(tmat, full_adj, alive, forced, tgt_alive, connectivity, state)
+            if not changed or state["last_round"]:
+                break
+    rows = np.flatnonzero(alive).astype(np.int64)
+    cols = np.flatnonzero(tgt_alive)
+    cover = _bool_csr(tmat[rows][:, cols])
+    if np.any(np.diff(cover.tocsc().indptr) == 0):
+        raise ParameterError(_NO_SCANNER)
+    adj = _bool_csr(full_adj[rows][:, rows]) if full_adj is not None else None
+    stats.update(
+        candidates_after=int(len(rows)),
+        pieces_after=int(len(cols)),
+        edges_after=int(adj.nnz // 2) if adj is not None else 0,
+        fixed=int(forced[rows].sum()),
+        rounds=int(rounds),
+        seconds=float(time.perf_counter() - t0),
+    )
+    return Presolved(
+        rows=rows,
+        forced=forced[rows],
+        targets=problem.targets[cols].astype(np.int64),
+        cover=cover,
+        weight_m=problem.piece_target_length_m[problem.targets[cols]].astype(np.float64),
+        adjacency=adj,
+        connectivity=connectivity,
+        stats=stats,
+    )
+
+
+def _round(
+    tmat: sp.csr_matrix,
+    full_adj: sp.csr_matrix | None,
+    alive: NDArray[np.bool_],
+    forced: NDArray[np.bool_],
+    tgt_alive: NDArray[np.bool_],
+    connectivity: bool,
+    state: dict[str, bool],
+) -> bool:
+    """One presolve round; updates the masks in place and says whether anything changed.
+
+    ``state["pieces_minimal"]`` records that P2/P3 found nothing to drop since candidates last
+    changed (dropping pieces or forcing candidates creates no new piece dominance).
+    """
+    changed = False
+    rows = np.flatnonzero(alive)
+    # P1: pieces covered by forced candidates.
+    frows = np.flatnonzero(alive & forced)
+    if len(frows):
+        covered = np.zeros(len(tgt_alive), bool)
+        covered[tmat[frows].indices] = True
+        hit = covered & tgt_alive
+        if hit.any():
+            tgt_alive &= ~hit
+            changed = True
+    cols = np.flatnonzero(tgt_alive)
+    sub = _bool_csr(tmat[rows][:, cols])
+    col_size = np.diff(sub.tocsc().indptr)
+    if np.any(col_size == 0):
+        raise ParameterError(_NO_SCANNER)
+    # P2/P3: identical and dominated pieces.
+    if not state["pieces_minimal"]:
+        keep = minimal_pieces(sub)
+        state["pieces_minimal"] = True
+        if not keep.all():
+            tgt_alive[cols[~keep]] = False
+            cols = cols[keep]
+            sub = _bool_csr(sub[:, np.flatnonzero(keep)])
+            col_size = col_size[keep]
+            changed = True
+    # P4: sole scanners.
+    sole = np.flatnonzero(col_size == 1)
+    if len(sole):
+        who = rows[sub.tocsc()[:, sole].indices]
+        new = ~forced[who]
+        if new.any():
+            forced[who[new]] = True
+            changed = True
+    if changed:
+        return True  # re-run P1 before judging candidates
+    # P5 / P7: candidate dominance, first among index neighbours (cheap), then all pairs.
+    fr = forced[rows]
+    adj = _bool_csr(full_adj[rows][:, rows]) if connectivity else None
+    drop = _neighbour_dominance(sub, adj, fr)
+    if drop.any():
+        alive[rows[drop]] = False
+        state["pieces_minimal"] = False
+        return True
+    drop = _graph_dominance(sub, adj, fr) if connectivity else _plain_dominance(sub, fr)
+    if drop.any():
+        alive[rows[drop]] = False
+        state["pieces_minimal"] = False
+        changed = True
+        # Diminishing returns: the all-pairs step found little; stop after this round.
+        state["last_round"] = drop.sum() < MIN_ROUND_GAIN * len(rows)
+    if connectivity and _component_filter(tmat, full_adj, alive, forced, tgt_alive):
+        state["pieces_minimal"] = False
+        changed = True
+    return changed
+
+
+def _component_filter(
+    tmat: sp.csr_matrix,
+    full_adj: sp.csr_matrix,
+    alive: NDArray[np.bool_],
+    forced: NDArray[np.bool_],
+    tgt_alive: NDArray[np.bool_],
+) -> bool:
+    """P8: keep only components that hold every forced node and scan every remaining target."""
+    rows = np.flatnonzero(alive)
+    cols = np.flatnonzero(tgt_alive)
+    adj = full_adj[rows][:, rows]
+    n_comp, labels = connected_components(adj, directed=False)
+    if n_comp <= 1:
+        return False
+    sub = tmat[rows][:, cols].astype(np.float64)
+    member = sp.csr_matrix(
+        (np.ones(len(rows)), (labels, np.arange(len(rows)))), shape=(n_comp, len(rows))
+    )
+    scanned = (member @ sub).tocsr()
+    scanned.data = scanned.data > 0
+    scanned.eliminate_zeros()
+    ok = np.diff(scanned.indptr) == len(cols)
+    f = forced[rows]
+    if f.any():
+        lab = np.unique(labels[f])
+        only = np.zeros(n_comp, bool)
+        if len(lab) == 1:
+            only[lab[0]] = True
+        ok &= only
+    if not ok.any():
+        raise InfeasibleError(
+            "No component of the overlap graph can hold a connected cover; run "
+            "planner.network.connectivity.analyse_connectivity for the explanation."
+        )
+    keep = ok[labels]
+    if keep.all():
+        return False
+    alive[rows[~keep]] = False
+    return True

@@ -1,0 +1,179 @@
+"""Independent evaluation of any set of standpoints (``planner check``, and every written plan).
+
+Coverage and connectivity are recomputed here from the **exact intervals** of the standpoints
+themselves (a fresh :func:`~planner.coverage.visibility.compute_visibility` call), never from a
+solver's
+variables: the observable wall is the union of what the reachable grid candidates scan, and the
+standpoints' union of intervals is subtracted from it interval by interval.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+import shapely
+from numpy.typing import NDArray
+from scipy.sparse.csgraph import connected_components
+
+from planner.coverage.overlap import pairwise_overlap
+from planner.coverage.pieces import Coverage, merge_runs, subtract_intervals
+from planner.coverage.visibility import compute_visibility
+from planner.params import PlanParameters
+from planner.site.model import Site
+
+#: A standpoint closer than ``clearance_m - CLEARANCE_TOL_M`` to a building breaks clearance.
+CLEARANCE_TOL_M = 1e-3
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class Evaluation:
+    """What a set of standpoints achieves.
+
+    Attributes
+    ----------
+    xy : ndarray, shape (k, 2)
+        The standpoints (site CRS, metres).
+    wall_length_m, unobservable_length_m, unreachable_length_m, observable_length_m : float
+        Target wall totals, metres (as in the plan format).
+    covered_length_m : float
+        Observable target wall scanned by at least one standpoint, metres.
+    uncovered : ndarray, shape (u, 4)
+        Observable wall stretches no standpoint scans: ``x0, y0, x1, y1`` (site CRS).
+    uncovered_wall : ndarray, shape (u,), int64
+        Wall index of each uncovered stretch.
+    overlap_m : ndarray, shape (k, k)
+        Shared scanned length between standpoints (all walls), metres; diagonal = own total.
+    edges : ndarray, shape (e, 2), int64
+        Pairs with overlap >= ``min_overlap_m``.
+    components : list of ndarray
+        Connected components of the overlap graph (standpoint indices), largest first.
+    clearance_violations : list of (int, str)
+        Standpoints that break clearance / stand in a building, a restricted area or outside
+        the boundary, with the reason.
+    unobservable, unreachable : ndarray, shape (q, 4)
+        Target wall stretches no free-space candidate scans / only pocket candidates scan.
+    """
+
+    xy: NDArray[np.float64]
+    wall_length_m: float
+    unobservable_length_m: float
+    unreachable_length_m: float
+    observable_length_m: float
+    covered_length_m: float
+    uncovered: NDArray[np.float64]
+    uncovered_wall: NDArray[np.int64]
+    overlap_m: NDArray[np.float64]
+    edges: NDArray[np.int64]
+    components: list[NDArray[np.int64]]
+    clearance_violations: list[tuple[int, str]]
+    unobservable: NDArray[np.float64]
+    unreachable: NDArray[np.float64]
+
+    @property
+    def coverage_pct(self) -> float:
+        """Covered share of the observable wall, percent."""
+        if self.observable_length_m <= 0:
+            return 100.0
+        return 100.0 * self.covered_length_m / self.observable_length_m
+
+    @property
+    def uncovered_length_m(self) -> float:
+        return float(np.hypot(*(self.uncovered[:, 2:] - self.uncovered[:, :2]).T).sum())
+
+    @property
+    def connected(self) -> bool:
+        return len(self.components) <= 1
+
+
+def clearance_violations(
+    site: Site, xy: NDArray[np.float64], params: PlanParameters
+) -> list[tuple[int, str]]:
+    """Standpoints that stand where they may not, with a human reason each."""
+    out: list[tuple[int, str]] = []
+    if len(xy) == 0:
+        return out
+    pts = shapely.points(xy)
+    blocked = site.blocked()
+    dist = shapely.distance(blocked, pts)
+    inside = shapely.contains(blocked, pts)
+    in_boundary = shapely.covers(site.boundary, pts)
+    restricted = (
+        shapely.contains(shapely.union_all(site.restricted), pts)
+        if len(site.restricted)
+        else np.zeros(len(xy), bool)
+    )
+    for i in range(len(xy)):
+        if inside[i]:
+            out.append((i, "stands inside a building or obstacle"))
+        elif dist[i] < params.clearance_m - CLEARANCE_TOL_M:
+            gap = f"{dist[i]:.2f} m from a building/obstacle"
+            out.append((i, f"is {gap} (clearance {params.clearance_m} m)"))
+        if restricted[i]:
+            out.append((i, "stands in a restricted area"))
+        if not in_boundary[i]:
+            out.append((i, "stands outside the site boundary"))
+    return out
+
+
+def evaluate_standpoints(
+    site: Site,
+    params: PlanParameters,
+    coverage: Coverage,
+    standpoints_xy: NDArray[np.float64],
+) -> Evaluation:
+    """Coverage, overlap graph and clearance of ``standpoints_xy`` from exact intervals.
+
+    Parameters
+    ----------
+    site, params
+    coverage : Coverage
+        The candidate grid's coverage (defines which wall is observable / unreachable).
+    standpoints_xy : ndarray, shape (k, 2)
+        Standpoints in the site CRS, metres.
+    """
+    xy = np.asarray(standpoints_xy, dtype=float).reshape(-1, 2)
+    vis = compute_visibility(site, xy, params)
+    walls = site.walls
+    tgt = walls.target[vis.wall]
+    scanned = merge_runs(vis.wall[tgt], vis.t0[tgt], vis.t1[tgt])
+    observable = coverage.observable_intervals()
+    unc_w, unc_0, unc_1 = subtract_intervals(observable, scanned)
+    uncovered_len = float((unc_1 - unc_0).sum())
+    p0 = walls.start[unc_w] + walls.direction[unc_w] * unc_0[:, None]
+    p1 = walls.start[unc_w] + walls.direction[unc_w] * unc_1[:, None]
+    k = len(xy)
+    overlap = pairwise_overlap(vis).toarray() if k else np.zeros((0, 0))
+    iu, ju = np.triu_indices(k, 1)
+    keep = overlap[iu, ju] >= params.min_overlap_m - 1e-9
+    edges = np.stack([iu[keep], ju[keep]], axis=1).astype(np.int64)
+    comps: list[NDArray[np.int64]] = []
+    if k:
+        adj = sp.coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(k, k))
+        _, labels = connected_components(adj, directed=False)
+        comps = sorted(
+            (np.flatnonzero(labels == c) for c in np.unique(labels)), key=lambda c: (-len(c), c[0])
+        )
+    return Evaluation(
+        xy=xy,
+        wall_length_m=coverage.wall_length_m,
+        unobservable_length_m=coverage.unobservable_length_m,
+        unreachable_length_m=coverage.unreachable_length_m,
+        observable_length_m=coverage.observable_length_m,
+        covered_length_m=coverage.observable_length_m - uncovered_len,
+        uncovered=np.concatenate([p0, p1], axis=1) if len(unc_w) else np.zeros((0, 4)),
+        uncovered_wall=unc_w,
+        overlap_m=overlap,
+        edges=edges,
+        components=comps,
+        clearance_violations=clearance_violations(site, xy, params),
+        unobservable=coverage.segments(
+            coverage.piece_target & (coverage.piece_count == 0), walls.start, walls.direction
+        ),
+        unreachable=coverage.segments(
+            coverage.piece_target & (coverage.piece_count > 0) & ~coverage.piece_reachable,
+            walls.start,
+            walls.direction,
+        ),
+    )
