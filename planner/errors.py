@@ -12,16 +12,36 @@ class PlannerError(Exception):
     """Base class of all errors the planner raises deliberately."""
 
 
-class SiteFileError(PlannerError, ValueError):
-    """A site, standpoint or plan file is missing, unreadable or malformed."""
+class InputFileError(PlannerError, ValueError):
+    """An input file (site, boundary, standpoints, plan, cloud, mesh) is unreadable or malformed."""
 
 
-class SiteNotFoundError(SiteFileError, FileNotFoundError):
+#: The former name of :class:`InputFileError` (kept: existing code catches it).
+SiteFileError = InputFileError
+
+
+class InputNotFoundError(InputFileError, FileNotFoundError):
     """A file named on the command line or in a call does not exist."""
+
+
+#: The former name of :class:`InputNotFoundError`.
+SiteNotFoundError = InputNotFoundError
+
+
+class InputTooLargeError(InputFileError):
+    """An input holds more bytes (after decompression) than the limit allows."""
+
+
+class OutputFileError(PlannerError, OSError):
+    """An output file cannot be written (missing or read-only folder, not a file, disk full)."""
 
 
 class SiteGeometryError(PlannerError, ValueError):
     """The site's geometry cannot be used (empty, degenerate, invalid, outside the boundary)."""
+
+
+class GeometryTooComplexError(SiteGeometryError):
+    """The site has more vertices or wall edges than the documented limits (``force=True``)."""
 
 
 class CRSError(PlannerError, ValueError):

@@ -119,7 +119,7 @@ def forbid_geometry(site: Site, polygons_lonlat: BaseGeometry | None) -> BaseGeo
     """Project WGS84 forbidden areas into the site CRS."""
     if polygons_lonlat is None:
         return None
-    from planner.site.model import _transformer
+    from planner.site.crs import transformer as _transformer
 
     fwd = _transformer("EPSG:4326", site.crs)
     return shapely.transform(

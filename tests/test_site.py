@@ -221,5 +221,5 @@ def test_osm_gz_and_corrupt_file(tmp_path):
     assert len(site.buildings) >= 20
     bad = tmp_path / "bad.osm.bz2"
     bad.write_bytes(b"this is not bzip2")
-    with pytest.raises(SiteFileError, match="Cannot read OpenStreetMap"):
+    with pytest.raises(SiteFileError, match="Cannot read the OpenStreetMap file"):
         load_site(bad)

@@ -1,8 +1,11 @@
 """Sites: buildings, obstacles, restricted areas and a boundary in a local metric CRS.
 
-A site is read from GeoJSON (RFC 7946, WGS84) or OpenStreetMap XML (``.osm``, ``.osm.bz2``,
-``.osm.gz``, read offline with osmnx) and projected to a metric CRS: the UTM zone of the site's
-centroid unless ``crs`` is given. See ``shared/spec/plan-format.md`` (the public contract).
+This module holds the :class:`Site` and its construction from footprints (:func:`build_site`
+from WGS84 features, :func:`site_from_metric` from metric polygons), with the geometry limits
+(:data:`MAX_POLYGON_VERTICES`, :data:`MAX_SITE_EDGES`). The readers (GeoJSON, OpenStreetMap)
+live in :mod:`planner.site.readers` and the CRS helpers in :mod:`planner.site.crs`; their
+public names stay importable from here. A site is projected to the UTM zone of its repaired
+buildings' centroid unless ``crs`` is given. See ``shared/spec/plan-format.md``.
 
 Building heights come from ``height_m`` (GeoJSON), OSM ``height`` or ``building:levels`` x 3 m;
 otherwise :data:`DEFAULT_HEIGHT_M`.
@@ -10,27 +13,20 @@ otherwise :data:`DEFAULT_HEIGHT_M`.
 
 from __future__ import annotations
 
-import bz2
-import functools
-import gzip
-import json
-import math
-import re
-import tempfile
-import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pyproj
 import shapely
 from numpy.typing import NDArray
-from shapely.geometry import Polygon, box, shape
+from shapely.geometry import Polygon, box
 from shapely.geometry.base import BaseGeometry
 
-from planner.errors import CRSError, SiteFileError, SiteGeometryError, SiteNotFoundError
+from planner._validate import check_metric, finite_number
+from planner.errors import GeometryTooComplexError, ParameterError, SiteGeometryError
+from planner.site.crs import check_crs, crs_distortion_note, utm_crs_for
+from planner.site.crs import transformer as _transformer
 from planner.site.walls import Segments, Walls, extract_walls, polygon_edges
 
 #: Height given to a building without ``height_m`` / ``height`` / ``building:levels``, metres.
@@ -43,11 +39,33 @@ PRECISION_M = 1e-3
 #: OSM ``building=*`` values that are not buildings with walls.
 OSM_NOT_BUILDINGS = frozenset({"no", "roof", "collapsed", "destroyed"})
 KINDS = ("building", "obstacle", "restricted", "boundary")
+#: Most vertices one building or obstacle polygon may have without ``force``.
+MAX_POLYGON_VERTICES = 5_000
+#: Most building and obstacle vertices (about the wall edges) a site may have without ``force``.
+MAX_SITE_EDGES = 50_000
+#: Names that moved to :mod:`planner.site.readers` / :mod:`planner.site.crs` and are still
+#: importable from here.
+_MOVED = {
+    "load_site": "planner.site.readers",
+    "site_from_geojson": "planner.site.readers",
+    "boundary_lonlat": "planner.site.readers",
+    "read_polygons_lonlat": "planner.site.readers",
+    "features_from_geojson": "planner.site.readers",
+    "_boundary_lonlat": "planner.site.readers:boundary_lonlat",
+    "_features_from_geojson": "planner.site.readers:features_from_geojson",
+    "_parse_height": "planner.site.readers:parse_height",
+    "_check_crs": "planner.site.crs:check_crs",
+}
 
 
-@functools.lru_cache(maxsize=32)
-def _transformer(src: str, dst: str) -> pyproj.Transformer:
-    return pyproj.Transformer.from_crs(src, dst, always_xy=True)
+def __getattr__(name: str) -> Any:
+    """Keep ``from planner.site.model import load_site`` (and older private names) working."""
+    import importlib
+
+    if name not in _MOVED:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    module, _, attr = _MOVED[name].partition(":")
+    return getattr(importlib.import_module(module), attr or name)
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -115,270 +133,58 @@ class Site:
         return np.stack([x, y], axis=1)
 
 
-# --------------------------------------------------------------------------------------------
-# Public loaders
-# --------------------------------------------------------------------------------------------
-
-
-def load_site(
-    path: str | Path,
-    *,
-    bbox: Sequence[float] | None = None,
-    boundary: str | Path | None = None,
-    crs: str | None = None,
-    max_range_m: float = 50.0,
-) -> Site:
-    """Read a site from GeoJSON or OpenStreetMap XML.
-
-    Parameters
-    ----------
-    path : str or Path
-        ``.geojson`` / ``.json``, or ``.osm`` / ``.osm.bz2`` / ``.osm.gz``.
-    bbox : (minlon, minlat, maxlon, maxlat), optional
-        WGS84 box used as the site boundary (overrides a boundary feature).
-    boundary : path, optional
-        GeoJSON file whose (single) polygon is the boundary.
-    crs : str, optional
-        Metric CRS to work in (e.g. ``"EPSG:25832"``); default the UTM zone of the centroid.
-    max_range_m : float
-        Scanner range, metres: the default boundary is the buildings' bounding box grown by
-        half of it, and buildings up to this far outside the boundary are kept as occluders.
-
-    Raises
-    ------
-    SiteNotFoundError, SiteFileError, SiteGeometryError, CRSError
-    """
-    path = Path(path)
-    if not path.exists():
-        raise SiteNotFoundError(f"Site file {str(path)!r} does not exist. Check the path.")
-    if not path.is_file():
-        raise SiteFileError(f"Site path {str(path)!r} is not a file.")
-    name = path.name
-    for suffix in (".geojson", ".json", ".osm.bz2", ".osm.gz", ".osm", ".xml"):
-        if name.lower().endswith(suffix):
-            name = name[: -len(suffix)]
-            break
-    boundary_ll = _boundary_lonlat(bbox, boundary)
-    lower = path.name.lower()
-    if lower.endswith((".geojson", ".json")):
-        data = _read_json(path)
-        features = _features_from_geojson(data, str(path))
-    elif lower.endswith((".osm", ".osm.bz2", ".osm.gz", ".xml")):
-        features = _features_from_osm(path, boundary_ll)
-    else:
-        raise SiteFileError(
-            f"Cannot tell the format of {str(path)!r}: use a .geojson file or OpenStreetMap XML "
-            "(.osm, .osm.bz2, .osm.gz). (.pbf is not supported: convert it with `osmium cat`.)"
-        )
-    return build_site(
-        features,
-        boundary_lonlat=boundary_ll,
-        crs=crs,
-        max_range_m=max_range_m,
-        name=name,
-        source=str(path),
-    )
-
-
-def site_from_geojson(
-    data: dict[str, Any] | str | bytes,
-    *,
-    crs: str | None = None,
-    max_range_m: float = 50.0,
-    name: str = "uploaded",
-) -> Site:
-    """Build a site from a GeoJSON FeatureCollection given as a dict or as JSON text."""
-    if isinstance(data, (str, bytes)):
-        try:
-            data = json.loads(data)
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise SiteFileError(f"The uploaded file is not valid JSON: {exc}.") from None
-    features = _features_from_geojson(data, name)
-    return build_site(features, crs=crs, max_range_m=max_range_m, name=name, source=name)
-
-
 @dataclass(frozen=True, slots=True)
-class _Feature:
+class Feature:
+    """One footprint read from a file, before projection.
+
+    Attributes
+    ----------
+    kind : str
+        One of :data:`KINDS`.
+    geometry : shapely Polygon or MultiPolygon
+        WGS84 ``(lon, lat)`` degrees (checked finite and in range by the reader).
+    height_m : float or None
+        Height, metres (None: :data:`DEFAULT_HEIGHT_M` for buildings).
+    label : str
+        Name used in notes and messages.
+    """
+
     kind: str
-    geometry: BaseGeometry  # WGS84
+    geometry: BaseGeometry
     height_m: float | None
     label: str
 
 
-def _boundary_lonlat(
-    bbox: Sequence[float] | None, boundary: str | Path | None
-) -> BaseGeometry | None:
-    if bbox is not None and boundary is not None:
-        raise SiteFileError("Give either a bbox or a boundary file, not both.")
-    if bbox is not None:
-        try:
-            minlon, minlat, maxlon, maxlat = (float(v) for v in bbox)
-        except (TypeError, ValueError):
-            raise SiteFileError(
-                f"bbox must be four numbers minlon,minlat,maxlon,maxlat; got {bbox!r}."
-            ) from None
-        if not (-180 <= minlon < maxlon <= 180 and -90 <= minlat < maxlat <= 90):
-            raise SiteFileError(
-                f"bbox {tuple(bbox)} is not a WGS84 box minlon,minlat,maxlon,maxlat with "
-                "min < max (longitudes in [-180, 180], latitudes in [-90, 90])."
-            )
-        return box(minlon, minlat, maxlon, maxlat)
-    if boundary is not None:
-        bpath = Path(boundary)
-        if not bpath.exists():
-            raise SiteNotFoundError(f"Boundary file {str(bpath)!r} does not exist.")
-        feats = _features_from_geojson(_read_json(bpath), str(bpath), default_kind="boundary")
-        polys = [f.geometry for f in feats]
-        if not polys:
-            raise SiteFileError(f"Boundary file {str(bpath)!r} holds no polygon.")
-        return shapely.union_all(polys)
-    return None
+_Feature = Feature  # the former private name
 
 
-def _read_json(path: Path) -> Any:
-    try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise SiteFileError(f"Cannot read {str(path)!r}: {exc}.") from None
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise SiteFileError(
-            f"{str(path)!r} is not valid JSON (line {exc.lineno}, column {exc.colno}: {exc.msg})."
-        ) from None
+def check_complexity(polygons: Sequence[BaseGeometry], *, force: bool = False) -> None:
+    """Refuse a site above :data:`MAX_POLYGON_VERTICES` per polygon or :data:`MAX_SITE_EDGES`.
 
+    Visibility costs grow with the number of wall edges within range of every candidate, so a
+    1e5-vertex footprint takes minutes. ``force=True`` accepts it anyway; ``simplify_m``
+    (``--simplify-m``) removes vertices that change the footprint by less than that.
 
-def _parse_height(value: Any) -> float | None:
-    if value is None or (isinstance(value, float) and math.isnan(value)):
-        return None
-    if isinstance(value, (int, float)) and not isinstance(value, bool):
-        return float(value) if value > 0 else None
-    m = re.match(r"^\s*([0-9]+(?:[.,][0-9]+)?)\s*(m|meters|metres)?\s*$", str(value))
-    if m:
-        h = float(m.group(1).replace(",", "."))
-        return h if h > 0 else None
-    return None
-
-
-def _features_from_geojson(
-    data: Any, where: str, *, default_kind: str = "building"
-) -> list[_Feature]:
-    if not isinstance(data, dict) or data.get("type") != "FeatureCollection":
-        got = data.get("type") if isinstance(data, dict) else type(data).__name__
-        raise SiteFileError(
-            f"{where!r} is not a GeoJSON FeatureCollection (its type is {got!r}). A site file "
-            "is a FeatureCollection of Polygon features with properties.kind = building, "
-            "obstacle, restricted or boundary."
+    Raises
+    ------
+    GeometryTooComplexError
+    """
+    if force or not len(polygons):
+        return
+    counts = shapely.get_num_coordinates(np.asarray(polygons, dtype=object))
+    worst = int(np.argmax(counts))
+    if counts[worst] > MAX_POLYGON_VERTICES:
+        raise GeometryTooComplexError(
+            f"Polygon {worst} has {int(counts[worst]):,} vertices, more than the limit "
+            f"{MAX_POLYGON_VERTICES:,}: visibility would take very long. Simplify it (CLI "
+            "--simplify-m 0.05, i.e. 5 cm) or accept it with --force."
         )
-    raw = data.get("features")
-    if not isinstance(raw, list):
-        raise SiteFileError(f"{where!r}: 'features' must be a list.")
-    out: list[_Feature] = []
-    for i, feat in enumerate(raw):
-        if not isinstance(feat, dict) or not isinstance(feat.get("geometry"), dict):
-            raise SiteFileError(f"{where!r}: feature {i} has no geometry object.")
-        props = feat.get("properties") or {}
-        kind = props.get("kind", default_kind)
-        if kind not in KINDS:
-            raise SiteFileError(
-                f"{where!r}: feature {i} has kind {kind!r}; use one of {', '.join(KINDS)}."
-            )
-        gtype = feat["geometry"].get("type")
-        if gtype not in ("Polygon", "MultiPolygon"):
-            if gtype in ("Point", "MultiPoint", "LineString", "MultiLineString"):
-                continue  # points and lines carry no footprint; ignored (documented)
-            raise SiteFileError(f"{where!r}: feature {i} has unsupported geometry {gtype!r}.")
-        try:
-            geom = shape(feat["geometry"])
-        except Exception as exc:  # shapely raises several types for malformed coordinates
-            raise SiteFileError(
-                f"{where!r}: feature {i} has malformed coordinates ({exc})."
-            ) from None
-        coords = shapely.get_coordinates(geom)
-        if len(coords) and (np.abs(coords[:, 0]).max() > 180 or np.abs(coords[:, 1]).max() > 90):
-            raise CRSError(
-                f"{where!r}: feature {i} has coordinates outside WGS84 lon/lat "
-                f"(e.g. {coords[0].tolist()}). GeoJSON must be in WGS84 (RFC 7946); "
-                "reproject it first."
-            )
-        label = str(props.get("name", props.get("id", f"feature {i}")))
-        out.append(_Feature(kind, geom, _parse_height(props.get("height_m")), label))
-    return out
-
-
-def _features_from_osm(path: Path, boundary_ll: BaseGeometry | None) -> list[_Feature]:
-    import osmnx  # imported lazily: slow to import
-
-    lower = path.name.lower()
-    tmp: tempfile.TemporaryDirectory[str] | None = None
-    read_path = path
-    try:
-        if lower.endswith(".gz"):
-            tmp = tempfile.TemporaryDirectory()
-            read_path = Path(tmp.name) / "site.osm"
-            with gzip.open(path, "rb") as src:
-                read_path.write_bytes(src.read())
-        elif lower.endswith(".bz2"):
-            with bz2.open(path, "rb") as src:  # check it really is bzip2 for a clear error
-                src.read(16)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            gdf = osmnx.features.features_from_xml(read_path, tags={"building": True})
-    except (OSError, EOFError) as exc:
-        raise SiteFileError(f"Cannot read OpenStreetMap file {str(path)!r}: {exc}.") from None
-    except Exception as exc:
-        if type(exc).__name__ == "InsufficientResponseError":
-            raise SiteGeometryError(
-                f"{str(path)!r} contains no OpenStreetMap building (no element tagged building=*)."
-            ) from None
-        raise SiteFileError(
-            f"osmnx could not read {str(path)!r} as OpenStreetMap XML ({type(exc).__name__}: "
-            f"{exc}). Is it complete (every way's nodes present)?"
-        ) from None
-    finally:
-        if tmp is not None:
-            tmp.cleanup()
-    out: list[_Feature] = []
-    cols = set(gdf.columns)
-    for _, row in gdf.iterrows():
-        geom = row.geometry
-        if geom is None or geom.geom_type not in ("Polygon", "MultiPolygon"):
-            continue
-        tag = str(row.get("building", "yes"))
-        if tag in OSM_NOT_BUILDINGS:
-            continue
-        h = _parse_height(row.get("height")) if "height" in cols else None
-        if h is None and "building:levels" in cols:
-            levels = _parse_height(row.get("building:levels"))
-            h = levels * LEVEL_HEIGHT_M if levels else None
-        out.append(_Feature("building", geom, h, str(row.get("name", "")) or "building"))
-    if boundary_ll is not None and not any(f.geometry.intersects(boundary_ll) for f in out):
-        minx, miny, maxx, maxy = shapely.total_bounds([f.geometry for f in out])
-        raise SiteGeometryError(
-            f"The boundary does not meet any building of {str(path)!r}: its buildings lie in "
-            f"lon {minx:.5f}..{maxx:.5f}, lat {miny:.5f}..{maxy:.5f}. Pick a bbox inside that."
+    if counts.sum() > MAX_SITE_EDGES:
+        raise GeometryTooComplexError(
+            f"The site has {int(counts.sum()):,} building and obstacle vertices, more than the "
+            f"limit {MAX_SITE_EDGES:,}: crop it with --bbox, simplify it (--simplify-m 0.05) or "
+            "accept it with --force."
         )
-    return out
-
-
-def utm_crs_for(lon: float, lat: float) -> str:
-    """EPSG code of the UTM zone containing ``(lon, lat)`` (WGS84 degrees)."""
-    zone = int(math.floor((lon + 180.0) / 6.0)) % 60 + 1
-    return f"EPSG:{32600 + zone if lat >= 0 else 32700 + zone}"
-
-
-def _check_crs(crs: str) -> str:
-    try:
-        c = pyproj.CRS.from_user_input(crs)
-    except pyproj.exceptions.CRSError:
-        raise CRSError(f"Unknown CRS {crs!r}: give e.g. 'EPSG:25832'.") from None
-    if not c.is_projected or c.axis_info[0].unit_name not in ("metre", "meter"):
-        raise CRSError(
-            f"CRS {crs!r} is not a projected CRS in metres; the planner needs metric coordinates "
-            "(e.g. a UTM zone such as 'EPSG:32632')."
-        )
-    auth = c.to_authority()
-    return f"{auth[0]}:{auth[1]}" if auth else c.to_string()
 
 
 def _clean_polygons(
@@ -398,19 +204,57 @@ def _clean_polygons(
     return out
 
 
+def _site_lonlat(buildings: list[Feature]) -> tuple[float, float]:
+    """Centroid of the *repaired* building footprints, WGS84 degrees (picks the UTM zone).
+
+    The centroid of an invalid (self-intersecting) polygon can lie anywhere, even zones away;
+    ``make_valid`` first gives the centroid of what is actually built.
+    """
+    valid = [shapely.make_valid(f.geometry) for f in buildings]
+    centroid = shapely.union_all(valid).centroid
+    if centroid.is_empty or not np.isfinite([centroid.x, centroid.y]).all():
+        minx, miny, maxx, maxy = shapely.total_bounds([f.geometry for f in buildings])
+        return (minx + maxx) / 2, (miny + maxy) / 2
+    return float(centroid.x), float(centroid.y)
+
+
 def build_site(
-    features: list[_Feature],
+    features: list[Feature],
     *,
     boundary_lonlat: BaseGeometry | None = None,
     crs: str | None = None,
     max_range_m: float = 50.0,
     name: str = "site",
     source: str = "",
+    simplify_m: float = 0.0,
+    force: bool = False,
 ) -> Site:
-    """Project features to the metric CRS and derive walls and occluders."""
-    if not math.isfinite(max_range_m) or max_range_m <= 0:
+    """Project features to the metric CRS and derive walls and occluders.
+
+    Parameters
+    ----------
+    features : list of Feature
+        WGS84 footprints (from :mod:`planner.site.readers`).
+    boundary_lonlat : shapely geometry, optional
+        WGS84 boundary (overrides a boundary feature).
+    crs : str, optional
+        Metric CRS; default the UTM zone of the repaired buildings' centroid. A CRS that
+        distorts distances at the site adds a ``warning:`` note (:mod:`planner.site.crs`).
+    max_range_m : float
+        Scanner range, metres (default boundary margin and occluder reach).
+    simplify_m : float
+        Douglas-Peucker tolerance applied to every footprint in the metric CRS, metres
+        (topology preserved; 0 keeps every vertex).
+    force : bool
+        Skip the geometry complexity limits (:func:`check_complexity`).
+    """
+    max_range_m = finite_number(max_range_m, "max_range_m", error=SiteGeometryError)
+    simplify_m = finite_number(simplify_m, "simplify_m")
+    if max_range_m <= 0:
         raise SiteGeometryError(f"max_range_m must be > 0, got {max_range_m}.")
-    by_kind: dict[str, list[_Feature]] = {k: [] for k in KINDS}
+    if simplify_m < 0:
+        raise ParameterError(f"simplify_m must be >= 0 m, got {simplify_m}.")
+    by_kind: dict[str, list[Feature]] = {k: [] for k in KINDS}
     for f in features:
         by_kind[f.kind].append(f)
     if not by_kind["building"]:
@@ -422,31 +266,44 @@ def build_site(
         raise SiteGeometryError(
             f"{source or name!r} has {len(by_kind['boundary'])} boundary features; at most one."
         )
-    centroid = shapely.union_all([f.geometry for f in by_kind["building"]]).centroid
-    metric = _check_crs(crs) if crs else utm_crs_for(centroid.x, centroid.y)
+    lon, lat = _site_lonlat(by_kind["building"])
+    notes: list[str] = []
+    if crs:
+        metric = check_crs(crs)
+        warning = crs_distortion_note(metric, lon, lat)
+        if warning:
+            notes.append(warning)
+    else:
+        metric = utm_crs_for(lon, lat)
     fwd = _transformer("EPSG:4326", metric)
 
     def project(g: BaseGeometry) -> BaseGeometry:
         return shapely.transform(g, lambda c: np.stack(fwd.transform(c[:, 0], c[:, 1]), axis=1))
 
-    notes: list[str] = []
+    n_before = n_after = 0
 
     def polys(kind: str) -> tuple[list[Polygon], list[float | None]]:
-        geoms, labels, heights = [], [], []
-        for f in by_kind[kind]:
-            geoms.append(project(f.geometry))
-            labels.append(f.label)
-            heights.append(f.height_m)
+        nonlocal n_before, n_after
         out, hs = [], []
-        for g, lab, h in zip(geoms, labels, heights, strict=True):
-            parts = _clean_polygons([g], [lab], kind, notes)
+        for f in by_kind[kind]:
+            g = project(f.geometry)
+            if simplify_m > 0:
+                n_before += shapely.get_num_coordinates(g)
+                g = shapely.simplify(g, simplify_m, preserve_topology=True)
+                n_after += shapely.get_num_coordinates(g)
+            parts = _clean_polygons([g], [f.label], kind, notes)
             out.extend(parts)
-            hs.extend([h] * len(parts))
+            hs.extend([f.height_m] * len(parts))
         return out, hs
 
     buildings, b_heights = polys("building")
     obstacles, o_heights = polys("obstacle")
     restricted, _ = polys("restricted")
+    if simplify_m > 0:
+        notes.append(
+            f"simplified the footprints with a {simplify_m} m tolerance: {n_before:,} -> "
+            f"{n_after:,} vertices."
+        )
     if not buildings:
         raise SiteGeometryError(f"{source or name!r}: every building polygon was degenerate.")
 
@@ -477,6 +334,7 @@ def build_site(
         name=name,
         source=source,
         notes=notes,
+        force=force,
     )
 
 
@@ -493,6 +351,7 @@ def site_from_metric(
     name: str = "site",
     source: str = "",
     notes: Sequence[str] = (),
+    force: bool = False,
 ) -> Site:
     """Build a site from polygons already in a metric CRS (tests, notebooks, generators).
 
@@ -507,6 +366,12 @@ def site_from_metric(
         Default: the buildings' bounding box grown by ``max_range_m / 2``.
     crs : str
         The metric CRS the coordinates are in.
+    force : bool
+        Skip the geometry complexity limits (:func:`check_complexity`).
+
+    Raises
+    ------
+    SiteGeometryError, GeometryTooComplexError
     """
     notes = list(notes)
     buildings = list(buildings)
@@ -514,6 +379,12 @@ def site_from_metric(
     restricted = list(restricted)
     if not buildings:
         raise SiteGeometryError(f"{source or name!r} has no building.")
+    check_complexity(buildings + obstacles, force=force)
+    check_metric(
+        shapely.get_coordinates(np.asarray(buildings + obstacles + restricted, dtype=object)),
+        f"{source or name!r}",
+        error=SiteGeometryError,
+    )
     b_heights = list(heights_m) if heights_m is not None else [None] * len(buildings)
     o_heights = (
         list(obstacle_heights_m) if obstacle_heights_m is not None else [None] * len(obstacles)
