@@ -239,6 +239,22 @@ def find_nonfinite(obj: Any, where: str = "$") -> str | None:
     return None
 
 
+def nonfinite_to_null(obj: Any) -> Any:
+    """A copy of a JSON-like object with every NaN/infinite float replaced by ``None``.
+
+    For reports whose producers use NaN for "not known" (e.g. the registration report's
+    ``overlap_m`` without a plan, errors of stations without a true pose): there ``null``
+    means "not known / not defined", as documented in the README.
+    """
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: nonfinite_to_null(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [nonfinite_to_null(v) for v in obj]
+    return obj
+
+
 def dumps_json(obj: Any, *, indent: int | None = 1, what: str = "output") -> str:
     """Strict JSON text (``allow_nan=False``) with a trailing newline.
 

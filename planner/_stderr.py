@@ -4,7 +4,8 @@ SCIP (through OR-Tools' GSCIP) prints two ``ERROR`` lines about event handlers o
 (``shared/notes/method.md``); they are not errors and alarm users. Command-line entry points
 call :func:`filter_native_stderr` once: Python's ``sys.stderr`` keeps writing to the real
 stderr directly, while file descriptor 2 (used by C/C++ code) goes through a pipe whose lines
-are forwarded unless they match a known-harmless pattern. The library itself never calls this.
+are forwarded unless they match a known-harmless pattern. The library itself never calls this,
+and it does nothing when ``sys.stderr`` has been replaced (pytest's ``capsys``, embedding).
 """
 
 from __future__ import annotations
@@ -24,8 +25,8 @@ _installed = False
 def filter_native_stderr() -> None:
     """Install the filter (idempotent; a no-op where fd 2 cannot be redirected)."""
     global _installed
-    if _installed:
-        return
+    if _installed or sys.stderr is not sys.__stderr__:
+        return  # already installed, or Python's stderr is redirected (tests, embedding): keep it
     try:
         real = os.dup(2)
         r, w = os.pipe()

@@ -11,6 +11,7 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
+from planner._validate import finite_fields
 from planner.errors import ParameterError
 
 #: Largest candidate grid built without ``force=True`` (documented in the README).
@@ -50,17 +51,7 @@ class PlanParameters:
     closed_route: bool = True
 
     def __post_init__(self) -> None:
-        for f in dataclasses.fields(self):
-            value = getattr(self, f.name)
-            if f.type in ("bool", bool):
-                if not isinstance(value, bool):
-                    raise ParameterError(f"{f.name} must be true or false, got {value!r}.")
-                continue
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise ParameterError(f"{f.name} must be a number, got {value!r}.")
-            if not math.isfinite(value):
-                raise ParameterError(f"{f.name} must be a finite number, got {value!r}.")
-            object.__setattr__(self, f.name, float(value))
+        finite_fields(self)  # bools are bools, every number finite (planner._validate)
         if self.grid_step_m <= 0:
             raise ParameterError(
                 f"grid_step_m must be > 0 m, got {self.grid_step_m}; the paper uses 1.5 m."

@@ -282,6 +282,8 @@ def test_bad_plans_are_clear_errors(tmp_path: Path) -> None:
     with pytest.raises(SiteFileError, match="does not pass through standpoint"):
         export_plan(wrong, csv_path=tmp_path / "x.csv")
     with pytest.raises(SiteFileError, match="'crs'"):
-        export_plan({"standpoints": []}, csv_path=tmp_path / "x.csv")
+        export_plan({"format": "scanplan.plan/1", "standpoints": []}, csv_path=tmp_path / "x.csv")
+    with pytest.raises(SiteFileError, match="format"):
+        export_plan({"crs": "EPSG:32632", "standpoints": []}, csv_path=tmp_path / "x.csv")
     with pytest.raises(SiteFileError, match="Nothing to export"):
         export_plan(plan)

@@ -10,18 +10,18 @@
   of those waypoints in visiting order (what field GPS apps navigate), and the walkable polyline
   as a ``trk`` so the app can draw the real path around the buildings.
 
-The plan is read as plain JSON (``shared/spec/plan-format.md``): ``crs``, ``standpoints`` (``id,
-x, y`` and optionally ``lon, lat``), ``overlap_edges`` (``a, b, overlap_m``) and ``route``
-(``order, closed, length_m, polyline``; may be ``null``; one route per reachable group is
-either a list of such objects or an object with a ``groups`` list of them). Site
-coordinates are converted to WGS84 with pyproj from the plan's ``crs``.
+The plan is read with :func:`planner.plan.planfile.read_plan` (the one plan reader: strict
+JSON, ``"format": "scanplan.plan/1"`` required; ``shared/spec/plan-format.md``): ``crs``,
+``standpoints`` (``id, x, y`` and optionally ``lon, lat``), ``overlap_edges`` (``a, b,
+overlap_m``) and ``route`` (``order, closed, length_m, polyline``; may be ``null``; one route
+per reachable group is either a list of such objects or an object with a ``groups`` list of
+them). Site coordinates are converted to WGS84 with pyproj from the plan's ``crs``.
 """
 
 from __future__ import annotations
 
 import csv
 import io
-import json
 import math
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
@@ -32,7 +32,10 @@ import numpy as np
 import pyproj
 from numpy.typing import NDArray
 
-from planner.errors import CRSError, SiteFileError, SiteNotFoundError
+from planner._files import check_writable, dumps_json, write_text
+from planner._validate import json_int
+from planner.errors import CRSError, SiteFileError
+from planner.plan.planfile import check_plan, read_plan
 
 GPX_NS = "http://www.topografix.com/GPX/1/1"
 XSI_NS = "http://www.w3.org/2001/XMLSchema-instance"
@@ -141,29 +144,6 @@ def _transform(transformer: pyproj.Transformer, xy: NDArray[np.float64]) -> NDAr
 # --------------------------------------------------------------------------------------------
 
 
-def read_plan(path: str | Path) -> dict[str, Any]:
-    """Read ``plan.json`` as plain JSON.
-
-    Raises
-    ------
-    SiteNotFoundError, SiteFileError
-    """
-    p = Path(path)
-    if not p.is_file():
-        raise SiteNotFoundError(f"Plan file {str(p)!r} does not exist. Check the path.")
-    try:
-        data = json.loads(p.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError) as exc:
-        raise SiteFileError(f"Cannot read plan {str(p)!r}: {exc}.") from None
-    except json.JSONDecodeError as exc:
-        raise SiteFileError(
-            f"Plan {str(p)!r} is not valid JSON (line {exc.lineno}, column {exc.colno}: {exc.msg})."
-        ) from None
-    if not isinstance(data, dict):
-        raise SiteFileError(f"Plan {str(p)!r} must be a JSON object (see plan-format.md).")
-    return data
-
-
 def _num(value: Any, what: str) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
         raise SiteFileError(f"Plan: {what} must be a finite number, got {value!r}.")
@@ -205,9 +185,7 @@ def plan_view(plan: dict[str, Any], *, name: str = "plan") -> PlanView:
     for i, sp in enumerate(sps):
         if not isinstance(sp, dict) or not {"id", "x", "y"} <= set(sp):
             raise SiteFileError(f"Plan: standpoint {i} must have 'id', 'x' and 'y'.")
-        if isinstance(sp["id"], bool) or not isinstance(sp["id"], int):
-            raise SiteFileError(f"Plan: standpoint {i} has a non-integer id {sp['id']!r}.")
-        ids.append(sp["id"])
+        ids.append(json_int(sp["id"], f"Plan: standpoint {i} id"))
         xy.append((_num(sp["x"], f"standpoint {i} x"), _num(sp["y"], f"standpoint {i} y")))
     if len(set(ids)) != len(ids):
         raise SiteFileError("Plan: standpoint ids must be unique.")
@@ -215,10 +193,17 @@ def plan_view(plan: dict[str, Any], *, name: str = "plan") -> PlanView:
     xy_arr = np.array(xy, dtype=float).reshape(-1, 2)
     row_of = {sid: r for r, sid in enumerate(ids)}
     edges = []
-    for e in plan.get("overlap_edges") or []:
-        if not isinstance(e, dict) or e.get("a") not in row_of or e.get("b") not in row_of:
-            raise SiteFileError(f"Plan: overlap edge {e!r} does not join two standpoint ids.")
-        edges.append((int(e["a"]), int(e["b"]), _num(e.get("overlap_m", 0.0), "overlap_m")))
+    raw_edges = plan.get("overlap_edges") or []
+    if not isinstance(raw_edges, list):
+        raise SiteFileError("Plan: 'overlap_edges' must be a list.")
+    for j, e in enumerate(raw_edges):
+        at = f"Plan: overlap edge {j}"
+        if not isinstance(e, dict):
+            raise SiteFileError(f"{at} must be an object with 'a', 'b' and 'overlap_m'.")
+        a, b = json_int(e.get("a"), f"{at} a"), json_int(e.get("b"), f"{at} b")
+        if a not in row_of or b not in row_of:
+            raise SiteFileError(f"{at} ({a}-{b}) does not join two standpoint ids.")
+        edges.append((a, b, _num(e.get("overlap_m", 0.0), "overlap_m")))
     raw = plan.get("route")
     if raw is None:
         raw_routes = []
@@ -238,9 +223,16 @@ def _route_part(route: Any, j: int, row_of: dict[int, int], xy: NDArray[np.float
     if not isinstance(route, dict) or not {"order", "closed", "polyline"} <= set(route):
         raise SiteFileError(f"Plan: {where} must have 'order', 'closed' and 'polyline'.")
     order = route["order"]
-    if not isinstance(order, list) or any(o not in row_of for o in order) or not order:
+    if not isinstance(order, list) or not order:
         raise SiteFileError(f"Plan: {where}.order must be a non-empty list of standpoint ids.")
-    closed = bool(route["closed"])
+    order = [json_int(o, f"Plan: {where}.order[{k}]") for k, o in enumerate(order)]
+    if any(o not in row_of for o in order):
+        raise SiteFileError(f"Plan: {where}.order names an id that is not a standpoint.")
+    closed = route["closed"]
+    if not isinstance(closed, bool):
+        raise SiteFileError(
+            f"Plan: {where}.closed must be true or false (JSON booleans), got {closed!r}."
+        )
     poly = _xy_array(route["polyline"], f"{where}.polyline")
     if len(poly) == 0:
         raise SiteFileError(f"Plan: {where}.polyline is empty.")
@@ -441,26 +433,25 @@ def export_plan(
     ------
     SiteFileError, SiteNotFoundError, CRSError
     """
+    if geojson is None and csv_path is None and gpx is None:
+        raise SiteFileError("Nothing to export: give a GeoJSON, CSV or GPX output path.")
+    outputs = [(p, w) for p, w in ((geojson, "GeoJSON"), (csv_path, "CSV"), (gpx, "GPX")) if p]
+    for path, what in outputs:  # before any work: an unwritable path fails at once
+        check_writable(path, what=f"{what} file")
     name = "plan"
     if not isinstance(plan, dict):
         name = Path(plan).stem
         plan = read_plan(plan)
-    if geojson is None and csv_path is None and gpx is None:
-        raise SiteFileError("Nothing to export: give a GeoJSON, CSV or GPX output path.")
+    else:
+        plan = check_plan(plan)
     view = plan_view(plan, name=name)
-    written = []
-    for path, text in (
-        (geojson, lambda: json.dumps(plan_to_geojson(view), indent=1) + "\n"),
-        (csv_path, lambda: plan_to_csv(view)),
-        (gpx, lambda: plan_to_gpx(view)),
-    ):
-        if path is None:
-            continue
-        out = Path(path)
-        try:
-            out.parent.mkdir(parents=True, exist_ok=True)
-            out.write_text(text(), encoding="utf-8")
-        except OSError as exc:
-            raise SiteFileError(f"Cannot write {str(out)!r}: {exc}.") from None
-        written.append(out)
-    return written
+    # Every text is built before the first file is replaced: a bad plan writes nothing.
+    texts = {
+        "GeoJSON": lambda: dumps_json(plan_to_geojson(view), what="GeoJSON export"),
+        "CSV": lambda: plan_to_csv(view),
+        "GPX": lambda: plan_to_gpx(view),
+    }
+    built = [(Path(path), what, texts[what]()) for path, what in outputs]
+    for out, what, text in built:
+        write_text(out, text, what=f"{what} file")
+    return [out for out, _, _ in built]

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 import math
 from pathlib import Path
 from typing import Any
@@ -17,7 +16,19 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from planner.errors import SiteFileError, SiteNotFoundError
+from planner._files import MAX_INPUT_BYTES, read_limited, write_json
+from planner._validate import (
+    MAX_METRIC_ABS_M,
+    check_lonlat,
+    check_metric,
+    coords_array,
+    expect_dict,
+    finite_number,
+    json_int,
+    loads_json,
+    read_json,
+)
+from planner.errors import InputFileError, InputNotFoundError
 from planner.params import PlanParameters
 from planner.plan.evaluate import Evaluation
 from planner.site.model import Site
@@ -98,90 +109,134 @@ def plan_dict(
 
 
 def write_plan(plan: dict[str, Any], path: str | Path) -> Path:
-    """Write a plan as JSON (UTF-8, indented); creates parent folders."""
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    p.write_text(json.dumps(plan, indent=1, allow_nan=False) + "\n", encoding="utf-8")
-    return p
+    """Write a plan as strict JSON (UTF-8, indented), atomically; creates parent folders.
+
+    Raises
+    ------
+    OutputFileError
+        The path cannot be written, or the plan holds a NaN/infinite number (nothing written).
+    """
+    return write_json(path, plan, what="plan file")
 
 
-def read_plan(path: str | Path) -> dict[str, Any]:
-    """Read and validate a plan.json (format, crs, standpoints)."""
-    p = Path(path)
-    if not p.exists():
-        raise SiteNotFoundError(f"Plan file {str(p)!r} does not exist.")
-    try:
-        plan = json.loads(p.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise SiteFileError(f"Cannot read plan {str(p)!r}: {exc}.") from None
-    if not isinstance(plan, dict) or plan.get("format") != FORMAT:
-        raise SiteFileError(f'{str(p)!r} is not a plan file (expected "format": "{FORMAT}").')
-    if not isinstance(plan.get("crs"), str) or not isinstance(plan.get("standpoints"), list):
-        raise SiteFileError(f"{str(p)!r}: a plan needs 'crs' and a 'standpoints' list.")
-    for i, s in enumerate(plan["standpoints"]):
-        if not isinstance(s, dict) or not all(
-            isinstance(s.get(k), (int, float)) for k in ("x", "y")
-        ):
-            raise SiteFileError(f"{str(p)!r}: standpoint {i} needs numeric 'x' and 'y'.")
-    return plan
+def read_plan(path: str | Path, *, max_input_bytes: int = MAX_INPUT_BYTES) -> dict[str, Any]:
+    """Read and validate a plan.json: the one plan reader of check, export, simulate, register.
 
+    The rule: strict JSON, an object with ``"format": "scanplan.plan/1"`` (required), a string
+    ``crs`` and a ``standpoints`` list of objects with an integer ``id`` (unique) and finite
+    numbers ``x``, ``y`` (and ``lon``, ``lat`` when present).
 
-def _looks_lonlat(a: NDArray[np.float64]) -> bool:
-    return bool(np.all(np.abs(a[:, 0]) <= 180) and np.all(np.abs(a[:, 1]) <= 90))
-
-
-def read_standpoints(path: str | Path, site: Site) -> NDArray[np.float64]:
-    """Standpoints from CSV, GeoJSON points or a plan.json, as site-CRS ``(k, 2)`` metres.
-
-    CSV needs a header with ``x,y`` (site CRS metres) or ``lon,lat`` (WGS84). GeoJSON points are
-    WGS84 (RFC 7946). A plan.json must be in the site's CRS (or its lon/lat are used).
+    Raises
+    ------
+    InputNotFoundError, InputFileError, InputTooLargeError
     """
     p = Path(path)
     if not p.exists():
-        raise SiteNotFoundError(f"Standpoint file {str(p)!r} does not exist.")
-    try:
-        text = p.read_text(encoding="utf-8-sig")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise SiteFileError(f"Cannot read {str(p)!r}: {exc}.") from None
-    lower = p.name.lower()
-    if lower.endswith((".json", ".geojson")):
-        try:
-            data = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise SiteFileError(f"{str(p)!r} is not valid JSON: {exc}.") from None
-        if isinstance(data, dict) and data.get("format") == FORMAT:
-            plan = read_plan(p)
-            sps = plan["standpoints"]
-            if plan["crs"] == site.crs or not sps:
-                return np.array([[s["x"], s["y"]] for s in sps], float).reshape(-1, 2)
-            if all("lon" in s and "lat" in s for s in sps):
-                return site.from_lonlat(np.array([[s["lon"], s["lat"]] for s in sps], float))
-            raise SiteFileError(
-                f"{str(p)!r} is in {plan['crs']} but the site is in {site.crs}, and the plan has "
-                "no lon/lat: re-plan with --crs or add lon/lat."
-            )
-        if isinstance(data, dict) and data.get("type") == "FeatureCollection":
-            pts = []
-            for i, f in enumerate(data.get("features") or []):
-                g = (f or {}).get("geometry") or {}
-                if g.get("type") == "Point":
-                    pts.append(g.get("coordinates", [])[:2])
-                elif g.get("type") == "MultiPoint":
-                    pts.extend(c[:2] for c in g.get("coordinates", []))
-                else:
-                    continue
-                if len(pts[-1]) != 2:
-                    raise SiteFileError(f"{str(p)!r}: point feature {i} has bad coordinates.")
-            if not pts:
-                raise SiteFileError(f"{str(p)!r} has no Point features.")
-            ll = np.array(pts, float)
-            if not _looks_lonlat(ll):
-                raise SiteFileError(f"{str(p)!r}: GeoJSON points must be WGS84 lon/lat (RFC 7946).")
-            return site.from_lonlat(ll)
-        raise SiteFileError(
-            f"{str(p)!r} is neither a plan.json nor a GeoJSON FeatureCollection of points."
+        raise InputNotFoundError(f"Plan file {str(p)!r} does not exist. Check the path.")
+    plan = read_json(p, what="plan file", max_bytes=max_input_bytes)
+    return check_plan(plan, f"Plan {str(p)!r}")
+
+
+def check_plan(plan: Any, where: str = "Plan") -> dict[str, Any]:
+    """Validate a plan dict (see :func:`read_plan`); return it unchanged."""
+    if not isinstance(plan, dict) or plan.get("format") != FORMAT:
+        got = plan.get("format") if isinstance(plan, dict) else type(plan).__name__
+        raise InputFileError(
+            f'{where} is not a plan file (expected "format": "{FORMAT}", got {str(got)[:40]!r}).'
         )
-    # CSV
+    if not isinstance(plan.get("crs"), str) or not isinstance(plan.get("standpoints"), list):
+        raise InputFileError(f"{where}: a plan needs 'crs' (a string) and a 'standpoints' list.")
+    ids = set()
+    for i, s in enumerate(plan["standpoints"]):
+        at = f"{where}: standpoint {i}"
+        s = expect_dict(s, at)
+        sid = json_int(s.get("id", i), f"{at} id")
+        if sid in ids:
+            raise InputFileError(f"{where}: standpoint id {sid} appears twice; ids are unique.")
+        ids.add(sid)
+        for k in ("x", "y"):
+            v = finite_number(s.get(k), f"{at} {k}", error=InputFileError)
+            if abs(v) > MAX_METRIC_ABS_M:
+                raise InputFileError(f"{at} {k} = {v} is not a plausible coordinate, metres.")
+        if "lon" in s or "lat" in s:
+            lonlat = [
+                finite_number(s.get(k), f"{at} {k}", error=InputFileError) for k in ("lon", "lat")
+            ]
+            check_lonlat(np.array([lonlat]), at)
+    return plan
+
+
+def read_standpoints(
+    path: str | Path, site: Site, *, max_input_bytes: int = MAX_INPUT_BYTES
+) -> NDArray[np.float64]:
+    """Standpoints from CSV, GeoJSON points or a plan.json, as site-CRS ``(k, 2)`` metres.
+
+    CSV needs a header with ``x,y`` (site CRS metres) or ``lon,lat`` (WGS84). GeoJSON points are
+    WGS84 (RFC 7946). A plan.json must be in the site's CRS (or its lon/lat are used). Every
+    coordinate must be a finite number (WGS84 ones in range).
+
+    Raises
+    ------
+    InputNotFoundError, InputFileError, InputTooLargeError, CRSError
+    """
+    p = Path(path)
+    if not p.exists():
+        raise InputNotFoundError(f"Standpoint file {str(p)!r} does not exist. Check the path.")
+    raw = read_limited(p, max_bytes=max_input_bytes, what="standpoint file")
+    where = f"Standpoint file {str(p)!r}"
+    if p.name.lower().endswith((".json", ".geojson")):
+        xy = _standpoints_json(loads_json(raw, where), where, site)
+    else:
+        try:
+            text = raw.decode("utf-8-sig")
+        except UnicodeDecodeError as exc:
+            raise InputFileError(f"{where} is not UTF-8 text ({exc.reason}).") from None
+        xy = _standpoints_csv(text, where, site)
+    return check_metric(xy, where)
+
+
+def plan_standpoints(plan: dict[str, Any]) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+    """Standpoint ids, shape (k,), and ``x, y``, shape (k, 2), metres, of a checked plan."""
+    sps = check_plan(plan)["standpoints"]
+    ids = np.array([s.get("id", i) for i, s in enumerate(sps)], dtype=np.int64)
+    xy = np.array([[s["x"], s["y"]] for s in sps], dtype=np.float64).reshape(-1, 2)
+    return ids, xy
+
+
+def _standpoints_json(data: Any, where: str, site: Site) -> NDArray[np.float64]:
+    if isinstance(data, dict) and data.get("format") == FORMAT:
+        plan = check_plan(data, where)
+        sps = plan["standpoints"]
+        if plan["crs"] == site.crs or not sps:
+            return np.array([[s["x"], s["y"]] for s in sps], float).reshape(-1, 2)
+        if all("lon" in s and "lat" in s for s in sps):
+            return site.from_lonlat(np.array([[s["lon"], s["lat"]] for s in sps], float))
+        raise InputFileError(
+            f"{where} is in {plan['crs']} but the site is in {site.crs}, and the plan has "
+            "no lon/lat: re-plan with --crs or add lon/lat."
+        )
+    if isinstance(data, dict) and data.get("type") == "FeatureCollection":
+        feats = data.get("features")
+        if not isinstance(feats, list):
+            raise InputFileError(f"{where}: 'features' must be a list.")
+        pts: list[NDArray[np.float64]] = []
+        for i, f in enumerate(feats):
+            at = f"{where}: feature {i}"
+            g = expect_dict(expect_dict(f, at).get("geometry"), f"{at} geometry")
+            if g.get("type") == "Point":
+                pts.append(coords_array([g.get("coordinates")], f"{at} Point"))
+            elif g.get("type") == "MultiPoint":
+                pts.append(coords_array(g.get("coordinates"), f"{at} MultiPoint"))
+        if not pts or not sum(len(a) for a in pts):
+            raise InputFileError(f"{where} has no Point features.")
+        ll = check_lonlat(np.concatenate(pts), where)
+        return site.from_lonlat(ll)
+    raise InputFileError(
+        f"{where} is neither a plan.json nor a GeoJSON FeatureCollection of points."
+    )
+
+
+def _standpoints_csv(text: str, where: str, site: Site) -> NDArray[np.float64]:
     reader = csv.DictReader(io.StringIO(text))
     fields = [f.strip().lower() for f in (reader.fieldnames or [])]
     reader.fieldnames = fields
@@ -192,27 +247,28 @@ def read_standpoints(path: str | Path, site: Site) -> NDArray[np.float64]:
     elif {"lng", "lat"} <= set(fields):
         keys, is_ll = ("lng", "lat"), True
     else:
-        raise SiteFileError(
-            f"{str(p)!r}: a standpoint CSV needs a header with x,y (site CRS {site.crs}, "
-            f"metres) or lon,lat (WGS84); found {fields or 'no header'}."
+        raise InputFileError(
+            f"{where}: a standpoint CSV needs a header with x,y (site CRS {site.crs}, "
+            f"metres) or lon,lat (WGS84); found {fields[:10] or 'no header'}."
         )
     rows = []
-    for n, row in enumerate(reader, start=2):
-        try:
-            a, b = float(row[keys[0]]), float(row[keys[1]])
-        except (TypeError, ValueError):
-            raise SiteFileError(
-                f"{str(p)!r} line {n}: {keys[0]},{keys[1]} must be numbers, got "
-                f"{row.get(keys[0])!r},{row.get(keys[1])!r}."
-            ) from None
-        if not (math.isfinite(a) and math.isfinite(b)):
-            raise SiteFileError(f"{str(p)!r} line {n}: coordinates must be finite.")
-        rows.append((a, b))
+    try:
+        for n, row in enumerate(reader, start=2):
+            try:
+                a, b = float(row[keys[0]]), float(row[keys[1]])
+            except (TypeError, ValueError):
+                raise InputFileError(
+                    f"{where} line {n}: {keys[0]},{keys[1]} must be numbers, got "
+                    f"{str(row.get(keys[0]))[:40]!r},{str(row.get(keys[1]))[:40]!r}."
+                ) from None
+            if not (math.isfinite(a) and math.isfinite(b)):
+                raise InputFileError(f"{where} line {n}: coordinates must be finite.")
+            rows.append((a, b))
+    except csv.Error as exc:
+        raise InputFileError(f"{where} is not a readable CSV file ({exc}).") from None
     if not rows:
-        raise SiteFileError(f"{str(p)!r} lists no standpoint.")
+        raise InputFileError(f"{where} lists no standpoint.")
     arr = np.array(rows, float)
     if is_ll:
-        if not _looks_lonlat(arr):
-            raise SiteFileError(f"{str(p)!r}: lon/lat values out of range.")
-        return site.from_lonlat(arr)
+        return site.from_lonlat(check_lonlat(arr, where))
     return arr

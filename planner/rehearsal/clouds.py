@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from planner._files import atomic_open, write_with
 from planner.errors import ParameterError, SiteFileError, SiteNotFoundError
 
 #: Coordinates up to this magnitude (metres) are written as float32 (about 0.5 mm resolution at
@@ -664,9 +665,9 @@ def write_cloud(path: str | Path, cloud: PointCloud) -> Path:
             f"Cannot write point cloud {str(path)!r}: unknown suffix {suffix!r}; use one of "
             f"{', '.join(writers)}."
         )
-    path.parent.mkdir(parents=True, exist_ok=True)
-    writers[suffix](path, cloud)
-    return path
+    # Written to a temporary file with the same suffix, then renamed over ``path``: a failed or
+    # interrupted write leaves the previous file untouched (planner._files).
+    return write_with(path, lambda tmp: writers[suffix](tmp, cloud), what="point cloud")
 
 
 def _coord_dtype(xyz: NDArray[np.float64]) -> str:
@@ -727,7 +728,7 @@ def write_ply(
     vrec = np.empty(n, dtype=[(nm, "<" + a.dtype.str[1:]) for nm, a in vcols])
     for nm, a in vcols:
         vrec[nm] = a
-    with path.open("wb") as fh:
+    with atomic_open(path, "wb", what="PLY file") as fh:
         fh.write(("\n".join(lines) + "\n").encode("ascii"))
         fh.write(vrec.tobytes())
         if faces is not None:
@@ -786,7 +787,7 @@ def _write_pcd(path: Path, cloud: PointCloud) -> None:
     rec = np.empty(len(cloud), dtype=[(nm, "<" + a.dtype.str[1:]) for nm, a in cols])
     for nm, a in cols:
         rec[nm] = a
-    with path.open("wb") as fh:
+    with open(path, "wb") as fh:  # a temporary path: write_cloud replaces the target
         fh.write(("\n".join(header) + "\n").encode("ascii"))
         fh.write(rec.tobytes())
 

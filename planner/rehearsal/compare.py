@@ -441,10 +441,11 @@ def histogram_png(
         fig.colorbar(sc, ax=ax3, label="distance [cm]")
         ax3.set_title("top view")
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    return path
+    from planner._files import write_with
+
+    fmt = Path(path).suffix.lower().lstrip(".") or "png"
+    # Atomic (planner._files): the previous image stays if saving fails.
+    return write_with(path, lambda tmp: fig.savefig(tmp, format=fmt), what="histogram")
 
 
 def load_reference(

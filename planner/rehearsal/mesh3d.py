@@ -404,6 +404,7 @@ def export_mesh(mesh: SceneMesh, path: str | Path) -> Path:
     Path
         The file written.
     """
+    from planner._files import write_bytes, write_with
     from planner.rehearsal.clouds import write_ply
 
     path = Path(path)
@@ -450,10 +451,9 @@ def export_mesh(mesh: SceneMesh, path: str | Path) -> Path:
             "face_part": mesh.face_part.tolist(),
             "part_names": list(mesh.part_names),
         }
-        path.write_bytes(trimesh.exchange.gltf.export_glb(scene))
-        return path
-    tm.export(str(path))
-    return path
+        return write_bytes(path, trimesh.exchange.gltf.export_glb(scene), what="GLB file")
+    # Atomic (planner._files): trimesh picks the format from the temporary file's suffix.
+    return write_with(path, lambda tmp: tm.export(str(tmp)), what="mesh file")
 
 
 def load_mesh(path: str | Path, *, crs: str | None = None) -> SceneMesh:

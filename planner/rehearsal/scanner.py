@@ -27,7 +27,6 @@ errs in x, y and heading, not in tilt.
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from collections.abc import Sequence
@@ -38,6 +37,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from planner._validate import finite_fields
 from planner.errors import ParameterError
 from planner.rehearsal.clouds import PointCloud, apply_transform, rotate, write_cloud
 from planner.rehearsal.mesh3d import KIND_CLOSURE, KIND_GROUND, SceneMesh
@@ -46,6 +46,12 @@ from planner.rehearsal.mesh3d import KIND_CLOSURE, KIND_GROUND, SceneMesh
 SCANS_FORMAT = "scanplan.scans/1"
 #: Rays cast per open3d call (bounds the memory of one call to about 100 MB).
 RAY_CHUNK = 4_000_000
+#: Most rays per station a :class:`ScannerModel` may cast (a 0.05 deg step over the default
+#: -60..90 deg of elevation is 21.6 M); finer steps would need tens of GiB (the ray
+#: directions alone are 24 B a ray).
+MAX_RAYS_PER_STATION = 30_000_000
+#: Bytes per ray of the directions and the returned points (for the message of the limit).
+RAY_BYTES = 64
 
 
 @dataclass(frozen=True, slots=True)
@@ -83,13 +89,7 @@ class ScannerModel:
     ground_max_incidence_deg: float = 85.0
 
     def __post_init__(self) -> None:
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise ParameterError(f"{f.name} must be a number, got {value!r}.")
-            if not math.isfinite(value):
-                raise ParameterError(f"{f.name} must be finite, got {value!r}.")
-            object.__setattr__(self, f.name, float(value))
+        finite_fields(self)
         if not 0 < self.angular_step_deg <= 10:
             raise ParameterError(
                 f"angular_step_deg must lie in (0, 10] degrees, got {self.angular_step_deg} "
@@ -99,6 +99,16 @@ class ScannerModel:
             raise ParameterError(
                 "The vertical field of view needs -90 <= elevation_min_deg < elevation_max_deg "
                 f"<= 90, got {self.elevation_min_deg} .. {self.elevation_max_deg}."
+            )
+        fov = self.elevation_max_deg - self.elevation_min_deg
+        rays = (360.0 / self.angular_step_deg) * (fov / self.angular_step_deg + 1)
+        if rays > MAX_RAYS_PER_STATION:
+            finest = math.sqrt(360.0 * fov / MAX_RAYS_PER_STATION)
+            raise ParameterError(
+                f"angular_step_deg {self.angular_step_deg} would cast {rays:.3g} rays per "
+                f"station (about {rays * RAY_BYTES / 2**30:,.0f} GiB for the rays and points), "
+                f"more than the limit {MAX_RAYS_PER_STATION:,}; use a step of at least "
+                f"{math.ceil(finest * 1000) / 1000} deg for this field of view."
             )
         if self.instrument_height_m <= 0:
             raise ParameterError(
@@ -447,9 +457,10 @@ def write_simulation(
     Path
         The ``poses.json`` written.
     """
+    from planner._files import check_writable_dir, write_json
     from planner.rehearsal.mesh3d import export_mesh
 
-    out = Path(out_dir)
+    out = check_writable_dir(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     stations = []
     for s in sim.scans:
@@ -484,6 +495,4 @@ def write_simulation(
         export_mesh(mesh, out / "scene.ply")
         export_mesh(mesh, out / "scene.glb")
         doc["scene"] = {"ply": "scene.ply", "glb": "scene.glb"}
-    path = out / "poses.json"
-    path.write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
-    return path
+    return write_json(out / "poses.json", doc, what="poses file")

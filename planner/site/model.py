@@ -450,3 +450,34 @@ def site_from_metric(
         source=source,
         notes=tuple(notes),
     )
+
+
+def check_site_point(site: Site, xy: Any, what: str = "point") -> NDArray[np.float64]:
+    """Check a user-given point ``(x, y)`` (site CRS, metres) against the site.
+
+    It must be finite, not inside a building or obstacle, and inside the boundary or at most
+    the boundary's diameter away from it (a point 5000 km away is a wrong CRS or a typo).
+
+    Raises
+    ------
+    ParameterError
+    """
+    p = np.asarray(xy, dtype=float).reshape(-1)
+    if p.shape != (2,) or not np.isfinite(p).all():
+        raise ParameterError(f"{what} must be finite x,y in the site CRS {site.crs}, got {xy!r}.")
+    pt = shapely.Point(p)
+    minx, miny, maxx, maxy = site.boundary.bounds
+    reach = max(maxx - minx, maxy - miny)
+    dist = float(site.boundary.distance(pt))
+    if dist > reach:
+        raise ParameterError(
+            f"{what} ({p[0]:.1f}, {p[1]:.1f}) is {dist / 1000:,.1f} km from the site's boundary "
+            f"(x {minx:.0f}..{maxx:.0f}, y {miny:.0f}..{maxy:.0f} in {site.crs}); give a point "
+            "on the site, in the site's CRS (metres, not lon/lat)."
+        )
+    if site.blocked().contains(pt):
+        raise ParameterError(
+            f"{what} ({p[0]:.1f}, {p[1]:.1f}) lies inside a building or obstacle; give a point "
+            "where the robot can stand."
+        )
+    return p

@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import argparse
-import json
+import math
 import sys
 from typing import Any
 
+from planner._files import MAX_INPUT_BYTES
 from planner.errors import ParameterError
 from planner.params import NUMERIC_PARAMETERS, PlanParameters
-from planner.site.model import Site, load_site
+from planner.site import MAX_POLYGON_VERTICES, MAX_SITE_EDGES, Site, load_site
 
 _HELP = {
     "grid_step_m": "candidate grid spacing, m (paper: 1.5)",
@@ -30,6 +31,8 @@ def bbox_arg(text: str) -> tuple[float, float, float, float]:
         ) from None
     if len(vals) != 4:
         raise argparse.ArgumentTypeError(f"--bbox needs 4 numbers, got {len(vals)}")
+    if not all(math.isfinite(v) for v in vals):
+        raise argparse.ArgumentTypeError(f"--bbox needs finite numbers, got {text!r}")
     return vals  # type: ignore[return-value]
 
 
@@ -38,7 +41,28 @@ def xy_arg(text: str) -> tuple[float, float]:
         x, y = (float(v) for v in text.split(","))
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected x,y in the site CRS, got {text!r}") from None
+    if not (math.isfinite(x) and math.isfinite(y)):
+        raise argparse.ArgumentTypeError(f"expected finite x,y in the site CRS, got {text!r}")
     return x, y
+
+
+def finite_float(text: str) -> float:
+    """An argparse type: a finite number (``nan`` and ``inf`` are refused)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    return value
+
+
+def positive_mb(text: str) -> float:
+    """An argparse type: a positive number of MiB."""
+    value = finite_float(text)
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"expected a positive number of MiB, got {text!r}")
+    return value
 
 
 def add_site_args(p: argparse.ArgumentParser) -> None:
@@ -47,7 +71,43 @@ def add_site_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--bbox", type=bbox_arg, metavar="MINLON,MINLAT,MAXLON,MAXLAT",
                    help="WGS84 box used as the site boundary")  # fmt: skip
     g.add_argument("--boundary", metavar="FILE", help="GeoJSON polygon used as the boundary")
-    p.add_argument("--crs", help="metric CRS to work in (default: UTM zone of the centroid)")
+    p.add_argument(
+        "--crs",
+        help="metric CRS to work in (default: UTM zone of the centroid; a CRS that distorts "
+        "distances at the site is accepted with a warning)",
+    )
+    add_input_args(p)
+
+
+def add_input_args(p: argparse.ArgumentParser) -> None:
+    """``--max-input-mb``, ``--simplify-m`` and ``--force`` (input and geometry limits)."""
+    g = p.add_argument_group("input limits")
+    g.add_argument(
+        "--max-input-mb",
+        type=positive_mb,
+        default=MAX_INPUT_BYTES / 2**20,
+        metavar="MB",
+        help="largest input file after decompression, MiB (refused beyond; default "
+        f"{MAX_INPUT_BYTES // 2**20})",
+    )
+    g.add_argument(
+        "--simplify-m",
+        type=finite_float,
+        default=0.0,
+        metavar="M",
+        help="simplify footprints with this tolerance, m (e.g. 0.05); default 0 (off)",
+    )
+    g.add_argument(
+        "--force",
+        action="store_true",
+        help=f"accept a site above the geometry limits ({MAX_POLYGON_VERTICES:,} vertices per "
+        f"polygon, {MAX_SITE_EDGES:,} in all) and a candidate grid above its size limit",
+    )
+
+
+def max_input_bytes(args: argparse.Namespace) -> int:
+    """The ``--max-input-mb`` option in bytes."""
+    return max(1, int(getattr(args, "max_input_mb", MAX_INPUT_BYTES / 2**20) * 2**20))
 
 
 def add_param_args(p: argparse.ArgumentParser) -> None:
@@ -56,13 +116,21 @@ def add_param_args(p: argparse.ArgumentParser) -> None:
     for name in NUMERIC_PARAMETERS:
         g.add_argument(
             "--" + name.replace("_", "-"),
-            type=float,
+            type=finite_float,
             default=getattr(defaults, name),
             metavar="V",
             help=f"{_HELP[name]}; default {getattr(defaults, name)}",
         )
-    g.add_argument("--force", action="store_true",
-                   help="build the candidate grid even above the size limit")  # fmt: skip
+
+
+def check_outputs(args: argparse.Namespace, *names: str) -> None:
+    """Check, before any work, that the output files named by these options can be written."""
+    from planner._files import check_writable
+
+    for name in names:
+        value = getattr(args, name, None)
+        if value:
+            check_writable(value, what=f"--{name.replace('_', '-')} file")
 
 
 def add_output_args(p: argparse.ArgumentParser, what: str) -> None:
@@ -82,7 +150,14 @@ def load_site_from_args(args: argparse.Namespace) -> Site:
     if max_range is None or max_range <= 0:
         raise ParameterError(f"max_range_m must be > 0, got {max_range}.")
     return load_site(
-        args.site, bbox=args.bbox, boundary=args.boundary, crs=args.crs, max_range_m=max_range
+        args.site,
+        bbox=args.bbox,
+        boundary=args.boundary,
+        crs=args.crs,
+        max_range_m=max_range,
+        max_input_bytes=max_input_bytes(args),
+        simplify_m=args.simplify_m,
+        force=args.force,
     )
 
 
@@ -100,10 +175,11 @@ class Progress:
 
 
 def emit(args: argparse.Namespace, doc: dict[str, Any]) -> None:
+    from planner._files import dumps_json
     from planner.plan.planfile import write_plan
 
+    text = dumps_json(doc, what="plan") if args.json else None  # strict JSON, checked first
     if args.out:
         write_plan(doc, args.out)
-    if args.json:
-        json.dump(doc, sys.stdout, indent=1)
-        sys.stdout.write("\n")
+    if text is not None:
+        sys.stdout.write(text)

@@ -38,15 +38,17 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
+    from planner.cli.commands._common import check_outputs, max_input_bytes
     from planner.pipeline import check
     from planner.plan.planfile import read_standpoints
 
+    check_outputs(args, "out")
     progress = Progress(not (args.quiet or args.json))
     params = params_from_args(args)
     site = load_site_from_args(args)
     for note in site.notes:
         progress(f"note: {note}")
-    xy = read_standpoints(args.standpoints, site)
+    xy = read_standpoints(args.standpoints, site, max_input_bytes=max_input_bytes(args))
     ev, report = check(site, params, xy, force=args.force, progress=progress)
     emit(args, report)
     if not args.json:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 from typing import Any
@@ -52,15 +51,19 @@ def run(args: argparse.Namespace) -> int:
     """Compare and print the statistics."""
     import numpy as np
 
+    from planner._files import dumps_json, write_text
+    from planner.cli.commands._common import check_outputs
     from planner.rehearsal.clouds import PointCloud, read_cloud, write_cloud
     from planner.rehearsal.compare import colour_by_distance, compare, histogram_png, load_reference
     from planner.rehearsal.mesh3d import SceneMesh
 
+    check_outputs(args, "histogram", "coloured", "report")  # before any work
     cloud = read_cloud(args.cloud, crs=args.crs)
     ref = load_reference(args.reference, crs=args.reference_crs or cloud.crs, lod=args.lod)
     result = compare(cloud, ref, max_distance_m=args.max_distance_m)
     doc = result.to_json()
     doc["cloud"], doc["reference_file"] = str(args.cloud), str(args.reference)
+    text = dumps_json(doc, what="comparison summary")  # strict JSON, checked before writing
     if args.histogram:
         histogram_png(
             result,
@@ -81,10 +84,9 @@ def run(args: argparse.Namespace) -> int:
         )
         write_cloud(args.coloured, PointCloud(cloud.xyz, fields, crs=cloud.crs))
     if args.report:
-        Path(args.report).write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
+        write_text(args.report, text, what="--report file")
     if args.json:
-        json.dump(doc, sys.stdout, indent=1)
-        sys.stdout.write("\n")
+        sys.stdout.write(text)
         return 0
     s = result.stats
     kind = "mesh" if isinstance(ref, SceneMesh) else "cloud"

@@ -32,6 +32,8 @@ def run(args: argparse.Namespace) -> int:
     if args.geojson is None and args.csv is None and args.gpx is None:
         print("error: give at least one of --geojson FILE, --csv FILE, --gpx FILE", file=sys.stderr)
         return 2
+    # export_plan checks every output path before reading the plan, builds every text, then
+    # replaces the files atomically: a failure leaves the previous files as they were.
     for path in export_plan(args.plan, geojson=args.geojson, csv_path=args.csv, gpx=args.gpx):
         print(f"wrote {path}")
     return 0

@@ -100,10 +100,13 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
+    from planner.cli.commands._common import check_outputs, max_input_bytes
     from planner.errors import ParameterError
     from planner.pipeline import forbid_geometry, make_plan
-    from planner.site.model import _boundary_lonlat
+    from planner.site.model import check_site_point
+    from planner.site.readers import read_polygons_lonlat
 
+    check_outputs(args, "out")
     progress = Progress(not (args.quiet or args.json))
     if args.end is not None and not args.open_route:
         raise ParameterError("--end only makes sense with --open-route.")
@@ -114,7 +117,17 @@ def run(args: argparse.Namespace) -> int:
     site = load_site_from_args(args)
     for note in site.notes:
         progress(f"note: {note}")
-    forbid = forbid_geometry(site, _boundary_lonlat(None, args.forbid)) if args.forbid else None
+    forbid = None
+    if args.forbid:
+        forbid_ll = read_polygons_lonlat(
+            args.forbid, what="--forbid file", max_input_bytes=max_input_bytes(args)
+        )
+        forbid = forbid_geometry(site, forbid_ll)
+    for what, value in (("--start", args.start), ("--end", args.end)):
+        if value is not None and not isinstance(value, int):
+            check_site_point(site, value, what)
+    for pin in args.pin:
+        check_site_point(site, pin, "--pin")
     start = (
         args.start if isinstance(args.start, int) or args.start is None else np.array(args.start)
     )

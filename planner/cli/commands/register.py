@@ -68,18 +68,21 @@ def run(args: argparse.Namespace) -> int:
     """Register, write the cloud and the report, print tables."""
     import itertools
 
+    from planner._files import check_writable, dumps_json, nonfinite_to_null, write_text
     from planner.errors import SiteFileError
+    from planner.plan.planfile import read_plan
     from planner.rehearsal.clouds import write_cloud
     from planner.rehearsal.registration import (
         RegistrationOptions,
         edges_from_plan,
         load_scan_dir,
-        read_plan,
         register_scans,
         registered_cloud,
-        write_report,
     )
 
+    report_path = Path(args.report) if args.report else Path(args.out).with_suffix(".report.json")
+    check_writable(args.out, what="--out cloud")  # before any work
+    check_writable(report_path, what="report file")
     scans = load_scan_dir(args.scans, use_initial_poses=not args.no_initial_poses)
     if args.plan:
         plan = read_plan(args.plan)
@@ -116,14 +119,12 @@ def run(args: argparse.Namespace) -> int:
         options=opts,
     )
     cloud = registered_cloud(scans, result)
+    # Strict JSON, built before writing; NaN ("not known") is written as null (README).
+    report_text = dumps_json(nonfinite_to_null(result.to_json()), what="registration report")
     write_cloud(args.out, cloud)
-    report_path = Path(args.report) if args.report else Path(args.out).with_suffix(".report.json")
-    write_report(report_path, result)
+    write_text(report_path, report_text, what="report file")
     if args.json:
-        import json
-
-        json.dump(result.to_json(), sys.stdout, indent=1)
-        sys.stdout.write("\n")
+        sys.stdout.write(report_text)
     else:
         print(summary(result, anchor_pose))
         print(f"wrote {args.out} ({len(cloud):,} points) and {report_path}")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from planner.cli.commands._common import add_site_args
+from planner.cli.commands._common import add_site_args, finite_float
 
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -27,54 +27,59 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     )
     p.add_argument("plan", metavar="PLAN", help="plan.json written by `planner plan`")
     add_site_args(p)
-    p.add_argument("--out", metavar="DIR", required=True, help="folder to write the scans to")
+    p.add_argument(
+        "--out",
+        metavar="DIR",
+        required=True,
+        help="folder to write the scans to (created; an existing file there is refused)",
+    )
     g = p.add_argument_group("scanner model")
     g.add_argument(
         "--angular-step-deg",
-        type=float,
+        type=finite_float,
         default=d.angular_step_deg,
         metavar="V",
         help=f"angle between rays, deg; default {d.angular_step_deg}",
     )
     g.add_argument(
         "--elevation-min-deg",
-        type=float,
+        type=finite_float,
         default=d.elevation_min_deg,
         metavar="V",
         help=f"lowest ray above the horizon, deg; default {d.elevation_min_deg}",
     )
     g.add_argument(
         "--elevation-max-deg",
-        type=float,
+        type=finite_float,
         default=d.elevation_max_deg,
         metavar="V",
         help=f"highest ray, deg; default {d.elevation_max_deg}",
     )
     g.add_argument(
         "--instrument-height-m",
-        type=float,
+        type=finite_float,
         default=d.instrument_height_m,
         metavar="V",
         help=f"scanner height above ground, m; default {d.instrument_height_m}",
     )
-    g.add_argument("--min-range-m", type=float, metavar="V", help="default: the plan's")
-    g.add_argument("--max-range-m", type=float, metavar="V", help="default: the plan's")
+    g.add_argument("--min-range-m", type=finite_float, metavar="V", help="default: the plan's")
+    g.add_argument("--max-range-m", type=finite_float, metavar="V", help="default: the plan's")
     g.add_argument(
         "--max-incidence-deg",
-        type=float,
+        type=finite_float,
         metavar="V",
         help="largest beam-to-normal angle on walls, deg; default: the plan's",
     )
     g.add_argument(
         "--ground-max-incidence-deg",
-        type=float,
+        type=finite_float,
         default=d.ground_max_incidence_deg,
         metavar="V",
         help=f"the same on the ground; default {d.ground_max_incidence_deg}",
     )
     g.add_argument(
         "--range-noise-mm",
-        type=float,
+        type=finite_float,
         default=d.range_noise_mm,
         metavar="V",
         help=f"range noise (standard deviation), mm; default {d.range_noise_mm}",
@@ -82,14 +87,14 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     e = p.add_argument_group("initial-pose error (odometry)")
     e.add_argument(
         "--pose-error-m",
-        type=float,
+        type=finite_float,
         default=0.3,
         metavar="V",
         help="horizontal error of every initial pose, m; default 0.3",
     )
     e.add_argument(
         "--pose-error-deg",
-        type=float,
+        type=finite_float,
         default=2.0,
         metavar="V",
         help="heading error of every initial pose, deg; default 2",
@@ -100,15 +105,18 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     """Simulate the scans and print a per-station summary."""
+    from planner._files import check_writable_dir
+    from planner.cli.commands._common import max_input_bytes
     from planner.errors import SiteFileError
     from planner.params import PlanParameters
+    from planner.plan.planfile import plan_standpoints, read_plan
     from planner.rehearsal.mesh3d import extrude_site
-    from planner.rehearsal.registration import read_plan, standpoints_from_plan
     from planner.rehearsal.scanner import ScannerModel, simulate_scans, write_simulation
-    from planner.site.model import load_site
+    from planner.site import load_site
 
-    plan = read_plan(args.plan)
-    ids, xy = standpoints_from_plan(plan)
+    check_writable_dir(args.out, what="--out folder")  # before any work
+    plan = read_plan(args.plan, max_input_bytes=max_input_bytes(args))
+    ids, xy = plan_standpoints(plan)
     if len(ids) == 0:
         status = (plan.get("solver") or {}).get("status")
         raise SiteFileError(
@@ -136,6 +144,9 @@ def run(args: argparse.Namespace) -> int:
         boundary=args.boundary,
         crs=args.crs or plan.get("crs"),
         max_range_m=scanner.max_range_m,
+        max_input_bytes=max_input_bytes(args),
+        simplify_m=args.simplify_m,
+        force=args.force,
     )
     mesh = extrude_site(site, ground_margin_m=scanner.max_range_m)
     sim = simulate_scans(
