@@ -294,10 +294,11 @@ def _open_any(path: Path) -> IO[bytes]:
     return open(path, "rb")
 
 
-def _too_large(path: Path, max_bytes: int, what: str) -> InputTooLargeError:
-    mb = max_bytes / 2**20
+def too_large_error(path: Path, max_bytes: int, what: str) -> InputTooLargeError:
+    """The error for an input above the byte limit (says how to crop it or raise the limit)."""
+    size = f"{max_bytes / 2**20:,.0f} MiB" if max_bytes >= 2**20 else f"{max_bytes:,} bytes"
     return InputTooLargeError(
-        f"The {what} {str(path)!r} holds more than {mb:,.0f} MiB once decompressed (the input "
+        f"The {what} {str(path)!r} holds more than {size} once decompressed (the input "
         "limit); crop it (e.g. `osmium extract`) or raise the limit (CLI --max-input-mb)."
     )
 
@@ -313,7 +314,7 @@ def _chunks(path: Path, max_bytes: int, what: str) -> Iterator[bytes]:
             while chunk := fh.read(CHUNK_BYTES):
                 total += len(chunk)
                 if total > max_bytes:
-                    raise _too_large(path, max_bytes, what)
+                    raise too_large_error(path, max_bytes, what)
                 yield chunk
     except (OSError, EOFError, ValueError) as exc:
         if isinstance(exc, InputFileError):

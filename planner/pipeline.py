@@ -201,6 +201,13 @@ def make_plan(
         prep.coverage, params, n_walls=len(site.walls), pinned=pinned_rows, forbid=forbid
     )
     timings["problem"] = time.perf_counter() - t
+    if len(problem.targets) == 0:
+        raise ParameterError(
+            "No candidate standpoint can scan any target wall with these parameters (e.g. "
+            f"max_incidence_deg = {params.max_incidence_deg:g} leaves no visible wall, or the "
+            f"range {params.min_range_m:g}..{params.max_range_m:g} m misses every wall): "
+            "nothing to plan. Use the paper's values (max_incidence_deg 70, range 1..50 m)."
+        )
     opts: dict[str, Any] = {
         "connectivity": params.connectivity,
         "time_limit_s": time_limit_s,

@@ -204,7 +204,7 @@ def plan_standpoints(plan: dict[str, Any]) -> tuple[NDArray[np.int64], NDArray[n
 
 
 def _standpoints_json(data: Any, where: str, site: Site) -> NDArray[np.float64]:
-    if isinstance(data, dict) and data.get("format") == FORMAT:
+    if isinstance(data, dict) and "format" in data:  # a plan (check_plan says if not ours)
         plan = check_plan(data, where)
         sps = plan["standpoints"]
         if plan["crs"] == site.crs or not sps:

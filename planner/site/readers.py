@@ -139,11 +139,11 @@ def site_from_geojson(
     (:class:`~planner.errors.InputTooLargeError`); see :func:`load_site` for the rest.
     """
     if isinstance(data, (str, bytes)):
-        from planner._files import _too_large
+        from planner._files import too_large_error
 
         size = len(data) if isinstance(data, bytes) else len(data.encode("utf-8"))
         if size > check_max_bytes(max_input_bytes):
-            raise _too_large(Path(name), max_input_bytes, "uploaded site")
+            raise too_large_error(Path(name), max_input_bytes, "uploaded site")
         data = loads_json(data, f"The uploaded file {name!r}")
     features = features_from_geojson(data, name)
     return build_site(
@@ -295,8 +295,6 @@ def features_from_geojson(
 def _features_from_osm(
     path: Path, boundary_ll: BaseGeometry | None, max_input_bytes: int
 ) -> list[Feature]:
-    import osmnx  # imported lazily: slow to import
-
     lower = path.name.lower()
     tmp: tempfile.TemporaryDirectory[str] | None = None
     read_path = path
@@ -310,9 +308,11 @@ def _features_from_osm(
                 what="OpenStreetMap file",
             )
         elif path.stat().st_size > max_input_bytes:
-            from planner._files import _too_large
+            from planner._files import too_large_error
 
-            raise _too_large(path, max_input_bytes, "OpenStreetMap file")
+            raise too_large_error(path, max_input_bytes, "OpenStreetMap file")
+        import osmnx  # imported lazily (slow), after the size check
+
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             gdf = osmnx.features.features_from_xml(read_path, tags={"building": True})

@@ -83,9 +83,9 @@ def run(args: argparse.Namespace) -> int:
     report_path = Path(args.report) if args.report else Path(args.out).with_suffix(".report.json")
     check_writable(args.out, what="--out cloud")  # before any work
     check_writable(report_path, what="report file")
+    plan = read_plan(args.plan) if args.plan else None  # cheap checks first
     scans = load_scan_dir(args.scans, use_initial_poses=not args.no_initial_poses)
-    if args.plan:
-        plan = read_plan(args.plan)
+    if plan is not None:
         edges, overlap = edges_from_plan(plan)
         have = set(scans.station_ids.tolist())
         missing = sorted({int(x) for x in edges.ravel()} - have)
