@@ -34,7 +34,7 @@ from numpy.typing import NDArray
 
 from planner._files import check_writable, dumps_json, write_text
 from planner._validate import json_int
-from planner.errors import CRSError, SiteFileError
+from planner.errors import CRSError, InputFileError
 from planner.plan.planfile import check_plan, read_plan
 
 GPX_NS = "http://www.topografix.com/GPX/1/1"
@@ -146,7 +146,7 @@ def _transform(transformer: pyproj.Transformer, xy: NDArray[np.float64]) -> NDAr
 
 def _num(value: Any, what: str) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise SiteFileError(f"Plan: {what} must be a finite number, got {value!r}.")
+        raise InputFileError(f"Plan: {what} must be a finite number, got {value!r}.")
     return float(value)
 
 
@@ -154,9 +154,9 @@ def _xy_array(value: Any, what: str) -> NDArray[np.float64]:
     try:
         a = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
-        raise SiteFileError(f"Plan: {what} must be a list of [x, y] pairs.") from None
+        raise InputFileError(f"Plan: {what} must be a list of [x, y] pairs.") from None
     if a.ndim != 2 or a.shape[1] != 2 or not np.isfinite(a).all():
-        raise SiteFileError(f"Plan: {what} must be a list of finite [x, y] pairs.")
+        raise InputFileError(f"Plan: {what} must be a list of finite [x, y] pairs.")
     return a
 
 
@@ -165,7 +165,7 @@ def plan_view(plan: dict[str, Any], *, name: str = "plan") -> PlanView:
 
     Raises
     ------
-    SiteFileError
+    InputFileError
         A required field is missing or malformed, or a route polyline does not pass through
         the standpoints of its ``order``.
     CRSError
@@ -173,36 +173,36 @@ def plan_view(plan: dict[str, Any], *, name: str = "plan") -> PlanView:
     """
     for key in ("crs", "standpoints"):
         if key not in plan:
-            raise SiteFileError(f"Plan has no {key!r} field (see plan-format.md).")
+            raise InputFileError(f"Plan has no {key!r} field (see plan-format.md).")
     try:
         transformer = pyproj.Transformer.from_crs(str(plan["crs"]), "EPSG:4326", always_xy=True)
     except pyproj.exceptions.CRSError:
         raise CRSError(f"Plan crs {plan['crs']!r} is not a known CRS.") from None
     sps = plan["standpoints"]
     if not isinstance(sps, list):
-        raise SiteFileError("Plan: 'standpoints' must be a list.")
+        raise InputFileError("Plan: 'standpoints' must be a list.")
     ids, xy = [], []
     for i, sp in enumerate(sps):
         if not isinstance(sp, dict) or not {"id", "x", "y"} <= set(sp):
-            raise SiteFileError(f"Plan: standpoint {i} must have 'id', 'x' and 'y'.")
+            raise InputFileError(f"Plan: standpoint {i} must have 'id', 'x' and 'y'.")
         ids.append(json_int(sp["id"], f"Plan: standpoint {i} id"))
         xy.append((_num(sp["x"], f"standpoint {i} x"), _num(sp["y"], f"standpoint {i} y")))
     if len(set(ids)) != len(ids):
-        raise SiteFileError("Plan: standpoint ids must be unique.")
+        raise InputFileError("Plan: standpoint ids must be unique.")
     id_arr = np.array(ids, dtype=np.int64)
     xy_arr = np.array(xy, dtype=float).reshape(-1, 2)
     row_of = {sid: r for r, sid in enumerate(ids)}
     edges = []
     raw_edges = plan.get("overlap_edges") or []
     if not isinstance(raw_edges, list):
-        raise SiteFileError("Plan: 'overlap_edges' must be a list.")
+        raise InputFileError("Plan: 'overlap_edges' must be a list.")
     for j, e in enumerate(raw_edges):
         at = f"Plan: overlap edge {j}"
         if not isinstance(e, dict):
-            raise SiteFileError(f"{at} must be an object with 'a', 'b' and 'overlap_m'.")
+            raise InputFileError(f"{at} must be an object with 'a', 'b' and 'overlap_m'.")
         a, b = json_int(e.get("a"), f"{at} a"), json_int(e.get("b"), f"{at} b")
         if a not in row_of or b not in row_of:
-            raise SiteFileError(f"{at} ({a}-{b}) does not join two standpoint ids.")
+            raise InputFileError(f"{at} ({a}-{b}) does not join two standpoint ids.")
         edges.append((a, b, _num(e.get("overlap_m", 0.0), "overlap_m")))
     raw = plan.get("route")
     if raw is None:
@@ -221,21 +221,21 @@ def plan_view(plan: dict[str, Any], *, name: str = "plan") -> PlanView:
 def _route_part(route: Any, j: int, row_of: dict[int, int], xy: NDArray[np.float64]) -> RoutePart:
     where = f"route {j}" if j else "route"
     if not isinstance(route, dict) or not {"order", "closed", "polyline"} <= set(route):
-        raise SiteFileError(f"Plan: {where} must have 'order', 'closed' and 'polyline'.")
+        raise InputFileError(f"Plan: {where} must have 'order', 'closed' and 'polyline'.")
     order = route["order"]
     if not isinstance(order, list) or not order:
-        raise SiteFileError(f"Plan: {where}.order must be a non-empty list of standpoint ids.")
+        raise InputFileError(f"Plan: {where}.order must be a non-empty list of standpoint ids.")
     order = [json_int(o, f"Plan: {where}.order[{k}]") for k, o in enumerate(order)]
     if any(o not in row_of for o in order):
-        raise SiteFileError(f"Plan: {where}.order names an id that is not a standpoint.")
+        raise InputFileError(f"Plan: {where}.order names an id that is not a standpoint.")
     closed = route["closed"]
     if not isinstance(closed, bool):
-        raise SiteFileError(
+        raise InputFileError(
             f"Plan: {where}.closed must be true or false (JSON booleans), got {closed!r}."
         )
     poly = _xy_array(route["polyline"], f"{where}.polyline")
     if len(poly) == 0:
-        raise SiteFileError(f"Plan: {where}.polyline is empty.")
+        raise InputFileError(f"Plan: {where}.polyline is empty.")
     seq = list(order) + ([order[0]] if closed and len(order) > 1 else [])
     rows = np.array([row_of[o] for o in seq], dtype=np.int64)
     seg = np.hypot(*np.diff(poly, axis=0).T) if len(poly) > 1 else np.zeros(0)
@@ -248,7 +248,7 @@ def _route_part(route: Any, j: int, row_of: dict[int, int], xy: NDArray[np.float
         if w == len(rows) - 1 and closed and len(rows) > 1:
             hit = hit[-1:]  # the return to the start is the polyline's end
         if len(hit) == 0:
-            raise SiteFileError(
+            raise InputFileError(
                 f"Plan: {where}.polyline does not pass through standpoint {seq[w]} at "
                 f"({xy[r, 0]:.3f}, {xy[r, 1]:.3f}) after the previous waypoint (tolerance "
                 f"{VISIT_TOL_M} m)."
@@ -431,10 +431,10 @@ def export_plan(
 
     Raises
     ------
-    SiteFileError, SiteNotFoundError, CRSError
+    InputFileError, InputNotFoundError, CRSError
     """
     if geojson is None and csv_path is None and gpx is None:
-        raise SiteFileError("Nothing to export: give a GeoJSON, CSV or GPX output path.")
+        raise InputFileError("Nothing to export: give a GeoJSON, CSV or GPX output path.")
     outputs = [(p, w) for p, w in ((geojson, "GeoJSON"), (csv_path, "CSV"), (gpx, "GPX")) if p]
     for path, what in outputs:  # before any work: an unwritable path fails at once
         check_writable(path, what=f"{what} file")

@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from planner.errors import CRSError, ParameterError, SiteFileError, SiteNotFoundError
+from planner.errors import CRSError, InputFileError, InputNotFoundError, ParameterError
 from planner.rehearsal.clouds import CLOUD_SUFFIXES, PointCloud, display_indices, read_cloud
 from planner.rehearsal.mesh3d import KIND_NAMES, MESH_SUFFIXES, SceneMesh
 
@@ -468,7 +468,7 @@ def load_reference(
 
     p = Path(path)
     if not p.is_file():
-        raise SiteNotFoundError(f"Reference {str(p)!r} does not exist. Check the path.")
+        raise InputNotFoundError(f"Reference {str(p)!r} does not exist. Check the path.")
     name = p.name.lower()
     head = p.open("rb").read(4096)
     if name.endswith(".gml") or (name.endswith(".xml") and b"CityModel" in head):
@@ -487,7 +487,7 @@ def load_reference(
         return load_mesh(p, crs=crs)
     if name.endswith(CLOUD_SUFFIXES):
         return read_cloud(p, crs=crs)
-    raise SiteFileError(
+    raise InputFileError(
         f"Cannot tell what {str(p)!r} is: give a point cloud ({', '.join(CLOUD_SUFFIXES)}), a "
         f"mesh ({', '.join(MESH_SUFFIXES)}), a site (.geojson, .osm) or a city model "
         "(.gml CityGML, .json CityJSON)."

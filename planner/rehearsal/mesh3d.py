@@ -35,7 +35,7 @@ import shapely
 from numpy.typing import NDArray
 from shapely.geometry import Polygon, box
 
-from planner.errors import ParameterError, SiteFileError, SiteGeometryError, SiteNotFoundError
+from planner.errors import InputFileError, InputNotFoundError, ParameterError, SiteGeometryError
 
 KIND_GROUND = 0
 KIND_WALL = 1
@@ -410,7 +410,9 @@ def export_mesh(mesh: SceneMesh, path: str | Path) -> Path:
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix not in MESH_SUFFIXES or suffix == ".gltf":
-        raise SiteFileError(f"Cannot write mesh {str(path)!r}: use .ply, .glb, .obj, .stl or .off.")
+        raise InputFileError(
+            f"Cannot write mesh {str(path)!r}: use .ply, .glb, .obj, .stl or .off."
+        )
     path.parent.mkdir(parents=True, exist_ok=True)
     if suffix == ".ply":
         v = mesh.vertices_crs
@@ -465,16 +467,16 @@ def load_mesh(path: str | Path, *, crs: str | None = None) -> SceneMesh:
 
     Raises
     ------
-    SiteNotFoundError, SiteFileError
+    InputNotFoundError, InputFileError
     """
     from planner.rehearsal.clouds import read_ply
 
     path = Path(path)
     if not path.is_file():
-        raise SiteNotFoundError(f"Mesh file {str(path)!r} does not exist. Check the path.")
+        raise InputNotFoundError(f"Mesh file {str(path)!r} does not exist. Check the path.")
     suffix = path.suffix.lower()
     if suffix not in MESH_SUFFIXES:
-        raise SiteFileError(
+        raise InputFileError(
             f"Cannot read mesh {str(path)!r}: use one of {', '.join(MESH_SUFFIXES)}."
         )
     if suffix == ".ply":
@@ -482,7 +484,7 @@ def load_mesh(path: str | Path, *, crs: str | None = None) -> SceneMesh:
         face = elements.get("face", {})
         idx = face.get("vertex_indices", face.get("vertex_index"))
         if idx is None or len(idx) == 0:
-            raise SiteFileError(f"{str(path)!r} has no faces: it is a point cloud, not a mesh.")
+            raise InputFileError(f"{str(path)!r} has no faces: it is a point cloud, not a mesh.")
         idx = _triangulate_faces(idx)
         v = elements["vertex"]
         xyz = np.stack([v["x"], v["y"], v["z"]], axis=1).astype(np.float64)
@@ -512,12 +514,12 @@ def load_mesh(path: str | Path, *, crs: str | None = None) -> SceneMesh:
     try:
         loaded = trimesh.load(str(path), force="scene", process=False)
     except Exception as exc:
-        raise SiteFileError(f"trimesh cannot read {str(path)!r}: {exc}.") from None
+        raise InputFileError(f"trimesh cannot read {str(path)!r}: {exc}.") from None
     meta = (loaded.metadata or {}).get("scanplan") if hasattr(loaded, "metadata") else None
     geoms = loaded.dump(concatenate=False) if hasattr(loaded, "dump") else [loaded]
     meshes = [g for g in geoms if isinstance(g, trimesh.Trimesh)]
     if not meshes:
-        raise SiteFileError(f"{str(path)!r} holds no triangle mesh.")
+        raise InputFileError(f"{str(path)!r} holds no triangle mesh.")
     tm = trimesh.util.concatenate(meshes) if len(meshes) > 1 else meshes[0]
     verts = np.asarray(tm.vertices, dtype=np.float64)
     faces = np.asarray(tm.faces, dtype=np.int64)

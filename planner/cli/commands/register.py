@@ -69,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
     import itertools
 
     from planner._files import check_writable, dumps_json, nonfinite_to_null, write_text
-    from planner.errors import SiteFileError
+    from planner.errors import InputFileError
     from planner.plan.planfile import read_plan
     from planner.rehearsal.clouds import write_cloud
     from planner.rehearsal.registration import (
@@ -90,7 +90,7 @@ def run(args: argparse.Namespace) -> int:
         have = set(scans.station_ids.tolist())
         missing = sorted({int(x) for x in edges.ravel()} - have)
         if missing:
-            raise SiteFileError(
+            raise InputFileError(
                 f"The plan's overlap edges name stations {missing} that have no scan in "
                 f"{args.scans!r} (scans: {sorted(have)})."
             )
@@ -103,7 +103,7 @@ def run(args: argparse.Namespace) -> int:
     opts = RegistrationOptions()
     if args.voxel_m is not None:
         if not args.voxel_m > 0:
-            raise SiteFileError(f"--voxel-m must be > 0, got {args.voxel_m}.")
+            raise InputFileError(f"--voxel-m must be > 0, got {args.voxel_m}.")
         f = args.voxel_m / opts.voxel_m
         opts = RegistrationOptions(levels=tuple((v * f, d * f) for v, d in opts.levels))
     anchor_pose = args.anchor_pose

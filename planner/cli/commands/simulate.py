@@ -107,7 +107,7 @@ def run(args: argparse.Namespace) -> int:
     """Simulate the scans and print a per-station summary."""
     from planner._files import check_writable_dir
     from planner.cli.commands._common import max_input_bytes
-    from planner.errors import SiteFileError
+    from planner.errors import InputFileError
     from planner.params import PlanParameters
     from planner.plan.planfile import plan_standpoints, read_plan
     from planner.rehearsal.mesh3d import extrude_site
@@ -119,7 +119,7 @@ def run(args: argparse.Namespace) -> int:
     ids, xy = plan_standpoints(plan)
     if len(ids) == 0:
         status = (plan.get("solver") or {}).get("status")
-        raise SiteFileError(
+        raise InputFileError(
             f"The plan {args.plan!r} has no standpoints (solver status {status!r}); nothing to "
             "simulate. Plan the site again, e.g. with a smaller --min-overlap-m."
         )
