@@ -6,9 +6,10 @@ is wrong (and where: ``where`` names the file and the element) and what to do.
 
 * Numbers: :func:`finite_number`, :func:`finite_fields` (the loop of the dataclasses'
   ``__post_init__``), :func:`json_int`.
-* JSON: :func:`loads_json` (strict: no ``NaN``/``Infinity``; too deep nesting is an error, not
-  a ``RecursionError``), :func:`read_json` (a file, within a byte limit), :func:`expect_dict`,
-  :func:`expect_list`.
+* JSON: :func:`loads_json` (strict: no ``NaN``/``Infinity``; nesting too deep for the parser
+  is an :class:`~planner.errors.InputFileError`, not a ``RecursionError``; moderately deep
+  nesting fails the shape checks of the readers), :func:`read_json` (a file, within a byte
+  limit), :func:`expect_dict`, :func:`expect_list`.
 * Coordinates: :func:`coords_array` (shape, numbers only), :func:`check_lonlat` (finite, in
   WGS84 range, quoting the offending vertex), :func:`check_metric` (finite and not absurdly
   large, :data:`MAX_METRIC_ABS_M`).
@@ -31,8 +32,6 @@ from planner.errors import CRSError, InputFileError, ParameterError
 #: Largest magnitude accepted for a projected (metric) coordinate, metres: any real projected
 #: CRS stays well below (UTM northings < 1e7 m).
 MAX_METRIC_ABS_M = 1e8
-#: Deepest JSON nesting accepted (a GeoJSON MultiPolygon needs 5 levels, a plan about 6).
-MAX_JSON_DEPTH = 64
 
 
 # --------------------------------------------------------------------------------------------
@@ -91,29 +90,13 @@ def _reject_constant(name: str) -> Any:
     raise ValueError(f"non-standard JSON constant {name}")
 
 
-def _depth(obj: Any) -> int:
-    depth, level = 0, [obj]
-    while level:
-        depth += 1
-        if depth > MAX_JSON_DEPTH:
-            return depth
-        nxt: list[Any] = []
-        for o in level:
-            if isinstance(o, dict):
-                nxt.extend(o.values())
-            elif isinstance(o, list):
-                nxt.extend(o)
-        level = nxt
-    return depth
-
-
 def loads_json(text: str | bytes, where: str) -> Any:
-    """Parse strict JSON (RFC 8259): no NaN/Infinity, nesting at most :data:`MAX_JSON_DEPTH`.
+    """Parse strict JSON (RFC 8259): no NaN/Infinity constants.
 
     Raises
     ------
     InputFileError
-        Not UTF-8, not valid JSON, a NaN/Infinity constant, or nested too deeply.
+        Not UTF-8, not valid JSON, a NaN/Infinity constant, or nested too deeply to parse.
     """
     try:
         if isinstance(text, bytes):
@@ -133,11 +116,6 @@ def loads_json(text: str | bytes, where: str) -> Any:
         raise InputFileError(
             f"{where} is not standard JSON ({exc}); coordinates must be finite numbers."
         ) from None
-    if _depth(data) > MAX_JSON_DEPTH:
-        raise InputFileError(
-            f"{where} is nested more than {MAX_JSON_DEPTH} levels deep: not a site, plan or "
-            "standpoint file."
-        )
     return data
 
 
@@ -168,17 +146,32 @@ def expect_list(value: Any, where: str) -> list[Any]:
 # --------------------------------------------------------------------------------------------
 
 
+_NUMBER_TYPES = frozenset({int, float})
+
+
 def coords_array(value: Any, where: str, *, dim: int = 2) -> NDArray[np.float64]:
     """A JSON list of ``[x, y(, ...)]`` number pairs as an ``(n, dim)`` float array.
 
     Strings, nulls, bools and ragged rows are errors (numpy would otherwise turn ``"7"`` into
-    7.0 or build an object array). Extra components beyond ``dim`` are dropped.
+    7.0, ``null`` into NaN, or build an object array). Extra components beyond ``dim`` are
+    dropped. Regular input takes a vectorised path (a million vertices in well under a second).
     """
     if not isinstance(value, list):
         raise InputFileError(
             f"{where} has malformed coordinates: expected a list of [x, y] pairs, got "
             f"{_short(value)}."
         )
+    try:
+        fast = np.array(value, dtype=float)
+    except (TypeError, ValueError, OverflowError):
+        fast = None
+    if (
+        fast is not None
+        and fast.ndim == 2
+        and fast.shape[1] >= dim
+        and all(type(c) in _NUMBER_TYPES for row in value for c in row)
+    ):
+        return np.ascontiguousarray(fast[:, :dim])
     rows = []
     for i, row in enumerate(value):
         if not isinstance(row, list) or len(row) < dim:

@@ -166,7 +166,7 @@ SITE_CASES: list[tuple[str, Callable[[Path, dict[str, Any]], Path], str]] = [
     ("feature-string", site_json(collection("building")), "geometry object"),
     ("features-dict", site_json({"type": "FeatureCollection", "features": {}}), "features"),
     ("deep-nesting", text("deep.geojson", NESTED), "nested too deeply"),
-    ("deep-but-parsable", text("deep2.geojson", "[" * 500 + "]" * 500), "nested more than"),
+    ("deep-but-parsable", text("deep2.geojson", "[" * 500 + "]" * 500), "FeatureCollection"),
     ("not-json", text("x.geojson", "{not json"), "not valid JSON"),
     ("not-utf8", text("x.geojson", b"\xff\xfe\x00garbage"), "UTF-8"),
     ("empty", text("x.geojson", ""), "not valid JSON"),

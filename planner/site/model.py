@@ -379,7 +379,6 @@ def site_from_metric(
     restricted = list(restricted)
     if not buildings:
         raise SiteGeometryError(f"{source or name!r} has no building.")
-    check_complexity(buildings + obstacles, force=force)
     check_metric(
         shapely.get_coordinates(np.asarray(buildings + obstacles + restricted, dtype=object)),
         f"{source or name!r}",
@@ -413,6 +412,8 @@ def site_from_metric(
     keep_o = [i for i, o in enumerate(obstacles) if o.intersects(reach)]
     obstacles = [obstacles[i] for i in keep_o]
     o_heights = [o_heights[i] for i in keep_o]
+    # The limits apply to what is kept (within range of the boundary): --bbox crops a big file.
+    check_complexity(buildings + obstacles, force=force)
     n_default = sum(h is None for h in b_heights)
     if n_default:
         notes.append(
