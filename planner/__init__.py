@@ -1,6 +1,6 @@
 """Scan planning for stop-and-go terrestrial laser scanning (pure core library, no UI).
 
-Pipeline: :func:`~planner.site.model.load_site` -> :func:`~planner.coverage.grid.build_candidates`
+Pipeline: :func:`~planner.site.readers.load_site` -> :func:`~planner.coverage.grid.build_candidates`
 ->
 :func:`~planner.coverage.visibility.compute_visibility` ->
 :func:`~planner.coverage.pieces.build_coverage` ->
@@ -9,7 +9,7 @@ standpoint network (:mod:`planner.network.milp`) -> route (:mod:`planner.route.r
 
 from planner.errors import PlannerError
 from planner.params import PlanParameters
-from planner.site.model import Site, load_site, site_from_geojson
+from planner.site import Site, load_site, site_from_geojson
 
 __all__ = ["PlanParameters", "PlannerError", "Site", "load_site", "site_from_geojson"]
 __version__ = "0.1.0"
