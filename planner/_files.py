@@ -29,6 +29,7 @@ import gzip
 import json
 import math
 import os
+import stat
 import tempfile
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -46,6 +47,8 @@ from planner.errors import (
 MAX_INPUT_BYTES = 2 * 1024**3
 #: Bytes read per chunk while streaming an input.
 CHUNK_BYTES = 1 << 20
+_UMASK = os.umask(0o022)  # read once at import (os.umask can only be read by setting it)
+os.umask(_UMASK)
 
 
 # --------------------------------------------------------------------------------------------
@@ -156,6 +159,7 @@ def atomic_path(path: str | Path, *, what: str = "output file") -> Iterator[Path
     try:
         yield tmp
         _fsync_file(tmp)
+        os.chmod(tmp, _mode_for(target))  # mkstemp makes 0600; keep the usual permissions
         os.replace(tmp, target)
         done = True
     except OSError as exc:
@@ -170,6 +174,14 @@ def atomic_path(path: str | Path, *, what: str = "output file") -> Iterator[Path
             with contextlib.suppress(OSError):
                 tmp.unlink()
     _fsync_dir(target.parent)
+
+
+def _mode_for(target: Path) -> int:
+    """Permissions of the file being replaced, or ``0o666`` minus the umask for a new file."""
+    try:
+        return stat.S_IMODE(target.stat().st_mode)
+    except OSError:
+        return 0o666 & ~_UMASK
 
 
 def _fsync_file(path: Path) -> None:

@@ -503,8 +503,14 @@ def test_interrupted_write_leaves_previous_file(tmp_path: Path) -> None:
         write_json(target, {"a": [1, {"b": float("nan")}]})
     assert target.read_text() == PREVIOUS
     assert [p.name for p in tmp_path.iterdir()] == ["plan.json"]
+    target.chmod(0o640)
     write_json(target, {"a": 1})
     assert json.loads(target.read_text()) == {"a": 1}
+    assert target.stat().st_mode & 0o777 == 0o640  # the replaced file's permissions are kept
+    umask = os.umask(0o022)
+    os.umask(umask)
+    write_json(tmp_path / "new.json", [])
+    assert (tmp_path / "new.json").stat().st_mode & 0o777 == 0o666 & ~umask
 
 
 def test_json_stdout_is_strict(files: dict[str, Any], capsys: pytest.CaptureFixture[str]) -> None:
