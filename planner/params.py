@@ -13,6 +13,9 @@ from typing import Any
 
 from planner.errors import ParameterError
 
+#: Values of :attr:`PlanParameters.objective`.
+OBJECTIVES = ("count", "survey-time")
+
 #: Largest candidate grid built without ``force=True`` (documented in the README).
 MAX_CANDIDATES = 200_000
 
@@ -38,6 +41,14 @@ class PlanParameters:
         Require the chosen standpoints to be connected in the overlap graph.
     closed_route : bool
         Plan a closed loop (``True``) or an open path.
+    objective : {"count", "survey-time"}
+        ``count``: fewest standpoints, then the shortest route (the paper's two stages);
+        ``survey-time``: minimise ``n · scan_time_s + route_length_m / walk_speed_mps``
+        (see :mod:`planner.network.survey_time`).
+    scan_time_s : float
+        Time per station (setup + a 360° scan), seconds (> 0; default 120).
+    walk_speed_mps : float
+        Walking speed between stations, metres per second (> 0; default 1.0, a walking robot).
     """
 
     grid_step_m: float = 1.5
@@ -48,10 +59,15 @@ class PlanParameters:
     clearance_m: float = 1.0
     connectivity: bool = True
     closed_route: bool = True
+    objective: str = "count"
+    scan_time_s: float = 120.0
+    walk_speed_mps: float = 1.0
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
+            if f.type in ("str", str):
+                continue
             if f.type in ("bool", bool):
                 if not isinstance(value, bool):
                     raise ParameterError(f"{f.name} must be true or false, got {value!r}.")
@@ -81,6 +97,20 @@ class PlanParameters:
             raise ParameterError(f"min_overlap_m must be >= 0 m, got {self.min_overlap_m}.")
         if self.clearance_m < 0:
             raise ParameterError(f"clearance_m must be >= 0 m, got {self.clearance_m}.")
+        if self.objective not in OBJECTIVES:
+            raise ParameterError(
+                f"objective must be one of {', '.join(OBJECTIVES)}, got {self.objective!r}."
+            )
+        if self.scan_time_s <= 0:
+            raise ParameterError(
+                f"scan_time_s must be > 0 s, got {self.scan_time_s}; a 360° scan with setup "
+                "takes about 60-240 s."
+            )
+        if self.walk_speed_mps <= 0:
+            raise ParameterError(
+                f"walk_speed_mps must be > 0 m/s, got {self.walk_speed_mps}; a walking robot "
+                "does about 1 m/s."
+            )
 
     @property
     def tan_incidence(self) -> float:

@@ -26,6 +26,10 @@ from planner.plan.evaluate import Evaluation, evaluate_standpoints
 from planner.plan.planfile import plan_dict
 from planner.site.model import Site
 
+#: Largest number of reachable candidates the survey-time search draws from in full; above
+#: it, the count stage's undominated candidates are the pool.
+SURVEY_FULL_POOL_MAX = 6000
+
 ProgressFn = Callable[[str, "float | None"], None]
 
 
@@ -112,6 +116,7 @@ def check(
         route=None,
         timings_s={**prep.timings_s, "evaluate": seconds},
     )
+    report["survey_time_s"] = survey_time_json(params, len(xy), None)
     return ev, report
 
 
@@ -201,9 +206,11 @@ def make_plan(
         prep.coverage, params, n_walls=len(site.walls), pinned=pinned_rows, forbid=forbid
     )
     timings["problem"] = time.perf_counter() - t
+    # With the survey-time objective the count stage (its warm start and bound) gets half.
+    survey_share = time_limit_s / 2 if params.objective == "survey-time" else time_limit_s
     opts: dict[str, Any] = {
         "connectivity": params.connectivity,
-        "time_limit_s": time_limit_s,
+        "time_limit_s": survey_share,
         "seed": seed,
         "progress": progress,
     }
@@ -235,6 +242,18 @@ def make_plan(
         plan["standpoints"] = []
         return PlanResult(plan, prep, problem, net, None, None)
     xy = problem.xy[net.chosen]
+    survey = None
+    if params.objective == "survey-time":
+        progress("survey time: trading stations for walking", None)
+        t = time.perf_counter()
+        survey, xy = _survey_time_plan(
+            prep, params, problem, net, pinned_rows=pinned_rows, forbid=forbid,
+            time_limit_s=time_limit_s - survey_share, seed=seed,
+        )  # fmt: skip
+        timings["survey_time"] = time.perf_counter() - t
+        solver["survey_time"] = survey
+        if survey["status"] != "optimal":
+            solver["status"] = "feasible"
     t = time.perf_counter()
     ev = evaluate_standpoints(site, params, prep.coverage, xy)
     timings["evaluate"] = time.perf_counter() - t
@@ -286,6 +305,7 @@ def make_plan(
         else:
             route_json = route_obj.to_json()
     plan = plan_dict(site, params, ev, solver=solver, route=route_json, timings_s=timings)
+    plan["survey_time_s"] = survey_time_json(params, len(xy), route_json)
     if forbid_extra:
         plan["coverage"].update(forbid_extra)
         solver["message"] = (
@@ -293,6 +313,88 @@ def make_plan(
             "areas and stays uncovered (coverage.forbidden_only)."
         )
     return PlanResult(plan, prep, problem, net, route_obj, ev)
+
+
+def survey_time_json(
+    params: PlanParameters, n_stations: int, route_json: dict[str, Any] | None
+) -> dict[str, float | None]:
+    """The plan's ``survey_time_s``: scans, walking and total, seconds (walking needs a route)."""
+    scans = n_stations * params.scan_time_s
+    if route_json is None:
+        return {"scans": round(scans, 1), "walking": None, "total": None}
+    walking = float(route_json["length_m"]) / params.walk_speed_mps
+    return {
+        "scans": round(scans, 1),
+        "walking": round(walking, 1),
+        "total": round(scans + walking, 1),
+    }
+
+
+def _survey_time_plan(
+    prep: Prepared,
+    params: PlanParameters,
+    problem: CoverProblem,
+    net: Any,
+    *,
+    pinned_rows: NDArray[np.int64],
+    forbid: BaseGeometry | None,
+    time_limit_s: float,
+    seed: int,
+) -> tuple[dict[str, Any], NDArray[np.float64]]:
+    """Survey-time stage: exact joint MILP on small problems, else local search from the
+    count plan (see :mod:`planner.network.survey_time`). Returns the JSON summary and the
+    chosen standpoints (site CRS)."""
+    from planner.network import survey_time as st
+
+    reachable = int(prep.coverage.reachable.sum())
+    full = reachable <= SURVEY_FULL_POOL_MAX
+    if full:  # every reachable candidate: dominance for the count is not exact for time
+        sprob = cover_problem(
+            prep.coverage, params, n_walls=len(prep.site.walls), pinned=pinned_rows,
+            forbid=forbid, reduce=False,
+        )  # fmt: skip
+        row_of = {int(c): i for i, c in enumerate(sprob.candidate)}
+        start = np.array([row_of[int(c)] for c in problem.candidate[net.chosen]], np.int64)
+    else:
+        sprob, start = problem, np.asarray(net.chosen, np.int64)
+    opts = st.SurveyTimeOptions(
+        scan_time_s=params.scan_time_s,
+        walk_speed_mps=params.walk_speed_mps,
+        closed=params.closed_route,
+        connectivity=params.connectivity,
+        time_limit_s=max(time_limit_s, 1.0),
+        seed=seed,
+    )
+
+    def distance(rows: NDArray[np.int64]) -> NDArray[np.float64]:
+        return _walking_matrix(prep, sprob.xy[rows])
+
+    bound = st.survey_time_lower_bound(sprob, opts, count_bound=float(net.bound))
+    if sprob.n_candidates <= st.EXACT_MAX_CANDIDATES:
+        all_rows = np.arange(sprob.n_candidates, dtype=np.int64)
+        res = st.solve_survey_time_exact(sprob, distance(all_rows), opts, hint=start)
+    else:
+        res = st.improve_survey_time(sprob, start, opts, distance=distance, bound_s=bound)
+    summary = {
+        "status": res.status,
+        "method": res.method,
+        "objective_s": round(res.total_s, 1),
+        "bound_s": round(res.bound_s, 1),
+        "gap": round(res.gap, 6),
+        "seconds": round(res.seconds, 3),
+        "moves": res.moves,
+        "count_plan_stations": len(start),
+        "candidates": sprob.n_candidates,
+        "candidate_pool": "all reachable" if full else "undominated",
+    }
+    return summary, sprob.xy[res.chosen]
+
+
+def _walking_matrix(prep: Prepared, xy: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Walking distances between points (metres, ``inf``: no walk) under the site's model."""
+    from planner.route.walking import walking_distances
+
+    return walking_distances(prep.candidates, xy).matrix
 
 
 def _finite(value: float | None, digits: int) -> float | None:

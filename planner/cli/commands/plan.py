@@ -18,6 +18,7 @@ from planner.cli.commands._common import (
     params_from_args,
     xy_arg,
 )
+from planner.params import OBJECTIVES, PlanParameters
 
 
 def _start_arg(text: str) -> int | tuple[float, float]:
@@ -75,6 +76,28 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         help="GeoJSON polygons (WGS84) where no standpoint may be chosen",
     )
     g.add_argument("--seed", type=int, default=0, help="solver random seed (default 0)")
+    o = p.add_argument_group("objective")
+    o.add_argument(
+        "--objective",
+        choices=OBJECTIVES,
+        default="count",
+        help="count: fewest standpoints, then the shortest route (the paper); survey-time: "
+        "least time on site, n * scan time + route length / walking speed (default count)",
+    )
+    o.add_argument(
+        "--scan-time-s",
+        type=float,
+        default=PlanParameters().scan_time_s,
+        metavar="S",
+        help="time per station, setup and scan, seconds (default 120)",
+    )
+    o.add_argument(
+        "--walk-speed-mps",
+        type=float,
+        default=PlanParameters().walk_speed_mps,
+        metavar="V",
+        help="walking speed between stations, m/s (default 1.0)",
+    )
     r = p.add_argument_group("route")
     r.add_argument(
         "--open-route",
@@ -108,8 +131,19 @@ def run(args: argparse.Namespace) -> int:
     if args.end is not None and not args.open_route:
         raise ParameterError("--end only makes sense with --open-route.")
     params = params_from_args(
-        args, connectivity=not args.no_connectivity, closed_route=not args.open_route
+        args,
+        connectivity=not args.no_connectivity,
+        closed_route=not args.open_route,
+        objective=args.objective,
+        scan_time_s=args.scan_time_s,
+        walk_speed_mps=args.walk_speed_mps,
     )
+    if params.objective == "survey-time" and (args.start is not None or args.end is not None):
+        raise ParameterError(
+            "--start/--end cannot be combined with --objective survey-time yet: the joint "
+            "optimisation chooses where the route begins. Plan with the count objective to fix "
+            "the ends."
+        )
     t0 = time.perf_counter()
     site = load_site_from_args(args)
     for note in site.notes:
@@ -167,6 +201,19 @@ def summary(plan: dict[str, Any]) -> str:
         lines.append(
             f"route: {'closed loop' if r['closed'] else 'open path'} of {r['length_m']:.1f} m, "
             f"order {r['order']}"
+        )
+    st = plan.get("survey_time_s") or {}
+    if st.get("total") is not None:
+        lines.append(
+            f"survey time: {st['total'] / 60:.1f} min ({st['scans'] / 60:.1f} min scanning, "
+            f"{st['walking'] / 60:.1f} min walking)"
+        )
+    sv = s.get("survey_time")
+    if sv:
+        lines.append(
+            f"survey-time objective: {sv['status']} by {sv['method']} "
+            f"(lower bound {sv['bound_s'] / 60:.1f} min, gap {100 * sv['gap']:.1f} %; "
+            f"the count plan had {sv['count_plan_stations']} stations)"
         )
     t = plan["timings_s"]
     lines.append("seconds: " + ", ".join(f"{k} {v:.2f}" for k, v in t.items()))
