@@ -345,6 +345,7 @@ def _survey_time_plan(
     count plan (see :mod:`planner.network.survey_time`). Returns the JSON summary and the
     chosen standpoints (site CRS)."""
     from planner.network import survey_time as st
+    from planner.network.survey_exact import refine_in_pool, solve_survey_time_exact
 
     reachable = int(prep.coverage.reachable.sum())
     full = reachable <= SURVEY_FULL_POOL_MAX
@@ -372,9 +373,14 @@ def _survey_time_plan(
     bound = st.survey_time_lower_bound(sprob, opts, count_bound=float(net.bound))
     if sprob.n_candidates <= st.EXACT_MAX_CANDIDATES:
         all_rows = np.arange(sprob.n_candidates, dtype=np.int64)
-        res = st.solve_survey_time_exact(sprob, distance(all_rows), opts, hint=start)
+        res = solve_survey_time_exact(sprob, distance(all_rows), opts, hint=start)
     else:
-        res = st.improve_survey_time(sprob, start, opts, distance=distance, bound_s=bound)
+        t_end = time.perf_counter() + opts.time_limit_s
+        half = opts.replace(time_limit_s=opts.time_limit_s / 2)
+        res = st.improve_survey_time(sprob, start, half, distance=distance, bound_s=bound)
+        left = t_end - time.perf_counter()
+        if left > 1.0 and res.status != "optimal":
+            res = refine_in_pool(sprob, res, opts.replace(time_limit_s=left), distance=distance)
     summary = {
         "status": res.status,
         "method": res.method,

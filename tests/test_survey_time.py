@@ -16,11 +16,11 @@ from hypothesis import strategies as st
 
 from planner.errors import ParameterError
 from planner.network.problem import CoverProblem, problem_from_matrix
+from planner.network.survey_exact import refine_in_pool, solve_survey_time_exact
 from planner.network.survey_time import (
     SurveyTimeOptions,
     improve_survey_time,
     is_feasible,
-    solve_survey_time_exact,
     survey_time_lower_bound,
 )
 
@@ -126,9 +126,9 @@ def _tour_brute(d: np.ndarray, closed: bool) -> float:
 
 
 def _exhaustive(prob: CoverProblem, d: np.ndarray, opts: SurveyTimeOptions) -> float:
-    from planner.network.survey_time import _adjacency
+    from planner.network.survey_time import overlap_adjacency
 
-    adj = _adjacency(prob)
+    adj = overlap_adjacency(prob)
     n = prob.n_candidates
     best = math.inf
     for k in range(1, n + 1):
@@ -181,14 +181,16 @@ def test_local_search_is_feasible_and_never_worse_than_its_start(inst) -> None: 
     if not math.isfinite(ref):
         return
     start = np.arange(prob.n_candidates)  # every candidate: feasible whenever anything is
-    from planner.network.survey_time import _adjacency, heuristic_tour
+    from planner.network.survey_time import heuristic_tour, overlap_adjacency
 
-    if not is_feasible(prob, start, connectivity=opts.connectivity, adj=_adjacency(prob)):
+    if not is_feasible(prob, start, connectivity=opts.connectivity, adj=overlap_adjacency(prob)):
         return
     start_cost = opts.seconds(len(start), heuristic_tour(d, closed=opts.closed)[1])
     bound = survey_time_lower_bound(prob, opts, count_bound=1)
     res = improve_survey_time(prob, start, opts, distance=lambda r: d[np.ix_(r, r)], bound_s=bound)
-    assert is_feasible(prob, res.chosen, connectivity=opts.connectivity, adj=_adjacency(prob))
+    assert is_feasible(
+        prob, res.chosen, connectivity=opts.connectivity, adj=overlap_adjacency(prob)
+    )
     assert res.total_s <= start_cost + 1e-6
     assert res.total_s >= ref - 1e-6
     assert res.bound_s <= ref + 1e-6
@@ -237,9 +239,9 @@ def _square_plans(**changes: object) -> tuple[dict, dict]:
     site = load_site(SAMPLES / "square.geojson")
     base = PlanParameters(min_overlap_m=10.0, **changes)  # type: ignore[arg-type]
     prep = prepare(site, base)
-    count = make_plan(site, base, prepared=prep, time_limit_s=30).plan
+    count = make_plan(site, base, prepared=prep, time_limit_s=20).plan
     timed = make_plan(
-        site, base.replace(objective="survey-time"), prepared=prep, time_limit_s=30
+        site, base.replace(objective="survey-time"), prepared=prep, time_limit_s=8
     ).plan
     return count, timed
 
@@ -273,6 +275,7 @@ def test_cli_objective_flags(tmp_path, capsys) -> None:  # type: ignore[no-untyp
     out = tmp_path / "plan.json"
     rc = main(["plan", str(SAMPLES / "square.geojson"), "--min-overlap-m", "10",
                "--objective", "survey-time", "--scan-time-s", "90", "--walk-speed-mps", "0.8",
+               "--time-limit-s", "8",
                "--out", str(out), "--quiet"])  # fmt: skip
     assert rc == 0
     text = capsys.readouterr().out
@@ -286,3 +289,21 @@ def test_cli_objective_flags(tmp_path, capsys) -> None:  # type: ignore[no-untyp
         main(["plan", str(SAMPLES / "square.geojson"), "--objective", "fastest"])
     assert main(["plan", str(SAMPLES / "square.geojson"), "--objective", "survey-time",
                  "--start", "0", "--quiet"]) == 2  # fmt: skip
+
+
+def test_pool_refinement_keeps_a_feasible_plan_of_the_whole_problem() -> None:
+    """From the every-candidate plan of the far-pair site, the pool MILP finds {U, V, W}; the
+    status and bound stay those of the search (the pool is not the whole problem)."""
+    from planner.network.survey_time import SurveyTimeResult, heuristic_tour
+
+    prob, d = _far_pair_site()
+    opts = SurveyTimeOptions(scan_time_s=120, connectivity=False)
+    rows = np.arange(5)
+    order, length = heuristic_tour(d, closed=True)
+    cur = SurveyTimeResult(rows, order, length, opts.seconds(5, length), 300.0, "feasible",
+                           "local-search", 0.0)  # fmt: skip
+    res = refine_in_pool(prob, cur, opts, distance=lambda r: d[np.ix_(r, r)], per_station=2)
+    assert res.chosen.tolist() == [2, 3, 4]
+    assert res.status == "feasible" and res.bound_s == 300.0
+    assert res.total_s == pytest.approx(370 + 5 * math.sqrt(2))
+    assert sorted(res.order.tolist()) == [0, 1, 2]

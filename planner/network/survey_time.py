@@ -51,11 +51,12 @@ open path half of it). Hence ``T ≥ n_lb τ + c · max_{a,b} min |p − q| / v`
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from datetime import timedelta
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
@@ -63,7 +64,7 @@ from numpy.typing import NDArray
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from planner.errors import ParameterError, SolverError
+from planner.errors import ParameterError
 from planner.network.problem import CoverProblem
 
 #: Largest number of candidates the exact joint MILP is tried on.
@@ -117,6 +118,10 @@ class SurveyTimeOptions:
             if not isinstance(getattr(self, name), bool):
                 raise ParameterError(f"{name} must be true or false.")
 
+    def replace(self, **changes: Any) -> SurveyTimeOptions:
+        """A copy with some fields changed (validated again)."""
+        return dataclasses.replace(self, **changes)
+
     def seconds(self, n_stations: int, length_m: float) -> float:
         """Survey time (0) of ``n_stations`` stations and ``length_m`` of walking, seconds."""
         return n_stations * self.scan_time_s + length_m / self.walk_speed_mps
@@ -167,7 +172,7 @@ class SurveyTimeResult:
 # --------------------------------------------------------------------------------------------
 
 
-def _adjacency(problem: CoverProblem) -> sp.csr_matrix:
+def overlap_adjacency(problem: CoverProblem) -> sp.csr_matrix:
     e = problem.edges()
     n = problem.n_candidates
     a = sp.coo_matrix((np.ones(len(e), bool), (e[:, 0], e[:, 1])), shape=(n, n))
@@ -258,14 +263,18 @@ def survey_time_lower_bound(
 # --------------------------------------------------------------------------------------------
 
 
-def _pool(problem: CoverProblem, start: NDArray[np.int64]) -> NDArray[np.int64]:
-    """Start stations plus, per station, the nearest candidates scanning its private pieces."""
+def station_pool(
+    problem: CoverProblem, start: NDArray[np.int64], *, per_station: int | None = None
+) -> NDArray[np.int64]:
+    """Start stations plus, per station, the ``per_station`` nearest candidates that scan a
+    piece only that station covers (sorted rows; default: :data:`POOL_PER_STATION`, less when
+    the pool would exceed :data:`MAX_POOL`)."""
     s = np.asarray(start, np.int64)
     cov = problem.scan[s][:, problem.targets].astype(np.int32)
     count = np.asarray(cov.sum(axis=0)).ravel()
     keep: list[NDArray[np.int64]] = [s]
     tree_xy = problem.xy
-    per = max(4, min(POOL_PER_STATION, MAX_POOL // max(len(s), 1)))
+    per = per_station or max(4, min(POOL_PER_STATION, MAX_POOL // max(len(s), 1)))
     for i, st in enumerate(s):
         private = problem.targets[(cov[i].toarray().ravel() > 0) & (count == 1)]
         if len(private) == 0:
@@ -358,11 +367,11 @@ def improve_survey_time(
         ``start`` is not a feasible plan.
     """
     t0 = time.perf_counter()
-    adj = _adjacency(problem)
+    adj = overlap_adjacency(problem)
     start = np.unique(np.asarray(start, np.int64))
     if not is_feasible(problem, start, connectivity=options.connectivity, adj=adj):
         raise ParameterError("The starting plan of the survey-time search is not feasible.")
-    pool = _pool(problem, start)
+    pool = station_pool(problem, start)
     dist = np.asarray(distance(pool), float)
     search = _Search(problem, options, pool, dist, adj, t0 + options.time_limit_s)
     cur = np.searchsorted(pool, start).astype(np.int64)
@@ -391,234 +400,3 @@ def improve_survey_time(
         chosen, inv[order], length, best, min(bound_s, best), status, "local-search",
         time.perf_counter() - t0, moves,
     )  # fmt: skip
-
-
-# --------------------------------------------------------------------------------------------
-# Exact joint MILP (small instances)
-# --------------------------------------------------------------------------------------------
-
-
-def _single_station(problem: CoverProblem) -> int | None:
-    """A candidate that scans every target (and is every pin), if any."""
-    if len(problem.pinned) > 1:
-        return None
-    hits = np.asarray(problem.scan[:, problem.targets].sum(axis=1)).ravel()
-    ok = np.flatnonzero(hits == len(problem.targets))
-    if len(problem.pinned):
-        ok = ok[ok == problem.pinned[0]]
-    return int(ok[0]) if len(ok) else None
-
-
-def solve_survey_time_exact(
-    problem: CoverProblem,
-    dist_m: NDArray[np.float64],
-    options: SurveyTimeOptions,
-    *,
-    hint: NDArray[np.int64] | None = None,
-) -> SurveyTimeResult:
-    """The joint MILP (1)–(6) on every candidate of ``problem`` (see the module docstring).
-
-    Parameters
-    ----------
-    dist_m : ndarray, shape (n, n)
-        Walking distances between all candidates, metres (``inf``: no walk).
-    hint : ndarray of int, optional
-        A feasible plan (rows) handed to SCIP as a warm start.
-
-    Raises
-    ------
-    ParameterError
-        More than :data:`EXACT_MAX_CANDIDATES` candidates, or a malformed matrix.
-    SolverError
-        SCIP failed, or no plan exists (then the count stage would have said so).
-    """
-    from ortools.math_opt.python import mathopt
-
-    t0 = time.perf_counter()
-    n = problem.n_candidates
-    if n > EXACT_MAX_CANDIDATES:
-        raise ParameterError(
-            f"The exact survey-time model takes at most {EXACT_MAX_CANDIDATES} candidates, "
-            f"got {n}; use the local search."
-        )
-    d = np.asarray(dist_m, float)
-    if d.shape != (n, n) or (d < 0).any():
-        raise ParameterError("dist_m must be an (n, n) matrix of non-negative distances.")
-    opts = options
-    adj = _adjacency(problem)
-    single = _single_station(problem)
-    depot = None if opts.closed else n
-    n_nodes = n + (0 if opts.closed else 1)
-    big = np.where(np.isfinite(d), d, np.nan)
-    iu, iv = np.triu_indices(n_nodes, 1)
-    w = np.zeros(len(iu))
-    real = iv < n
-    w[real] = big[iu[real], iv[real]]
-    usable = ~np.isnan(w)
-    iu, iv, w = iu[usable], iv[usable], w[usable]
-
-    model = mathopt.Model(name="survey-time")
-    x = [model.add_binary_variable(name=f"x_{p}") for p in range(n)]
-    y = [model.add_integer_variable(lb=0, ub=2, name=f"y_{a}_{b}") for a, b in zip(iu, iv)]
-    if depot is not None:  # the depot takes single edges only: a path, not a back-and-forth
-        for e in np.flatnonzero(iv == depot):
-            y[e].upper_bound = 1
-    model.minimize(
-        opts.scan_time_s * mathopt.fast_sum(x)
-        + mathopt.fast_sum((wi / opts.walk_speed_mps) * ye for wi, ye in zip(w, y))
-    )  # (1)
-    tcsc = problem.scan.tocsc()
-    for k in problem.targets:  # (2)
-        rows = tcsc.indices[tcsc.indptr[k] : tcsc.indptr[k + 1]]
-        model.add_linear_constraint(mathopt.fast_sum(x[p] for p in rows) >= 1)
-    inc: list[list[int]] = [[] for _ in range(n_nodes)]
-    for e, (a, b) in enumerate(zip(iu, iv)):
-        inc[a].append(e)
-        inc[b].append(e)
-    for p in range(n):  # (3)
-        model.add_linear_constraint(mathopt.fast_sum(y[e] for e in inc[p]) == 2 * x[p])
-    if depot is not None:
-        model.add_linear_constraint(mathopt.fast_sum(y[e] for e in inc[depot]) == 2)
-    model.add_linear_constraint(mathopt.fast_sum(x) >= 2)  # (6)
-    for p in problem.pinned:
-        x[int(p)].lower_bound = 1.0
-    cuts = [0]
-
-    def callback(data: mathopt.CallbackData) -> mathopt.CallbackResult:
-        result = mathopt.CallbackResult()
-        if data.event != mathopt.Event.MIP_SOLUTION or data.solution is None:
-            return result
-        xv = np.array([data.solution[v] for v in x]) > 0.5
-        yv = np.array([data.solution[v] for v in y]) > 0.5
-        chosen = np.flatnonzero(xv)
-        for lhs_edges, i, j in _subtour_cuts(iu, iv, yv, chosen, n_nodes, depot):
-            result.add_lazy_constraint(  # (4)
-                mathopt.fast_sum(y[e] for e in lhs_edges) >= 2 * (x[i] + x[j] - 1)
-            )
-            cuts[0] += 1
-        if opts.connectivity:
-            for sep, i, j in _separator_cuts(adj, chosen):
-                result.add_lazy_constraint(  # (5)
-                    mathopt.fast_sum(x[s] for s in sep) >= x[i] + x[j] - 1
-                )
-                cuts[0] += 1
-        return result
-
-    hints = []
-    if hint is not None and len(hint) >= 2:
-        hints = [_hint(problem, np.asarray(hint, np.int64), d, opts, x, y, iu, iv, depot)]
-    params = mathopt.SolveParameters(
-        time_limit=timedelta(seconds=max(opts.time_limit_s - (time.perf_counter() - t0), 0.1)),
-        random_seed=int(opts.seed),
-        relative_gap_tolerance=1e-9,
-        absolute_gap_tolerance=1e-6,
-        enable_output=False,
-    )
-    reg = mathopt.CallbackRegistration(
-        events={mathopt.Event.MIP_SOLUTION}, add_lazy_constraints=True
-    )
-    try:
-        res = mathopt.solve(
-            model, mathopt.SolverType.GSCIP, params=params,
-            model_params=mathopt.ModelSolveParameters(solution_hints=hints),
-            callback_reg=reg, cb=callback,
-        )  # fmt: skip
-    except Exception as exc:  # this wheel wraps the real error (see method.md)
-        real = exc.__context__ if exc.__context__ is not None else exc
-        raise SolverError(f"SCIP failed on the survey-time model: {real}") from None
-    term = res.termination.reason
-    ok = (mathopt.TerminationReason.OPTIMAL, mathopt.TerminationReason.FEASIBLE)
-    one = opts.seconds(1, 0.0) if single is not None else math.inf
-    if term not in ok or not res.has_primal_feasible_solution():
-        if single is not None and term in (*ok, mathopt.TerminationReason.INFEASIBLE):
-            return SurveyTimeResult(
-                np.array([single]), np.zeros(1, np.int64), 0.0, one, one, "optimal", "single",
-                time.perf_counter() - t0,
-            )  # fmt: skip
-        raise SolverError(f"SCIP found no survey-time plan ({term.name}).")
-    xv = np.array([res.variable_values(v) for v in x]) > 0.5
-    chosen = np.flatnonzero(xv).astype(np.int64)
-    total = float(res.objective_value())
-    bound = float(res.termination.objective_bounds.dual_bound)
-    optimal = term == mathopt.TerminationReason.OPTIMAL
-    if single is not None and one <= total:
-        return SurveyTimeResult(
-            np.array([single]), np.zeros(1, np.int64), 0.0, one, one, "optimal", "single",
-            time.perf_counter() - t0,
-        )  # fmt: skip
-    bound = min(bound, one) if math.isfinite(bound) else 0.0
-    order, length = heuristic_tour(d[np.ix_(chosen, chosen)], closed=opts.closed)
-    if not is_feasible(problem, chosen, connectivity=opts.connectivity, adj=adj):
-        raise SolverError("SCIP returned a survey-time plan that fails the independent check.")
-    return SurveyTimeResult(
-        chosen, order, length, total, total if optimal else min(bound, total),
-        "optimal" if optimal else "feasible", "exact", time.perf_counter() - t0,
-    )  # fmt: skip
-
-
-def _subtour_cuts(
-    iu: NDArray[np.int64],
-    iv: NDArray[np.int64],
-    yv: NDArray[np.bool_],
-    chosen: NDArray[np.int64],
-    n_nodes: int,
-    depot: int | None,
-) -> list[tuple[NDArray[np.int64], int, int]]:
-    """(4) for each route component ``W`` not holding the depot (or, closed, all but one)."""
-    g = sp.coo_matrix((np.ones(int(yv.sum())), (iu[yv], iv[yv])), shape=(n_nodes, n_nodes))
-    _, label = connected_components(g, directed=False)
-    nodes = chosen if depot is None else np.append(chosen, depot)
-    comps = np.unique(label[nodes])
-    if len(comps) <= 1:
-        return []
-    out = []
-    skip = label[depot] if depot is not None else comps[0]
-    for c in comps:
-        if c == skip:
-            continue
-        in_w = label == c
-        cut = np.flatnonzero(in_w[iu] != in_w[iv])
-        i = int(chosen[label[chosen] == c][0])
-        outside = chosen[label[chosen] != c]
-        if len(outside):
-            out.append((cut, i, int(outside[0])))
-    return out
-
-
-def _separator_cuts(
-    adj: sp.csr_matrix, chosen: NDArray[np.int64]
-) -> list[tuple[NDArray[np.int64], int, int]]:
-    """(5) for each component ``C`` of ``G_L`` on the chosen stations, against another one."""
-    if len(chosen) <= 1:
-        return []
-    n_comp, label = connected_components(adj[chosen][:, chosen], directed=False)
-    if n_comp <= 1:
-        return []
-    out = []
-    for c in range(n_comp):
-        comp = chosen[label == c]
-        nb = np.unique(adj[comp].indices)
-        sep = np.setdiff1d(nb, comp)
-        j = int(chosen[label != c][0])
-        out.append((sep, int(comp[0]), j))
-    return out
-
-
-def _hint(problem, hint, d, opts, x, y, iu, iv, depot):  # type: ignore[no-untyped-def]
-    """Solution hint for SCIP: the stations of ``hint`` and a heuristic tour through them."""
-    from ortools.math_opt.python import mathopt
-
-    h = np.unique(hint)
-    order, _ = heuristic_tour(d[np.ix_(h, h)], closed=opts.closed)
-    seq = h[order]
-    pairs = list(zip(seq, np.roll(seq, -1))) if opts.closed else list(zip(seq[:-1], seq[1:]))
-    if depot is not None:
-        pairs += [(seq[0], depot), (seq[-1], depot)]
-    val = {v: 0.0 for v in y}
-    pos = {(int(a), int(b)): e for e, (a, b) in enumerate(zip(iu, iv))}
-    for a, b in pairs:
-        e = pos.get((int(min(a, b)), int(max(a, b))))
-        if e is not None:
-            val[y[e]] += 1.0
-    values = {**{x[p]: float(p in set(h.tolist())) for p in range(len(x))}, **val}
-    return mathopt.SolutionHint(variable_values=values)
