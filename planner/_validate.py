@@ -57,14 +57,19 @@ def finite_number(
 def finite_fields(obj: Any, *, error: type[Exception] = ParameterError) -> None:
     """Check and coerce to float every numeric field of a frozen dataclass (bool fields: bool).
 
-    Fields annotated ``bool`` must hold a bool; every other field must be a finite number and
-    is stored back as ``float`` (``object.__setattr__``, so frozen dataclasses work).
+    Fields annotated ``bool`` must hold a bool and ``str`` a string; every other field must be a
+    finite number and is stored back as ``float`` (``object.__setattr__``, so frozen dataclasses
+    work).
     """
     for f in dataclasses.fields(obj):
         value = getattr(obj, f.name)
         if f.type in ("bool", bool):
             if not isinstance(value, bool):
                 raise error(f"{f.name} must be true or false, got {value!r}.")
+            continue
+        if f.type in ("str", str):  # choices are checked by the dataclass itself
+            if not isinstance(value, str):
+                raise error(f"{f.name} must be a string, got {value!r}.")
             continue
         object.__setattr__(obj, f.name, finite_number(value, f.name, error=error))
 
