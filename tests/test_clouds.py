@@ -1,4 +1,4 @@
-"""Point-cloud I/O (PLY, PCD, LAS/LAZ, E57, KITTI, XYZ) and display down-sampling."""
+"""Point clouds (model, transforms, display down-sampling) and their file I/O (cloud_io)."""
 
 from __future__ import annotations
 
@@ -9,15 +9,13 @@ import pytest
 from conftest import data_path
 
 from planner.errors import ParameterError, SiteFileError, SiteNotFoundError
+from planner.rehearsal.cloud_io import read_cloud, read_ply, write_cloud, write_ply
 from planner.rehearsal.clouds import (
     PointCloud,
     apply_transform,
     display_indices,
-    read_cloud,
-    read_ply,
     rotate,
     voxel_downsample_indices,
-    write_cloud,
 )
 
 
@@ -171,3 +169,81 @@ def test_transforms() -> None:
     np.testing.assert_allclose(rotate(t[:3, :3], p), p @ t[:3, :3].T)
     with pytest.raises(ParameterError):
         apply_transform(np.eye(3), p)
+
+
+def test_mesh_ply_header_faces_and_big_endian_polygons(tmp_path: Path) -> None:
+    # The mesh layout mesh3d writes: CRS comments, triangles, per-face properties.
+    path = write_ply(
+        tmp_path / "m.ply",
+        {"x": np.array([0.0, 1.0, 0.0, 1.0]), "y": np.array([0.0, 0, 1, 1]), "z": np.zeros(4)},
+        faces=np.array([[0, 1, 2], [1, 3, 2]]),
+        face_fields={"kind": np.array([1, 2], dtype=np.uint8), "part": np.array([5, -1])},
+        comments=("crs EPSG:32632", "origin 1.000 2.000 0.000"),
+    )
+    text = path.read_bytes().split(b"end_header")[0].decode()
+    assert "property list uchar int vertex_indices" in text
+    assert "property int part" in text  # 64-bit ints are written as 32-bit
+    elements, comments = read_ply(path)
+    assert comments == ["crs EPSG:32632", "origin 1.000 2.000 0.000"]
+    assert elements["face"]["vertex_indices"].tolist() == [[0, 1, 2], [1, 3, 2]]
+    assert elements["face"]["kind"].tolist() == [1, 2]
+    assert elements["face"]["part"].tolist() == [5, -1]
+    assert elements["vertex"]["x"].dtype == np.float64
+    # A big-endian polygon mesh (a quad and a triangle): lists of varying length.
+    (tmp_path / "q.ply").write_bytes(
+        b"ply\nformat binary_big_endian 1.0\nobj_info made by hand\nelement vertex 4\n"
+        b"property float x\nproperty float y\nproperty float z\nelement face 2\n"
+        b"property list uchar int vertex_indices\nend_header\n"
+        + np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], dtype=">f4").tobytes()
+        + b"\x04"
+        + np.array([0, 1, 2, 3], dtype=">i4").tobytes()
+        + b"\x03"
+        + np.array([0, 2, 3], dtype=">i4").tobytes()
+    )
+    q, qc = read_ply(tmp_path / "q.ply")
+    assert qc == ["made by hand"]
+    idx = q["face"]["vertex_indices"]
+    assert idx.dtype == object and [list(f) for f in idx] == [[0, 1, 2, 3], [0, 2, 3]]
+    assert q["vertex"]["y"].tolist() == [0, 0, 1, 1] and q["vertex"]["y"].dtype.isnative
+
+
+def test_pcd_colours_normals_and_field_types(tmp_path: Path) -> None:
+    (tmp_path / "rgb.pcd").write_text(
+        "VERSION 0.7\nFIELDS x y z rgb normal_x normal_y normal_z\nSIZE 4 4 4 4 4 4 4\n"
+        "TYPE F F F U F F F\nCOUNT 1 1 1 1 1 1 1\nWIDTH 1\nHEIGHT 1\nPOINTS 1\nDATA ascii\n"
+        f"1 2 3 {(255 << 16) | (128 << 8) | 7} 0 0 1\n"
+    )
+    c = read_cloud(tmp_path / "rgb.pcd")
+    assert (c.fields["red"][0], c.fields["green"][0], c.fields["blue"][0]) == (255, 128, 7)
+    assert c.fields["normal_z"].tolist() == [1.0]
+    mixed = PointCloud(
+        np.arange(12.0).reshape(4, 3),
+        {"flag": np.array([True, False, True, True]), "n": np.arange(4, dtype=np.int64)},
+    )
+    for suffix in (".ply", ".pcd"):
+        back = read_cloud(write_cloud(tmp_path / f"mixed{suffix}", mixed))
+        assert back.fields["flag"].tolist() == [1, 0, 1, 1]  # booleans are stored as uint8
+        assert back.fields["n"].tolist() == [0, 1, 2, 3]
+        np.testing.assert_array_equal(back.xyz, mixed.xyz)
+
+
+def test_pcd_errors(tmp_path: Path) -> None:
+    (tmp_path / "t.pcd").write_bytes(
+        b"VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 9\nHEIGHT 1\n"
+        b"POINTS 9\nDATA binary\n" + b"\x00" * 20
+    )
+    with pytest.raises(SiteFileError, match="not a readable PCD"):
+        read_cloud(tmp_path / "t.pcd")
+    with pytest.raises(ParameterError, match="no points"):
+        write_cloud(tmp_path / "e.pcd", PointCloud(np.zeros((0, 3))))
+    # The same empty cloud is fine as PLY.
+    assert len(read_cloud(write_cloud(tmp_path / "e.ply", PointCloud(np.zeros((0, 3)))))) == 0
+
+
+def test_io_names_are_importable_from_clouds() -> None:
+    from planner.rehearsal import cloud_io, clouds
+
+    for name in ("read_cloud", "write_cloud", "read_ply", "write_ply", "CLOUD_SUFFIXES"):
+        assert getattr(clouds, name) is getattr(cloud_io, name)
+    with pytest.raises(AttributeError):
+        _ = clouds.no_such_name  # type: ignore[attr-defined]

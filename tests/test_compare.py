@@ -11,7 +11,8 @@ from conftest import data_path
 
 from planner.cli.main import main
 from planner.errors import ParameterError, SiteFileError
-from planner.rehearsal.clouds import PointCloud, apply_transform, write_cloud
+from planner.rehearsal.cloud_io import write_cloud
+from planner.rehearsal.clouds import PointCloud, apply_transform
 from planner.rehearsal.compare import (
     cloud_to_cloud,
     cloud_to_mesh,

@@ -31,7 +31,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from planner.errors import CRSError, ParameterError, SiteFileError, SiteNotFoundError
-from planner.rehearsal.clouds import CLOUD_SUFFIXES, PointCloud, display_indices, read_cloud
+from planner.rehearsal.cloud_io import CLOUD_SUFFIXES, read_cloud
+from planner.rehearsal.clouds import PointCloud, display_indices
 from planner.rehearsal.mesh3d import KIND_NAMES, MESH_SUFFIXES, SceneMesh
 
 #: Default thresholds of the "share of points within" statistics, metres.

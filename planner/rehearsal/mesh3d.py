@@ -404,7 +404,7 @@ def export_mesh(mesh: SceneMesh, path: str | Path) -> Path:
     Path
         The file written.
     """
-    from planner.rehearsal.clouds import write_ply
+    from planner.rehearsal.cloud_io import write_ply
 
     path = Path(path)
     suffix = path.suffix.lower()
@@ -467,7 +467,7 @@ def load_mesh(path: str | Path, *, crs: str | None = None) -> SceneMesh:
     ------
     SiteNotFoundError, SiteFileError
     """
-    from planner.rehearsal.clouds import read_ply
+    from planner.rehearsal.cloud_io import read_ply
 
     path = Path(path)
     if not path.is_file():

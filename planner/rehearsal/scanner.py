@@ -39,7 +39,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from planner.errors import ParameterError
-from planner.rehearsal.clouds import PointCloud, apply_transform, rotate, write_cloud
+from planner.rehearsal.cloud_io import write_cloud
+from planner.rehearsal.clouds import PointCloud, apply_transform, rotate
 from planner.rehearsal.mesh3d import KIND_CLOSURE, KIND_GROUND, SceneMesh
 
 #: ``format`` value of the ``poses.json`` written next to simulated scans.
