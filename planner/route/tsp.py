@@ -1,10 +1,12 @@
-"""Exact travelling-salesperson tours and paths (DFJ ILP, lazy subtour cuts) plus baselines.
+"""Exact travelling-salesperson tours and paths (DFJ ILP, lazy subtour cuts).
 
 The visiting order of the chosen standpoints is the paper's TSP ILP (Dantzig, Fulkerson and
 Johnson 1954) on the complete graph of the standpoints, weighted with walking distances. It is a
-pure function of a distance matrix: :func:`solve_tsp`. :func:`check_tour` re-verifies any order
-independently of the solver, :func:`nearest_neighbour_tour` and :func:`ortools_routing_tour` are
-the baselines of the benchmark.
+pure function of a distance matrix: :func:`solve_tsp`. The records and the independent checker
+(:class:`TourResult`, :func:`check_tour`, :func:`tour_length`) live in
+:mod:`planner.route.tour`, the baselines (:func:`nearest_neighbour_tour`,
+:func:`ortools_routing_tour`, :func:`improve_tour`) in :mod:`planner.route.heuristics`; both are
+re-exported here.
 
 Formulation
 -----------
@@ -58,6 +60,7 @@ import math
 import time
 from dataclasses import dataclass
 from datetime import timedelta
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
@@ -66,160 +69,42 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import breadth_first_order, connected_components, maximum_flow
 
 from planner.errors import ParameterError, SolverError
+from planner.route.heuristics import (
+    ORTOOLS_SCALE,
+    improve_tour,
+    nearest_neighbour_tour,
+    ortools_routing_tour,
+)
+from planner.route.tour import (
+    LENGTH_ATOL,
+    LENGTH_RTOL,
+    TourResult,
+    augment_with_depot,
+    check_tour,
+    order_from_cycle,
+    tour_length,
+    trivial_tour,
+    validate_distances,
+)
 
-#: Relative tolerance when comparing tour lengths (metres are summed over many legs).
-LENGTH_RTOL = 1e-9
-#: Absolute tolerance, metres.
-LENGTH_ATOL = 1e-6
-#: OR-Tools routing works with integer arc costs: distances are scaled to this unit (1 mm).
-ORTOOLS_SCALE = 1000.0
-
-
-@dataclass(frozen=True, slots=True, eq=False)
-class TourResult:
-    """A visiting order and how good it is.
-
-    Attributes
-    ----------
-    order : ndarray, shape (n,), int64
-        Node indices in visiting order. A closed loop returns from ``order[-1]`` to ``order[0]``.
-    closed : bool
-        Closed loop (``True``) or open path.
-    length : float
-        Length of the tour or path under the distance matrix, metres.
-    status : str
-        ``"optimal"`` (proven) or ``"feasible"`` (time limit hit, or a heuristic).
-    bound : float
-        Proven lower bound on the optimal length, metres (0 for heuristics).
-    gap : float
-        ``(length - bound) / length`` (0 when ``length`` is 0).
-    seconds : float
-        Wall-clock time of the solve.
-    method : str
-        ``"dfj-gscip"``, ``"trivial"``, ``"nearest-neighbour"`` or ``"ortools-gls"``.
-    cuts : int
-        Number of subtour cuts (3) added, at the root LP and lazily (DFJ only).
-    edges_fixed : int
-        Edge variables removed by reduced-cost fixing (5) (DFJ only).
-    edges : int
-        Edge variables of the model (DFJ only).
-    """
-
-    order: NDArray[np.int64]
-    closed: bool
-    length: float
-    status: str
-    bound: float
-    gap: float
-    seconds: float
-    method: str
-    cuts: int = 0
-    edges_fixed: int = 0
-    edges: int = 0
-
-
-# --------------------------------------------------------------------------------------------
-# Validation and the independent checker
-# --------------------------------------------------------------------------------------------
-
-
-def _validate(
-    dist: NDArray[np.float64], start: int | None, end: int | None, closed: bool
-) -> NDArray[np.float64]:
-    d = np.asarray(dist, dtype=float)
-    if d.ndim != 2 or d.shape[0] != d.shape[1] or d.shape[0] == 0:
-        raise ParameterError(
-            f"The distance matrix must be square (n x n, n >= 1), got shape {d.shape}."
-        )
-    n = d.shape[0]
-    bad = ~np.isfinite(d)
-    if bad.any():
-        i, j = np.argwhere(bad)[0]
-        raise ParameterError(
-            f"The distance matrix has {int(bad.sum())} non-finite entries (first: [{i}, {j}] = "
-            f"{d[i, j]}): some points cannot reach each other. Route each reachable group "
-            "separately (planner.route.route.plan_route(..., split_unreachable=True))."
-        )
-    if (d < 0).any():
-        i, j = np.argwhere(d < 0)[0]
-        raise ParameterError(f"Distances must be >= 0 metres; d[{i}, {j}] = {d[i, j]}.")
-    asym = np.abs(d - d.T)
-    if asym.max() > LENGTH_ATOL + LENGTH_RTOL * np.abs(d).max():
-        i, j = np.unravel_index(int(np.argmax(asym)), asym.shape)
-        raise ParameterError(
-            f"The distance matrix must be symmetric (walking distances are): d[{i}, {j}] = "
-            f"{d[i, j]} but d[{j}, {i}] = {d[j, i]}."
-        )
-    for name, v in (("start", start), ("end", end)):
-        if v is not None and (isinstance(v, bool) or not isinstance(v, (int, np.integer))):
-            raise ParameterError(f"{name} must be a node index (int) or None, got {v!r}.")
-        if v is not None and not 0 <= v < n:
-            raise ParameterError(f"{name} = {v} is not a node index in 0..{n - 1}.")
-    if closed and end is not None and start is not None and end != start:
-        raise ParameterError(
-            f"A closed route ends where it starts, so end ({end}) must equal start ({start}); "
-            "ask for an open route to end elsewhere."
-        )
-    if not closed and start is not None and end is not None and start == end and n > 1:
-        raise ParameterError(
-            f"An open route cannot start and end at the same standpoint ({start}) when it has "
-            f"{n} standpoints; ask for a closed route instead."
-        )
-    return 0.5 * (d + d.T)
-
-
-def tour_length(dist: NDArray[np.float64], order: NDArray[np.int64], *, closed: bool) -> float:
-    """Length of visiting ``order`` under ``dist`` (metres), closing the loop if ``closed``."""
-    o = np.asarray(order, dtype=np.int64)
-    if len(o) < 2:
-        return 0.0
-    nxt = np.roll(o, -1) if closed else o[1:]
-    cur = o if closed else o[:-1]
-    return float(np.asarray(dist, dtype=float)[cur, nxt].sum())
-
-
-def check_tour(
-    dist: NDArray[np.float64],
-    order: NDArray[np.int64],
-    *,
-    closed: bool,
-    start: int | None = None,
-    end: int | None = None,
-    length: float | None = None,
-) -> list[str]:
-    """Independently re-check a visiting order; return the problems found (``[]`` if none).
-
-    Checks that ``order`` is a permutation of all nodes, that it starts at ``start`` and (open
-    paths) ends at ``end``, and, if given, that ``length`` equals the recomputed length.
-    """
-    d = np.asarray(dist, dtype=float)
-    n = d.shape[0]
-    o = np.asarray(order)
-    problems: list[str] = []
-    if o.ndim != 1 or len(o) != n:
-        return [f"order has shape {o.shape}, expected ({n},)"]
-    if not np.issubdtype(o.dtype, np.integer):
-        return [f"order must hold integers, got dtype {o.dtype}"]
-    if not np.array_equal(np.sort(o), np.arange(n)):
-        missing = sorted(set(range(n)) - set(o.tolist()))
-        problems.append(f"order is not a permutation of 0..{n - 1} (missing {missing[:10]})")
-        return problems
-    if start is not None and o[0] != start:
-        problems.append(f"order starts at {o[0]}, not at the fixed start {start}")
-    if end is not None:
-        last = o[0] if closed else o[-1]
-        if last != end:
-            problems.append(f"the route ends at {last}, not at the fixed end {end}")
-    if length is not None:
-        real = tour_length(d, o, closed=closed)
-        if not math.isclose(real, length, rel_tol=1e-7, abs_tol=1e-6):
-            problems.append(f"reported length {length} m differs from the recomputed {real} m")
-    return problems
-
-
-# --------------------------------------------------------------------------------------------
-# Exact solver
-# --------------------------------------------------------------------------------------------
+__all__ = [
+    "FIXING_TOL",
+    "FRACTIONAL_THRESHOLDS",
+    "INTEGER_THRESHOLDS",
+    "LENGTH_ATOL",
+    "LENGTH_RTOL",
+    "ORTOOLS_SCALE",
+    "VIOLATION_TOL",
+    "TourResult",
+    "check_tour",
+    "improve_tour",
+    "mincut_subtours",
+    "nearest_neighbour_tour",
+    "ortools_routing_tour",
+    "solve_tsp",
+    "tour_length",
+    "violated_subtours",
+]
 
 #: Support thresholds whose connected components are tried as subtours ``S`` at an integer
 #: solution (any threshold in (0, 1) gives the same components there).
@@ -284,153 +169,6 @@ def violated_subtours(
     return out
 
 
-def _augment(d: NDArray[np.float64], closed: bool) -> tuple[NDArray[np.float64], int | None]:
-    """Distance matrix of ``V'`` (with the dummy depot as last node for open paths)."""
-    if closed:
-        return d, None
-    n = d.shape[0]
-    a = np.zeros((n + 1, n + 1))
-    a[:n, :n] = d
-    return a, n
-
-
-def _order_from_tour(
-    succ_edges: NDArray[np.int64],
-    n_total: int,
-    dummy: int | None,
-    start: int | None,
-    end: int | None,
-) -> NDArray[np.int64]:
-    """Walk the cycle given by its edges; rotate/orient it for start, end and the dummy."""
-    nbr: list[list[int]] = [[] for _ in range(n_total)]
-    for u, v in succ_edges.tolist():
-        nbr[u].append(v)
-        nbr[v].append(u)
-    first = dummy if dummy is not None else (start if start is not None else 0)
-    cycle = [first]
-    prev, cur = -1, first
-    for _ in range(n_total - 1):
-        a, b = nbr[cur]
-        nxt = a if a != prev else b
-        cycle.append(nxt)
-        prev, cur = cur, nxt
-    order = np.array(cycle, dtype=np.int64)
-    if dummy is None:
-        # Closed loop: it starts at `first`; orient it canonically (smaller second node first).
-        if len(order) > 2 and order[1] > order[-1]:
-            order = np.concatenate([order[:1], order[1:][::-1]])
-        return order
-    path = order[1:]
-    if (
-        (start is not None and path[0] != start)
-        or (start is None and end is not None and path[-1] != end)
-        or (start is None and end is None and len(path) > 1 and path[0] > path[-1])
-    ):
-        path = path[::-1]
-    return np.ascontiguousarray(path)
-
-
-def _trivial(
-    d: NDArray[np.float64], closed: bool, start: int | None, end: int | None, t0: float
-) -> TourResult:
-    n = d.shape[0]
-    if n == 1:
-        order = np.zeros(1, np.int64)
-    else:  # n == 2, closed
-        s = 0 if start is None else start
-        order = np.array([s, 1 - s], dtype=np.int64)
-    length = tour_length(d, order, closed=closed)
-    return TourResult(
-        order, closed, length, "optimal", length, 0.0, time.perf_counter() - t0, "trivial"
-    )
-
-
-def improve_tour(
-    dist: NDArray[np.float64],
-    cycle: NDArray[np.int64],
-    *,
-    fixed: NDArray[np.bool_] | None = None,
-    max_moves: int = 100_000,
-) -> NDArray[np.int64]:
-    """2-opt and Or-opt local search on a closed tour (best improving move first).
-
-    Parameters
-    ----------
-    dist : ndarray, shape (N, N)
-        Symmetric distances, metres.
-    cycle : ndarray, shape (N,), int64
-        A closed tour (node order; the last node returns to the first).
-    fixed : ndarray, shape (N, N), bool, optional
-        Edges that must stay in the tour (e.g. constraint (4)); moves never remove them.
-    max_moves : int
-        Upper limit on applied moves.
-
-    Returns
-    -------
-    ndarray, shape (N,), int64
-        A tour at least as short, in which no 2-opt move and no move of a segment of 1 to 3
-        nodes (either orientation) shortens it.
-    """
-    t = np.asarray(cycle, dtype=np.int64).copy()
-    n = len(t)
-    if n < 5:
-        return t
-    fx = np.zeros((n, n), dtype=bool) if fixed is None else np.asarray(fixed, dtype=bool)
-    tol = 1e-9 * max(1.0, float(np.abs(dist).max()))
-    ii, jj = np.triu_indices(n, 2)
-    keep = ~((ii == 0) & (jj == n - 1))
-    ii, jj = ii[keep], jj[keep]
-    for _ in range(max_moves):
-        nxt = np.roll(t, -1)
-        edge_d = dist[t, nxt]
-        edge_fixed = fx[t, nxt]
-        # 2-opt: remove (t_i, t_i+1), (t_j, t_j+1); add (t_i, t_j), (t_i+1, t_j+1).
-        delta = dist[t[ii], t[jj]] + dist[nxt[ii], nxt[jj]] - edge_d[ii] - edge_d[jj]
-        delta[edge_fixed[ii] | edge_fixed[jj]] = np.inf
-        k2 = int(np.argmin(delta))
-        best, move = float(delta[k2]), ("2opt", k2, 0, False)
-        # Or-opt: move the segment t_i .. t_i+L-1 between the rest's nodes a = rest_k and
-        # b = rest_k+1 (rest = the tour without the segment, starting after it).
-        for seg in (1, 2, 3):
-            if n < seg + 3:
-                break
-            i = np.arange(n)
-            p_, s0, s1 = t[(i - 1) % n], t[i], t[(i + seg - 1) % n]
-            q = t[(i + seg) % n]
-            k = np.arange(n - seg - 1)
-            pa = (i[:, None] + seg + k[None, :]) % n
-            a, b = t[pa], t[(pa + 1) % n]
-            base = dist[p_, q] - dist[p_, s0] - dist[s1, q]
-            bad = edge_fixed[(i - 1) % n] | edge_fixed[(i + seg - 1) % n]
-            rm = dist[a, b]
-            for rev in (False, True):
-                add = (
-                    dist[a, s1[:, None]] + dist[s0[:, None], b]
-                    if rev
-                    else (dist[a, s0[:, None]] + dist[s1[:, None], b])
-                )
-                dl = base[:, None] + add - rm
-                dl[bad] = np.inf
-                dl[edge_fixed[pa]] = np.inf
-                kk = int(np.argmin(dl))
-                if dl.flat[kk] < best:
-                    best, move = float(dl.flat[kk]), ("or", kk, seg, rev)
-        if best >= -tol:
-            break
-        kind, idx, seg, rev = move
-        if kind == "2opt":
-            i0, j0 = int(ii[idx]), int(jj[idx])
-            t[i0 + 1 : j0 + 1] = t[i0 + 1 : j0 + 1][::-1].copy()
-        else:
-            i0, k0 = divmod(idx, n - seg - 1)
-            r = np.roll(t, -i0)
-            segment, rest = r[:seg], r[seg:]
-            if rev:
-                segment = segment[::-1]
-            t = np.concatenate([rest[: k0 + 1], segment, rest[k0 + 1 :]])
-    return t
-
-
 def mincut_subtours(
     val: NDArray[np.float64], iu: NDArray[np.int64], iv: NDArray[np.int64], n_nodes: int
 ) -> list[tuple[NDArray[np.int64], int]]:
@@ -475,6 +213,51 @@ def mincut_subtours(
         if size >= 2 and val[e].sum() > size - 1 + VIOLATION_TOL:
             out.append((e, size - 1))
     return out
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class _Instance:
+    """The instance on ``V'``: the validated matrix, the augmented one and the edge list.
+
+    ``d`` is (n, n) metres; ``a`` is (N, N) with the dummy depot as node ``dummy = n`` for open
+    paths (``N = n + 1``), else ``a = d``; edge ``e`` joins ``iu[e] < iv[e]``, shape (m,).
+    """
+
+    d: NDArray[np.float64]
+    a: NDArray[np.float64]
+    dummy: int | None
+    closed: bool
+    start: int | None
+    end: int | None
+    iu: NDArray[np.int64]
+    iv: NDArray[np.int64]
+
+    @property
+    def n_total(self) -> int:
+        return int(self.a.shape[0])
+
+    @property
+    def m(self) -> int:
+        return len(self.iu)
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class _WarmStart:
+    """Nearest neighbour improved by 2-opt/Or-opt: ``order`` (n,), its ``length`` (metres, the
+    upper bound ``U`` of (5)) and which edges of ``V'`` it uses, ``on_edge`` (m,) bool."""
+
+    order: NDArray[np.int64]
+    length: float
+    on_edge: NDArray[np.bool_]
+
+
+@dataclass(frozen=True, slots=True)
+class _RootResult:
+    """Root LP separation of (3): cuts added, the LP bound (metres), edges fixed by (5)."""
+
+    cuts: int
+    lp_bound: float
+    fixed: int
 
 
 def solve_tsp(
@@ -525,22 +308,53 @@ def solve_tsp(
         or not time_limit_s > 0
     ):
         raise ParameterError(f"time_limit_s must be a positive number, got {time_limit_s!r}.")
-    d = _validate(dist, start, end, closed)
+    d = validate_distances(dist, start, end, closed)
     n = d.shape[0]
     if closed and end is not None and start is None:
         start = end  # the loop ends where it starts
     if n == 1 or (closed and n == 2):
-        return _trivial(d, closed, start, end, t0)
+        return trivial_tour(d, closed, start, end, t0)
 
+    a, dummy = augment_with_depot(d, closed)
+    iu, iv = np.triu_indices(a.shape[0], 1)
+    inst = _Instance(d, a, dummy, closed, start, end, iu.astype(np.int64), iv.astype(np.int64))
+    model, x = _build_model(inst)
+    warm = _warm_start(inst)
+    root = _RootResult(0, 0.0, 0)
+    if root_cuts:
+        root = _separate_root(model, x, inst, warm, deadline=t0 + 0.5 * time_limit_s)
+    for xv in x:
+        xv.integer = True
+    remaining = max(time_limit_s - (time.perf_counter() - t0), 0.05)
+    res, lazy = _solve_mip(model, x, inst, warm, time_limit_s=remaining, seed=seed)
+    order, length, bound, optimal = _best_tour(res, x, inst, warm, root.lp_bound)
+    gap = 0.0 if length <= 0 else (length - bound) / length
+    problems = check_tour(d, order, closed=closed, start=start, end=end if not closed else None)
+    if problems:
+        raise SolverError(f"SCIP returned an invalid tour: {'; '.join(problems)}.")
+    return TourResult(
+        order,
+        closed,
+        length,
+        "optimal" if optimal else "feasible",
+        bound,
+        gap,
+        time.perf_counter() - t0,
+        "dfj-gscip",
+        root.cuts + lazy,
+        root.fixed,
+        inst.m,
+    )
+
+
+def _build_model(inst: _Instance) -> tuple[Any, list[Any]]:
+    """The LP/MIP model with (1), (2) and (4); (3) comes later, as cuts. Returns (model, x)."""
     from ortools.math_opt.python import mathopt
 
-    a, dummy = _augment(d, closed)
-    n_total = a.shape[0]
-    iu, iv = np.triu_indices(n_total, 1)
-    m = len(iu)
+    iu, iv, m, n_total = inst.iu, inst.iv, inst.m, inst.n_total
     model = mathopt.Model(name="tsp-dfj")
     x = [model.add_variable(lb=0.0, ub=1.0, name=f"x_{u}_{v}") for u, v in zip(iu, iv)]
-    model.minimize(mathopt.fast_sum(float(w) * xv for w, xv in zip(a[iu, iv], x)))  # (1)
+    model.minimize(mathopt.fast_sum(float(w) * xv for w, xv in zip(inst.a[iu, iv], x)))  # (1)
     inc = np.concatenate([iu, iv])
     inc_edge = np.concatenate([np.arange(m), np.arange(m)])
     by_node = np.argsort(inc, kind="stable")
@@ -548,81 +362,98 @@ def solve_tsp(
     for v in range(n_total):  # (2) degree 2
         edges_v = inc_edge[by_node[bounds[v] : bounds[v + 1]]]
         model.add_linear_constraint(mathopt.fast_sum(x[e] for e in edges_v) == 2)
-    if dummy is not None:  # (4) fixed ends of an open path
-        for fixed in {s for s in (start, end) if s is not None}:
-            e = int(np.flatnonzero((iu == fixed) & (iv == dummy))[0])
+    if inst.dummy is not None:  # (4) fixed ends of an open path
+        for fixed in {s for s in (inst.start, inst.end) if s is not None}:
+            e = int(np.flatnonzero((iu == fixed) & (iv == inst.dummy))[0])
             x[e].lower_bound = 1.0
+    return model, x
 
-    def add_cut(in_s: NDArray[np.int64], rhs: int) -> None:
-        model.add_linear_constraint(mathopt.fast_sum(x[e] for e in in_s) <= rhs)  # (3)
 
-    # Warm start: nearest neighbour + 2-opt/Or-opt (also the answer if SCIP finds nothing).
-    heur = nearest_neighbour_tour(d, closed=closed, start=start, end=end)
+def _warm_start(inst: _Instance) -> _WarmStart:
+    """Nearest neighbour + 2-opt/Or-opt on ``V'`` (also the answer if SCIP finds nothing)."""
+    d, a, dummy, n_total = inst.d, inst.a, inst.dummy, inst.n_total
+    heur = nearest_neighbour_tour(d, closed=inst.closed, start=inst.start, end=inst.end)
     fixed = np.zeros((n_total, n_total), dtype=bool)
-    if dummy is not None:
-        for f in (start, end):
+    if dummy is not None:  # (4): the depot's edges to fixed ends stay
+        for f in (inst.start, inst.end):
             if f is not None:
                 fixed[f, dummy] = fixed[dummy, f] = True
     cyc0 = heur.order if dummy is None else np.concatenate([[dummy], heur.order])
     cyc = improve_tour(a, cyc0, fixed=fixed)
-    warm_order = _order_from_tour(
-        np.stack([cyc, np.roll(cyc, -1)], axis=1), n_total, dummy, start, end
+    order = order_from_cycle(
+        np.stack([cyc, np.roll(cyc, -1)], axis=1), n_total, dummy, inst.start, inst.end
     )
-    ub = tour_length(d, warm_order, closed=closed)
-    on_warm = np.zeros((n_total, n_total), dtype=bool)
-    on_warm[np.minimum(cyc, np.roll(cyc, -1)), np.maximum(cyc, np.roll(cyc, -1))] = True
-    on_warm = on_warm[iu, iv]
+    on = np.zeros((n_total, n_total), dtype=bool)
+    on[np.minimum(cyc, np.roll(cyc, -1)), np.maximum(cyc, np.roll(cyc, -1))] = True
+    return _WarmStart(order, tour_length(d, order, closed=inst.closed), on[inst.iu, inst.iv])
+
+
+def _separate_root(
+    model: Any, x: list[Any], inst: _Instance, warm: _WarmStart, *, deadline: float
+) -> _RootResult:
+    """Add (3) on the LP relaxation until none is violated (Held–Karp), then fix edges by (5).
+
+    Stops early at ``deadline`` (``time.perf_counter()`` seconds). Mutates ``model``: the cuts
+    are added to it and fixed edges get upper bound 0.
+    """
+    from ortools.math_opt.python import mathopt
+
+    lp = mathopt.IncrementalSolver(model, mathopt.SolverType.GLOP)
+    lp_res = None
+    cuts = 0
+    while time.perf_counter() < deadline:
+        res = lp.solve()
+        if res.termination.reason != mathopt.TerminationReason.OPTIMAL:
+            break
+        lp_res = res
+        val = np.array([res.variable_values(xv) for xv in x])
+        found = violated_subtours(
+            val, inst.iu, inst.iv, inst.n_total, thresholds=FRACTIONAL_THRESHOLDS
+        )
+        if not found:
+            found = mincut_subtours(val, inst.iu, inst.iv, inst.n_total)
+        if not found:
+            break
+        for in_s, rhs in found:
+            model.add_linear_constraint(mathopt.fast_sum(x[e] for e in in_s) <= rhs)  # (3)
+        cuts += len(found)
+    del lp
+    if lp_res is None:
+        return _RootResult(cuts, 0.0, 0)
+    # (5) Reduced-cost fixing, exact: see the module docstring.
+    lp_bound = float(lp_res.objective_value())
+    val = np.array([lp_res.variable_values(xv) for xv in x])
+    rc_map = lp_res.reduced_costs()
+    rc = np.array([rc_map[xv] for xv in x])
+    slack = warm.length - lp_bound + FIXING_TOL * max(1.0, warm.length)
+    drop = (val <= 1e-9) & (rc > slack) & ~warm.on_edge
+    for e in np.flatnonzero(drop):
+        x[e].upper_bound = 0.0
+    return _RootResult(cuts, lp_bound, int(drop.sum()))
+
+
+def _solve_mip(
+    model: Any, x: list[Any], inst: _Instance, warm: _WarmStart, *, time_limit_s: float, seed: int
+) -> tuple[Any, int]:
+    """SCIP on the integer model with (3) as lazy constraints; returns (result, lazy cuts)."""
+    from ortools.math_opt.python import mathopt
 
     cuts = [0]
-    lp_bound = 0.0
-    n_fixed = 0
-    if root_cuts:  # (3) on the LP relaxation until none is violated (Held-Karp bound)
-        lp = mathopt.IncrementalSolver(model, mathopt.SolverType.GLOP)
-        lp_res = None
-        while time.perf_counter() - t0 < 0.5 * time_limit_s:
-            res = lp.solve()
-            if res.termination.reason != mathopt.TerminationReason.OPTIMAL:
-                break
-            lp_res = res
-            val = np.array([res.variable_values(xv) for xv in x])
-            found = violated_subtours(val, iu, iv, n_total, thresholds=FRACTIONAL_THRESHOLDS)
-            if not found:
-                found = mincut_subtours(val, iu, iv, n_total)
-            if not found:
-                break
-            for in_s, rhs in found:
-                add_cut(in_s, rhs)
-            cuts[0] += len(found)
-        del lp
-        if lp_res is not None:
-            # (5) Reduced-cost fixing, exact: see the module docstring.
-            lp_bound = float(lp_res.objective_value())
-            val = np.array([lp_res.variable_values(xv) for xv in x])
-            rc_map = lp_res.reduced_costs()
-            rc = np.array([rc_map[xv] for xv in x])
-            slack = ub - lp_bound + FIXING_TOL * max(1.0, ub)
-            drop = (val <= 1e-9) & (rc > slack) & ~on_warm
-            for e in np.flatnonzero(drop):
-                x[e].upper_bound = 0.0
-            n_fixed = int(drop.sum())
-    for xv in x:
-        xv.integer = True
-    hint = mathopt.SolutionHint(variable_values={xv: float(w) for xv, w in zip(x, on_warm)})
+    hint = mathopt.SolutionHint(variable_values={xv: float(w) for xv, w in zip(x, warm.on_edge)})
 
     def callback(data: mathopt.CallbackData) -> mathopt.CallbackResult:
         result = mathopt.CallbackResult()
         if data.event != mathopt.Event.MIP_SOLUTION or data.solution is None:
             return result
-        val = np.fromiter((data.solution[xv] for xv in x), dtype=float, count=m)
-        for in_s, rhs in violated_subtours(val, iu, iv, n_total, thresholds=INTEGER_THRESHOLDS):
+        val = np.fromiter((data.solution[xv] for xv in x), dtype=float, count=inst.m)
+        for in_s, rhs in violated_subtours(val, inst.iu, inst.iv, inst.n_total):
             # (3) subtour elimination for S: sum_{e in E(S)} x_e <= |S| - 1
             result.add_lazy_constraint(mathopt.fast_sum(x[e] for e in in_s) <= rhs)
             cuts[0] += 1
         return result
 
-    remaining = max(time_limit_s - (time.perf_counter() - t0), 0.05)
     params = mathopt.SolveParameters(
-        time_limit=timedelta(seconds=float(remaining)),
+        time_limit=timedelta(seconds=float(time_limit_s)),
         random_seed=int(seed),
         relative_gap_tolerance=0.0,
         absolute_gap_tolerance=LENGTH_ATOL,
@@ -646,6 +477,21 @@ def solve_tsp(
     except Exception as exc:  # this wheel wraps the real error (see method.md)
         real = exc.__context__ if exc.__context__ is not None else exc
         raise SolverError(f"SCIP failed on the TSP model: {real}") from None
+    return res, cuts[0]
+
+
+def _best_tour(
+    res: Any, x: list[Any], inst: _Instance, warm: _WarmStart, lp_bound: float
+) -> tuple[NDArray[np.int64], float, float, bool]:
+    """The tour to return (never worse than the warm start), its length, bound and optimality.
+
+    Raises
+    ------
+    SolverError
+        SCIP stopped for a reason other than optimality, a feasible stop or no solution.
+    """
+    from ortools.math_opt.python import mathopt
+
     term = res.termination.reason
     optimal = term == mathopt.TerminationReason.OPTIMAL
     if term not in (
@@ -656,168 +502,22 @@ def solve_tsp(
         raise SolverError(
             f"SCIP stopped on the TSP model with {term.name}: {res.termination.detail}"
         )
+    order = warm.order  # time limit before SCIP accepted any tour: the warm start is best known
     if res.has_primal_feasible_solution():
         val = np.array([res.variable_values(xv) for xv in x])
-        order = _order_from_tour(
-            np.stack([iu[val > 0.5], iv[val > 0.5]], axis=1), n_total, dummy, start, end
+        order = order_from_cycle(
+            np.stack([inst.iu[val > 0.5], inst.iv[val > 0.5]], axis=1),
+            inst.n_total,
+            inst.dummy,
+            inst.start,
+            inst.end,
         )
-    else:  # time limit before SCIP accepted any tour: the warm start is the best known
-        order = warm_order
-    length = tour_length(d, order, closed=closed)
-    if ub < length:  # SCIP stopped with a worse tour than the warm start: never return worse
-        order, length = warm_order, ub
+    length = tour_length(inst.d, order, closed=inst.closed)
+    if warm.length < length:  # SCIP stopped with a worse tour than the warm start: never worse
+        order, length = warm.order, warm.length
     if optimal:
         bound = length
     else:
         dual = float(res.termination.objective_bounds.dual_bound)
         bound = max(dual if math.isfinite(dual) else 0.0, lp_bound)
-    bound = min(max(bound, 0.0), length)
-    gap = 0.0 if length <= 0 else (length - bound) / length
-    problems = check_tour(d, order, closed=closed, start=start, end=end if not closed else None)
-    if problems:
-        raise SolverError(f"SCIP returned an invalid tour: {'; '.join(problems)}.")
-    return TourResult(
-        order,
-        closed,
-        length,
-        "optimal" if optimal else "feasible",
-        bound,
-        gap,
-        time.perf_counter() - t0,
-        "dfj-gscip",
-        cuts[0],
-        n_fixed,
-        m,
-    )
-
-
-# --------------------------------------------------------------------------------------------
-# Baselines
-# --------------------------------------------------------------------------------------------
-
-
-def nearest_neighbour_tour(
-    dist: NDArray[np.float64],
-    *,
-    closed: bool = True,
-    start: int | None = None,
-    end: int | None = None,
-) -> TourResult:
-    """Nearest-neighbour heuristic: from ``start`` (default node 0; with only a fixed ``end``,
-    the node farthest from it) always walk to the closest unvisited node; a fixed ``end`` of an
-    open path is kept for last.
-
-    Same parameters and validation as :func:`solve_tsp`; ``status`` is ``"feasible"``, ``bound``
-    0 and ``gap`` 1 (nothing is proven).
-    """
-    t0 = time.perf_counter()
-    d = _validate(dist, start, end, closed)
-    n = d.shape[0]
-    if closed and end is not None and start is None:
-        start = end
-    first = 0 if start is None else start
-    if not closed and start is None and end is not None and n > 1:
-        first = int(np.argmax(d[end]))  # an open path to a fixed end: start far from it
-    free = np.ones(n, dtype=bool)
-    free[first] = False
-    keep_last = end if (not closed and end is not None and end != first) else None
-    if keep_last is not None:
-        free[keep_last] = False
-    order = [first]
-    cur = first
-    for _ in range(int(free.sum())):
-        cand = np.where(free, d[cur], np.inf)
-        cur = int(np.argmin(cand))
-        free[cur] = False
-        order.append(cur)
-    if keep_last is not None:
-        order.append(keep_last)
-    o = np.array(order, dtype=np.int64)
-    length = tour_length(d, o, closed=closed)
-    return TourResult(
-        o,
-        closed,
-        length,
-        "feasible",
-        0.0,
-        1.0 if length > 0 else 0.0,
-        time.perf_counter() - t0,
-        "nearest-neighbour",
-    )
-
-
-def ortools_routing_tour(
-    dist: NDArray[np.float64],
-    *,
-    closed: bool = True,
-    start: int | None = None,
-    end: int | None = None,
-    time_limit_s: float = 2.0,
-) -> TourResult:
-    """OR-Tools' routing solver: path-cheapest-arc start, then guided local search until
-    ``time_limit_s`` (seconds). Arc costs are rounded to millimetres.
-
-    Open paths use a dummy node at distance 0 as the free end(s). Same validation as
-    :func:`solve_tsp`; ``status`` is ``"feasible"`` (GLS proves nothing), ``bound`` 0.
-    """
-    from ortools.constraint_solver import pywrapcp, routing_enums_pb2
-
-    t0 = time.perf_counter()
-    if not (isinstance(time_limit_s, (int, float)) and time_limit_s > 0):
-        raise ParameterError(f"time_limit_s must be a positive number, got {time_limit_s!r}.")
-    d = _validate(dist, start, end, closed)
-    n = d.shape[0]
-    if closed and end is not None and start is None:
-        start = end
-    if n == 1 or (closed and n == 2):
-        r = _trivial(d, closed, start, end, t0)
-        return TourResult(r.order, closed, r.length, "feasible", 0.0, 0.0, r.seconds, "ortools-gls")
-    a, dummy = _augment(d, closed)
-    cost = np.rint(a * ORTOOLS_SCALE).astype(np.int64)
-    if closed:
-        s = 0 if start is None else start
-        manager = pywrapcp.RoutingIndexManager(n, 1, s)
-    else:
-        s = dummy if start is None else start
-        t = dummy if end is None else end
-        manager = pywrapcp.RoutingIndexManager(n + 1, 1, [s], [t])
-    routing = pywrapcp.RoutingModel(manager)
-    cost_list = cost.tolist()
-
-    def arc_cost(i: int, j: int) -> int:
-        return cost_list[manager.IndexToNode(i)][manager.IndexToNode(j)]
-
-    routing.SetArcCostEvaluatorOfAllVehicles(routing.RegisterTransitCallback(arc_cost))
-    if not closed and start is not None and end is not None:
-        # The dummy is not needed as an end: make it an optional visit that costs nothing.
-        routing.AddDisjunction([manager.NodeToIndex(dummy)], 0)
-    search = pywrapcp.DefaultRoutingSearchParameters()
-    search.first_solution_strategy = routing_enums_pb2.FirstSolutionStrategy.PATH_CHEAPEST_ARC
-    search.local_search_metaheuristic = (
-        routing_enums_pb2.LocalSearchMetaheuristic.GUIDED_LOCAL_SEARCH
-    )
-    search.time_limit.FromMilliseconds(max(1, int(round(time_limit_s * 1000))))
-    sol = routing.SolveWithParameters(search)
-    if sol is None:
-        raise SolverError("OR-Tools' routing solver found no tour.")
-    idx = routing.Start(0)
-    nodes = []
-    while True:
-        nodes.append(manager.IndexToNode(idx))
-        if routing.IsEnd(idx):
-            break
-        idx = sol.Value(routing.NextVar(idx))
-    if closed:
-        nodes = nodes[:-1]  # the end is the depot again
-    o = np.array([v for v in nodes if v != dummy], dtype=np.int64)
-    length = tour_length(d, o, closed=closed)
-    return TourResult(
-        o,
-        closed,
-        length,
-        "feasible",
-        0.0,
-        1.0 if length > 0 else 0.0,
-        time.perf_counter() - t0,
-        "ortools-gls",
-    )
+    return order, length, min(max(bound, 0.0), length), optimal
