@@ -2,19 +2,16 @@
 
 from __future__ import annotations
 
-import sys
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+from planner._stderr import filter_native_stderr
+
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT.parent / "shared" / "data"
 SAMPLES = ROOT / "sample_sites"
-sys.path.insert(0, str(ROOT / "tests"))  # brute-force reference lives with the tests
-
-from planner._stderr import filter_native_stderr  # noqa: E402
-
 filter_native_stderr()  # SCIP's two harmless native ERROR lines per solve
 
 #: 300 m x 300 m around Helsinki's Kamppi/Kluuvi blocks (WGS84), the benchmark's large site.

@@ -3,8 +3,8 @@
 Run: ``.venv/bin/python bench/bench_visibility.py``. Prints a Markdown table.
 Rows: the campus sample at the paper's parameters; Helsinki 300 m x 300 m (OSM) when
 ``../shared/data`` is present. The brute-force reference (dense ray sampling with shapely at
-1 cm, ``tests/brute_force.py``) is timed on a random sample of campus candidates and compared
-per candidate with the exact kernel.
+1 cm, :mod:`planner.coverage.reference`) is timed on a random sample of campus candidates and
+compared per candidate with the exact kernel.
 """
 
 from __future__ import annotations
@@ -40,7 +40,7 @@ def run_site(name: str, site, params: PlanParameters) -> list:
 
 
 def speedup(site, params: PlanParameters, n_sample: int = 12) -> tuple[float, float, float]:
-    from brute_force import sampled_visibility
+    from planner.coverage.reference import sampled_visibility
 
     cands = build_candidates(site, params)
     rng = np.random.default_rng(0)

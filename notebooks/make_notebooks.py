@@ -135,12 +135,11 @@ NB01: list[Cell] = [
     code(
         SETUP
         + """
-sys.path.insert(0, str(ROOT / "tests"))  # tests/brute_force.py: the ray-sampling reference
-from brute_force import sampled_visibility
 from shapely.geometry import box
 
 from planner.coverage.pieces import build_coverage
 from planner.coverage.grid import build_candidates
+from planner.coverage.reference import sampled_visibility  # the ray-sampling test oracle
 from planner.params import PlanParameters
 from planner.site.model import load_site, site_from_metric
 from planner.coverage.visibility import compute_visibility
@@ -323,9 +322,9 @@ from planner.coverage.visibility import compute_visibility
     md(r"""
     ## Check: brute-force ray sampling
 
-    `tests/brute_force.py` shares no code with the planner: it samples every wall densely and
-    tests each sample point on its own (front side, incidence, range, and a shapely
-    `intersects` between the straight ray and every building). Both answer the same yes/no
+    `planner/coverage/reference.py`, a slow test oracle, shares no code with the exact kernel: it
+    samples every wall densely and tests each sample point on its own (front side, incidence,
+    range, and a shapely `intersects` between the straight ray and every building). Both answer the same yes/no
     question at every sample point, so they must agree at every sample — a disagreement could
     only be a sample lying (up to round-off) on an interval end. Sampling locates the interval
     ends only to one sample step; the exact method has no step at all. We test the standpoints

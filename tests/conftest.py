@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import pytest
@@ -10,7 +9,6 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLES = ROOT / "sample_sites"
 DATA = ROOT.parent / "shared" / "data"
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # tests/brute_force.py etc.
 
 # `square` / `block` (site + candidate grid) for the walking and route tests; a module that
 # defines its own fixture of the same name uses that one.

@@ -7,12 +7,12 @@ import math
 import numpy as np
 import pytest
 import shapely
-from brute_force import sampled_visibility
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from shapely import affinity
 from shapely.geometry import Polygon, box
 
+from planner.coverage.reference import sampled_visibility
 from planner.coverage.visibility import compute_visibility
 from planner.params import PlanParameters
 from planner.site.model import site_from_metric

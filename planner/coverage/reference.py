@@ -1,9 +1,13 @@
-"""Brute-force reference visibility: dense ray sampling with shapely (tests and benchmarks only).
+"""Brute-force reference visibility: a slow test oracle for :mod:`planner.coverage.visibility`.
 
+Dense ray sampling with shapely, for the tests (hypothesis property tests against the exact
+kernel) and the benchmark (the speed-up of the exact kernel); the planner never calls it.
 Every sample point along a wall is tested on its own: front side, incidence, range, and whether
 the straight segment from the viewer hits any building or obstacle (shapely ``intersects``).
-Slow and approximate by construction (resolution = the sample step) — that is the point: it
-shares no code with :mod:`planner.coverage.visibility`.
+Slow (about 10 ms per campus candidate at 1 cm, 200 times the exact kernel) and approximate by
+construction (resolution = the sample step) — that is the point: it shares no code with
+:mod:`planner.coverage.visibility` except the documented wall tolerance
+:data:`~planner.coverage.visibility.WALL_TOL_M`.
 """
 
 from __future__ import annotations
@@ -26,7 +30,24 @@ def sampled_visibility(
     *,
     step_m: float = 0.005,
 ) -> list[tuple[int, NDArray[np.float64], NDArray[np.bool_]]]:
-    """Per wall: sample positions ``t`` (metres) and whether each is scanned from ``viewer``."""
+    """Per wall: sample positions ``t`` (metres) and whether each is scanned from ``viewer``.
+
+    Parameters
+    ----------
+    site : Site
+    viewer : ndarray, shape (2,)
+        Scanner position in the site CRS, metres.
+    params : PlanParameters
+        Range and incidence limits (``min_range_m``, ``max_range_m``, ``max_incidence_deg``).
+    step_m : float
+        Sample spacing along each wall, metres; samples sit at ``step_m / 2 + k * step_m``.
+
+    Returns
+    -------
+    list of (wall, t, scanned)
+        One entry per wall of ``site.walls``: its index, the sample positions ``t`` (k,) in
+        metres from the wall's start and whether each sample is scanned, (k,) bool.
+    """
     blocked = site.blocked()
     shapely.prepare(blocked)
     p = np.asarray(viewer, dtype=float)
