@@ -33,6 +33,7 @@ test-fast: setup
 lint: setup
 	$(VENV)/bin/ruff check planner workbench tests bench
 	$(VENV)/bin/ruff format --check planner workbench tests bench
+	$(VENV)/bin/mypy  # planner/ and workbench/, configured in pyproject.toml
 
 format: setup
 	$(VENV)/bin/ruff format planner workbench tests bench
@@ -42,4 +43,4 @@ bench: setup
 	@for b in bench/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
 
 clean:
-	rm -rf $(VENV) out .pytest_cache .ruff_cache
+	rm -rf $(VENV) out .pytest_cache .ruff_cache .mypy_cache

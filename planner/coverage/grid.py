@@ -147,11 +147,11 @@ def build_candidates(
         )
     edges, lengths = _walking_edges(ij, xy, g, free)
     n = len(xy)
-    ncomp, comp = connected_components(
+    ncomp, label = connected_components(
         sp.coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(n, n)),
         directed=False,
     )
-    comp = comp.astype(np.int64)
+    comp = label.astype(np.int64)
     if start_xy is not None:
         start = np.asarray(start_xy, dtype=float).reshape(2)
         main = comp[int(np.argmin(np.hypot(*(xy - start).T)))]

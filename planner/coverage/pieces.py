@@ -133,7 +133,7 @@ class Coverage:
 
 def merge_runs(
     wall: NDArray[np.int64], t0: NDArray[np.float64], t1: NDArray[np.float64]
-) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64]]:
+) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]:
     """Union of intervals per wall: returns sorted, disjoint, maximal ``(wall, t0, t1)``."""
     if len(wall) == 0:
         return np.zeros(0, np.int64), np.zeros(0), np.zeros(0)
@@ -336,9 +336,15 @@ def build_coverage(
     ).tocsr()
     length = p_t1 - p_t0
     target = walls.target[p_wall]
-    glen = np.bincount(group[scanned], weights=length[scanned], minlength=n_groups)
-    gtl = np.bincount(
-        group[scanned], weights=np.where(target, length, 0.0)[scanned], minlength=n_groups
+    # bincount with weights is float64 (numpy's stubs say int): asarray only fixes the type
+    glen = np.asarray(
+        np.bincount(group[scanned], weights=length[scanned], minlength=n_groups), np.float64
+    )
+    gtl = np.asarray(
+        np.bincount(
+            group[scanned], weights=np.where(target, length, 0.0)[scanned], minlength=n_groups
+        ),
+        np.float64,
     )
     reach_groups = np.asarray(scan[reachable].sum(axis=0)).ravel() > 0
     p_reach = np.zeros(len(pj), bool)

@@ -202,21 +202,26 @@ def viewshed(
         float(max_range_m),
     )
     ring = p + r[:, None] * np.stack([np.cos(angles), np.sin(angles)], axis=1)
-    poly = shapely.Polygon(ring)
-    if not poly.is_valid:
-        poly = shapely.make_valid(poly)
+    geom: BaseGeometry = shapely.Polygon(ring)
+    if not geom.is_valid:
+        geom = shapely.make_valid(geom)
     touching = idx.tree.query(shapely.Point(p[0], p[1]), predicate="dwithin", distance=1e-6)
     if len(touching):
         # standing on a wall: the rays that went through the building are cut back to it
-        poly = poly.difference(idx.blocked)
-    if poly.geom_type != "Polygon":
-        parts = [g for g in shapely.get_parts(poly) if g.geom_type == "Polygon" and g.area > 0]
+        geom = geom.difference(idx.blocked)
+    poly: Polygon | MultiPolygon
+    if isinstance(geom, Polygon):
+        poly = geom
+    else:
+        parts = [g for g in shapely.get_parts(geom) if isinstance(g, Polygon) and g.area > 0]
         poly = max(parts, key=lambda g: g.area) if parts else _EMPTY
     if min_range_m > 0 and not poly.is_empty:
         hole = shapely.Point(p[0], p[1]).buffer(min_range_m, quad_segs=16)
-        poly = poly.difference(hole)
-        if poly.geom_type not in ("Polygon", "MultiPolygon"):
-            parts = [g for g in shapely.get_parts(poly) if g.geom_type == "Polygon"]
+        cut = poly.difference(hole)
+        if isinstance(cut, (Polygon, MultiPolygon)):
+            poly = cut
+        else:
+            parts = [g for g in shapely.get_parts(cut) if isinstance(g, Polygon)]
             poly = shapely.MultiPolygon(parts) if parts else _EMPTY
     return poly
 

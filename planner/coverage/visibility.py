@@ -126,6 +126,139 @@ def _neighbours(
 
 
 @numba.njit(cache=True, fastmath=False, nogil=True)
+def _allowed(
+    h: float,
+    tp: float,
+    length: float,
+    dmin: float,
+    dmax: float,
+    tan_a: float,
+    base0: NDArray[np.float64],
+    base1: NDArray[np.float64],
+) -> tuple[int, float, float]:
+    """Conditions (1)-(3) on one wall: up to two intervals written to ``base0/base1``.
+
+    Returns their number (0, 1 or 2) and the hull ``[lo, hi]`` of (1) and (2) with the outer
+    range limit (shadows outside it are skipped).
+    """
+    half = min(h * tan_a, np.sqrt(max(dmax * dmax - h * h, 0.0)))
+    lo = max(tp - half, 0.0)
+    hi = min(tp + half, length)
+    if hi - lo <= T_RESOLUTION_M:
+        return 0, lo, hi
+    if h >= dmin:
+        base0[0] = lo
+        base1[0] = hi
+        return 1, lo, hi
+    nb = 0
+    hole = np.sqrt(dmin * dmin - h * h)  # (3) the inner range limit cuts a hole around tp
+    if tp - hole > lo:
+        base0[nb] = lo
+        base1[nb] = min(tp - hole, hi)
+        nb += 1
+    if tp + hole < hi:
+        base0[nb] = max(tp + hole, lo)
+        base1[nb] = hi
+        nb += 1
+    return nb, lo, hi
+
+
+@numba.njit(cache=True, fastmath=False, nogil=True)
+def _shadow(
+    x1: float, y1: float, x2: float, y2: float, h: float, tp: float
+) -> tuple[bool, float, float]:
+    """(4) The shadow of one occluder edge on the wall line, in wall parameter ``t``.
+
+    ``(x1, y1)``, ``(x2, y2)``: the edge's ends in local coordinates (viewer at the origin, x
+    along the wall, y towards it; the wall line is ``y = h``). The part inside the strip
+    ``_EPS <= y <= h - WALL_TOL_M`` is projected centrally onto the wall line. Returns
+    ``(casts, s0, s1)``; ``casts`` is False when no part of the edge lies in the strip.
+    """
+    ytop = h - WALL_TOL_M
+    if (y1 <= _EPS and y2 <= _EPS) or (y1 >= ytop and y2 >= ytop):
+        return False, 0.0, 0.0
+    if y1 > y2:
+        x1, y1, x2, y2 = x2, y2, x1, y1
+    if y1 < _EPS:  # clip to the strip
+        s = (_EPS - y1) / (y2 - y1)
+        x1 = x1 + s * (x2 - x1)
+        y1 = _EPS
+    if y2 > ytop:
+        s = (ytop - y1) / (y2 - y1)
+        x2 = x1 + s * (x2 - x1)
+        y2 = ytop
+    X1 = x1 * h / y1 + tp
+    X2 = x2 * h / y2 + tp
+    return True, min(X1, X2), max(X1, X2)
+
+
+@numba.njit(cache=True, fastmath=False, nogil=True)
+def _sort_by_start(sh0: NDArray[np.float64], sh1: NDArray[np.float64], ns: int) -> None:
+    """Sort the first ``ns`` intervals by start, in place (insertion sort: ``ns`` is small)."""
+    for i in range(1, ns):
+        a0 = sh0[i]
+        a1 = sh1[i]
+        j = i - 1
+        while j >= 0 and sh0[j] > a0:
+            sh0[j + 1] = sh0[j]
+            sh1[j + 1] = sh1[j]
+            j -= 1
+        sh0[j + 1] = a0
+        sh1[j + 1] = a1
+
+
+@numba.njit(cache=True, fastmath=False, nogil=True)
+def _emit(
+    w: int,
+    t0: float,
+    t1: float,
+    out_w: NDArray[np.int64],
+    out_t: NDArray[np.float64],
+    count: int,
+    write: bool,
+) -> int:
+    """Round ``[t0, t1]`` to :data:`T_RESOLUTION_M`; store it unless empty. Returns the count."""
+    r0 = np.round(t0 / T_RESOLUTION_M) * T_RESOLUTION_M
+    r1 = np.round(t1 / T_RESOLUTION_M) * T_RESOLUTION_M
+    if r1 - r0 < T_RESOLUTION_M * 0.5:
+        return count
+    if write:
+        out_w[count] = w
+        out_t[2 * count] = r0
+        out_t[2 * count + 1] = r1
+    return count + 1
+
+
+@numba.njit(cache=True, fastmath=False, nogil=True)
+def _subtract(
+    w: int,
+    cur: float,
+    end: float,
+    sh0: NDArray[np.float64],
+    sh1: NDArray[np.float64],
+    ns: int,
+    out_w: NDArray[np.int64],
+    out_t: NDArray[np.float64],
+    count: int,
+    write: bool,
+) -> int:
+    """Emit ``[cur, end]`` minus the union of the sorted shadows. Returns the new count."""
+    for i in range(ns):
+        if sh1[i] <= cur:
+            continue
+        if sh0[i] >= end:
+            break
+        if sh0[i] > cur:
+            count = _emit(w, cur, sh0[i], out_w, out_t, count, write)
+        cur = max(cur, sh1[i])
+        if cur >= end:
+            break
+    if cur < end:
+        count = _emit(w, cur, end, out_w, out_t, count, write)
+    return count
+
+
+@numba.njit(cache=True, fastmath=False, nogil=True)
 def _intervals_one(
     px: float,
     py: float,
@@ -153,109 +286,34 @@ def _intervals_one(
     base1 = np.empty(2)
     for k in range(w_idx.shape[0]):
         w = w_idx[k]
-        ax, ay = wa[w, 0], wa[w, 1]
         dx, dy = wd[w, 0], wd[w, 1]
         nx, ny = wn[w, 0], wn[w, 1]
-        L = wl[w]
-        h = (px - ax) * nx + (py - ay) * ny
+        h = (px - wa[w, 0]) * nx + (py - wa[w, 1]) * ny
         if h <= _EPS or h > dmax:
             continue
-        tp = (px - ax) * dx + (py - ay) * dy
-        half = min(h * tan_a, np.sqrt(max(dmax * dmax - h * h, 0.0)))
-        lo = max(tp - half, 0.0)
-        hi = min(tp + half, L)
-        if hi - lo <= T_RESOLUTION_M:
-            continue
-        nb = 0
-        if h < dmin:
-            hole = np.sqrt(dmin * dmin - h * h)
-            if tp - hole > lo:
-                base0[nb] = lo
-                base1[nb] = min(tp - hole, hi)
-                nb += 1
-            if tp + hole < hi:
-                base0[nb] = max(tp + hole, lo)
-                base1[nb] = hi
-                nb += 1
-        else:
-            base0[0] = lo
-            base1[0] = hi
-            nb = 1
+        tp = (px - wa[w, 0]) * dx + (py - wa[w, 1]) * dy
+        nb, lo, hi = _allowed(h, tp, wl[w], dmin, dmax, tan_a, base0, base1)
         if nb == 0:
             continue
-        # Shadows of occluders, in wall parameter t.
-        ns = 0
-        ytop = h - WALL_TOL_M
+        ns = 0  # shadows of occluders, in wall parameter t
         for m in range(n_occ):
             o = o_idx[m]
             # local coordinates: x along d, y towards the wall (-n)
-            x1 = (oa[o, 0] - px) * dx + (oa[o, 1] - py) * dy
-            y1 = -((oa[o, 0] - px) * nx + (oa[o, 1] - py) * ny)
-            x2 = (ob[o, 0] - px) * dx + (ob[o, 1] - py) * dy
-            y2 = -((ob[o, 0] - px) * nx + (ob[o, 1] - py) * ny)
-            if (y1 <= _EPS and y2 <= _EPS) or (y1 >= ytop and y2 >= ytop):
-                continue
-            # clip to the strip _EPS <= y <= ytop
-            if y1 > y2:
-                x1, y1, x2, y2 = x2, y2, x1, y1
-            dyy = y2 - y1
-            if y1 < _EPS:
-                s = (_EPS - y1) / dyy
-                x1 = x1 + s * (x2 - x1)
-                y1 = _EPS
-            if y2 > ytop:
-                s = (ytop - y1) / (y2 - y1)
-                x2 = x1 + s * (x2 - x1)
-                y2 = ytop
-            X1 = x1 * h / y1 + tp
-            X2 = x2 * h / y2 + tp
-            s0 = min(X1, X2)
-            s1 = max(X1, X2)
-            if s1 <= lo or s0 >= hi or s1 - s0 <= 0.0:
-                continue
-            sh0[ns] = s0
-            sh1[ns] = s1
-            ns += 1
-        # sort shadows by start (insertion sort: ns is small)
-        for i in range(1, ns):
-            a0 = sh0[i]
-            a1 = sh1[i]
-            j = i - 1
-            while j >= 0 and sh0[j] > a0:
-                sh0[j + 1] = sh0[j]
-                sh1[j + 1] = sh1[j]
-                j -= 1
-            sh0[j + 1] = a0
-            sh1[j + 1] = a1
+            casts, s0, s1 = _shadow(
+                (oa[o, 0] - px) * dx + (oa[o, 1] - py) * dy,
+                -((oa[o, 0] - px) * nx + (oa[o, 1] - py) * ny),
+                (ob[o, 0] - px) * dx + (ob[o, 1] - py) * dy,
+                -((ob[o, 0] - px) * nx + (ob[o, 1] - py) * ny),
+                h,
+                tp,
+            )
+            if casts and not (s1 <= lo or s0 >= hi or s1 - s0 <= 0.0):
+                sh0[ns] = s0
+                sh1[ns] = s1
+                ns += 1
+        _sort_by_start(sh0, sh1, ns)
         for b in range(nb):
-            cur = base0[b]
-            end = base1[b]
-            for i in range(ns):
-                if sh1[i] <= cur:
-                    continue
-                if sh0[i] >= end:
-                    break
-                if sh0[i] > cur:
-                    t0 = np.round(cur / T_RESOLUTION_M) * T_RESOLUTION_M
-                    t1 = np.round(sh0[i] / T_RESOLUTION_M) * T_RESOLUTION_M
-                    if t1 - t0 >= T_RESOLUTION_M * 0.5:
-                        if write:
-                            out_w[count] = w
-                            out_t[2 * count] = t0
-                            out_t[2 * count + 1] = t1
-                        count += 1
-                cur = max(cur, sh1[i])
-                if cur >= end:
-                    break
-            if cur < end:
-                t0 = np.round(cur / T_RESOLUTION_M) * T_RESOLUTION_M
-                t1 = np.round(end / T_RESOLUTION_M) * T_RESOLUTION_M
-                if t1 - t0 >= T_RESOLUTION_M * 0.5:
-                    if write:
-                        out_w[count] = w
-                        out_t[2 * count] = t0
-                        out_t[2 * count + 1] = t1
-                    count += 1
+            count = _subtract(w, base0[b], base1[b], sh0, sh1, ns, out_w, out_t, count, write)
     return count
 
 

@@ -96,11 +96,11 @@ def clearance_violations(
         return out
     pts = shapely.points(xy)
     blocked = site.blocked()
-    dist = shapely.distance(blocked, pts)
-    inside = shapely.contains(blocked, pts)
-    in_boundary = shapely.covers(site.boundary, pts)
+    dist = np.asarray(shapely.distance(blocked, pts), dtype=np.float64)
+    inside = np.asarray(shapely.contains(blocked, pts), dtype=bool)
+    in_boundary = np.asarray(shapely.covers(site.boundary, pts), dtype=bool)
     restricted = (
-        shapely.contains(shapely.union_all(site.restricted), pts)
+        np.asarray(shapely.contains(shapely.union_all(site.restricted), pts), dtype=bool)
         if len(site.restricted)
         else np.zeros(len(xy), bool)
     )

@@ -273,6 +273,62 @@ def _walk(
         yield from _walk(child, k, lod_here, lod_prefix)
 
 
+_XLINK_HREF = "{http://www.w3.org/1999/xlink}href"
+_GML_IDS = ("{http://www.opengis.net/gml}id", "{http://www.opengis.net/gml/3.2}id")
+
+
+def _gml_id(e: ET.Element) -> str | None:
+    return e.get(_GML_IDS[0]) or e.get(_GML_IDS[1])
+
+
+def _buildings(e: ET.Element) -> Iterator[ET.Element]:
+    """Every bldg:Building / BuildingPart below ``e`` (parts after their building)."""
+    for child in e:
+        if _local(child.tag) in _BUILDING_TYPES:
+            yield child
+        yield from _buildings(child)
+
+
+def _href_kinds(bld: ET.Element) -> dict[str, int]:
+    """Thematic kinds of polygons referred to by xlink from a thematic surface."""
+    href_kind: dict[str, int] = {}
+    for surf in bld.iter():
+        k = SURFACE_KINDS.get(_local(surf.tag))
+        if k is None:
+            continue
+        for ref in surf.iter():
+            h = ref.get(_XLINK_HREF)
+            if h:
+                href_kind[h.lstrip("#")] = k
+    return href_kind
+
+
+def _add_building(
+    bld: ET.Element, part: int, builder: _MeshBuilder, seen: set[str], lod_prefix: str
+) -> int:
+    """Triangulate the building's polygons at the LoD into ``builder`` (each gml:id once).
+
+    Returns the number of polygons at other LoDs (skipped).
+    """
+    href_kind = _href_kinds(bld)
+    n_lod_other = 0
+    for poly, kind, at_lod in _walk(bld, KIND_OTHER, False, lod_prefix):
+        if not at_lod:
+            n_lod_other += 1
+            continue
+        pid = _gml_id(poly)
+        if pid is not None:
+            if pid in seen:
+                continue
+            seen.add(pid)
+            if kind == KIND_OTHER:
+                kind = href_kind.get(pid, KIND_OTHER)
+        rings = _polygon_rings(poly)
+        if rings:
+            builder.add(rings, kind, part)
+    return n_lod_other
+
+
 def _load_citygml(path: Path, lod: int, crs: str | None) -> SceneMesh:
     try:
         root = ET.parse(path).getroot()
@@ -280,50 +336,14 @@ def _load_citygml(path: Path, lod: int, crs: str | None) -> SceneMesh:
         raise SiteFileError(f"{str(path)!r} is not well-formed XML: {exc}.") from None
     srs = next((e.get("srsName") for e in root.iter() if e.get("srsName")), None)
     hor, ver = parse_crs(srs) if crs is None else (crs, None)
-    xlink = "{http://www.w3.org/1999/xlink}href"
-    gml_id = "{http://www.opengis.net/gml}id"
-    gml32_id = "{http://www.opengis.net/gml/3.2}id"
-    lod_prefix = f"lod{lod}"
     builder = _MeshBuilder()
     names: list[str] = []
     seen: set[str] = set()
     n_lod_other = 0
-
-    def buildings(e: ET.Element) -> Iterator[ET.Element]:
-        for child in e:
-            if _local(child.tag) in _BUILDING_TYPES:
-                yield child
-                yield from buildings(child)
-            else:
-                yield from buildings(child)
-
-    for bld in buildings(root):
+    for bld in _buildings(root):
         part = len(names)
-        names.append(bld.get(gml_id) or bld.get(gml32_id) or f"building {part}")
-        # Thematic kinds of polygons referred to by xlink from a thematic surface.
-        href_kind: dict[str, int] = {}
-        for surf in bld.iter():
-            k = SURFACE_KINDS.get(_local(surf.tag))
-            if k is None:
-                continue
-            for ref in surf.iter():
-                h = ref.get(xlink)
-                if h:
-                    href_kind[h.lstrip("#")] = k
-        for poly, kind, at_lod in _walk(bld, KIND_OTHER, False, lod_prefix):
-            if not at_lod:
-                n_lod_other += 1
-                continue
-            pid = poly.get(gml_id) or poly.get(gml32_id)
-            if pid is not None:
-                if pid in seen:
-                    continue
-                seen.add(pid)
-                if kind == KIND_OTHER:
-                    kind = href_kind.get(pid, KIND_OTHER)
-            rings = _polygon_rings(poly)
-            if rings:
-                builder.add(rings, kind, part)
+        names.append(_gml_id(bld) or f"building {part}")
+        n_lod_other += _add_building(bld, part, builder, seen, f"lod{lod}")
     if not names:
         raise SiteFileError(f"{str(path)!r} holds no bldg:Building.")
     if not builder.faces and n_lod_other:
@@ -360,6 +380,29 @@ def _surfaces(boundaries: Any, gtype: str) -> Iterator[tuple[Any, tuple[int, ...
     yield from rec(boundaries, depth, ())
 
 
+def _semantic_kind(values: Any, types: list[int], idx: tuple[int, ...]) -> int:
+    """The surface kind the CityJSON ``semantics.values`` array gives the surface at ``idx``."""
+    if values is None or not types:
+        return KIND_OTHER
+    v: Any = values
+    for i in idx:
+        v = v[i] if isinstance(v, list) and i < len(v) else None
+    return types[v] if isinstance(v, int) and 0 <= v < len(types) else KIND_OTHER
+
+
+def _add_geometry(
+    geom: dict[str, Any], verts: NDArray[np.float64], part: int, builder: _MeshBuilder
+) -> None:
+    """Triangulate one CityJSON geometry object into ``builder``, with its semantic kinds."""
+    sem = geom.get("semantics") or {}
+    types = [SURFACE_KINDS.get(s.get("type", ""), KIND_OTHER) for s in sem.get("surfaces", [])]
+    values = sem.get("values")
+    for surface, idx in _surfaces(geom.get("boundaries", []), geom.get("type", "")):
+        rings = [verts[np.asarray(r, dtype=np.int64)] for r in surface if len(r) >= 3]
+        if rings:
+            builder.add(rings, _semantic_kind(values, types, idx), part)
+
+
 def _load_cityjson(path: Path, lod: int, crs: str | None) -> SceneMesh:
     try:
         doc = json.loads(path.read_text(encoding="utf-8"))
@@ -386,24 +429,8 @@ def _load_cityjson(path: Path, lod: int, crs: str | None) -> SceneMesh:
         for geom in obj.get("geometry") or []:
             glod = str(geom.get("lod", ""))
             lods_seen.add(glod)
-            if glod.split(".")[0] != str(lod):
-                continue
-            sem = geom.get("semantics") or {}
-            types = [
-                SURFACE_KINDS.get(s.get("type", ""), KIND_OTHER) for s in sem.get("surfaces", [])
-            ]
-            values = sem.get("values")
-            for surface, idx in _surfaces(geom.get("boundaries", []), geom.get("type", "")):
-                kind = KIND_OTHER
-                if values is not None and types:
-                    v: Any = values
-                    for i in idx:
-                        v = v[i] if isinstance(v, list) and i < len(v) else None
-                    if isinstance(v, int) and 0 <= v < len(types):
-                        kind = types[v]
-                rings = [verts[np.asarray(r, dtype=np.int64)] for r in surface if len(r) >= 3]
-                if rings:
-                    builder.add(rings, kind, part)
+            if glod.split(".")[0] == str(lod):
+                _add_geometry(geom, verts, part, builder)
     if not names:
         raise SiteFileError(f"{str(path)!r} holds no Building or BuildingPart.")
     if not builder.faces:

@@ -18,7 +18,7 @@ from types import MappingProxyType
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from planner.errors import ParameterError
 
@@ -101,12 +101,12 @@ class PointCloud:
     def __len__(self) -> int:
         return int(self.xyz.shape[0])
 
-    def subset(self, index: NDArray[Any]) -> PointCloud:
+    def subset(self, index: ArrayLike) -> PointCloud:
         """The points selected by ``index`` (integer indices or a boolean mask), same fields."""
-        index = np.asarray(index)
+        idx = np.asarray(index)
         return PointCloud(
-            self.xyz[index],
-            {k: v[index] for k, v in self.fields.items()},
+            self.xyz[idx],
+            {k: v[idx] for k, v in self.fields.items()},
             crs=self.crs,
             source=self.source,
         )

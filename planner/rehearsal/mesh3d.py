@@ -28,7 +28,7 @@ import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import shapely
@@ -221,12 +221,9 @@ class SceneMesh:
         import trimesh
 
         verts = self.vertices if local else self.vertices_crs
-        mesh = trimesh.Trimesh(vertices=verts, faces=self.faces, process=False)
         rgb = KIND_COLOURS[np.clip(self.face_kind, 0, len(KIND_NAMES) - 1)]
-        mesh.visual.face_colors = np.concatenate(
-            [rgb, np.full((len(rgb), 1), 255, np.uint8)], axis=1
-        )
-        return mesh
+        rgba = np.concatenate([rgb, np.full((len(rgb), 1), 255, np.uint8)], axis=1)
+        return trimesh.Trimesh(vertices=verts, faces=self.faces, face_colors=rgba, process=False)
 
 
 def _same_crs(a: str, b: str) -> bool:
@@ -245,7 +242,11 @@ def concatenate_meshes(meshes: Sequence[SceneMesh]) -> SceneMesh:
     if not meshes:
         raise ParameterError("Nothing to concatenate: give at least one mesh.")
     first = meshes[0]
-    verts, faces, kinds, parts, names = [], [], [], [], []
+    verts: list[NDArray[np.float64]] = []
+    faces: list[NDArray[np.int64]] = []
+    kinds: list[NDArray[np.int8]] = []
+    parts: list[NDArray[np.int64]] = []
+    names: list[str] = []
     nv = 0
     for m in meshes:
         if (m.crs or "") != (first.crs or ""):
@@ -513,20 +514,23 @@ def load_mesh(path: str | Path, *, crs: str | None = None) -> SceneMesh:
         loaded = trimesh.load(str(path), force="scene", process=False)
     except Exception as exc:
         raise SiteFileError(f"trimesh cannot read {str(path)!r}: {exc}.") from None
-    meta = (loaded.metadata or {}).get("scanplan") if hasattr(loaded, "metadata") else None
+    glb_meta: dict[str, Any] | None = (
+        (loaded.metadata or {}).get("scanplan") if hasattr(loaded, "metadata") else None
+    )
     geoms = loaded.dump(concatenate=False) if hasattr(loaded, "dump") else [loaded]
     meshes = [g for g in geoms if isinstance(g, trimesh.Trimesh)]
     if not meshes:
         raise SiteFileError(f"{str(path)!r} holds no triangle mesh.")
-    tm = trimesh.util.concatenate(meshes) if len(meshes) > 1 else meshes[0]
+    # trimesh annotates concatenate() as any Geometry; joining Trimesh objects gives a Trimesh
+    tm = cast("trimesh.Trimesh", trimesh.util.concatenate(meshes)) if len(meshes) > 1 else meshes[0]
     verts = np.asarray(tm.vertices, dtype=np.float64)
     faces = np.asarray(tm.faces, dtype=np.int64)
     if suffix in (".glb", ".gltf"):
         verts = verts @ Z_UP_TO_Y_UP  # inverse of the export rotation (orthonormal)
-    if meta:
+    if glb_meta:
         # GLB export splits vertices per face colour; faces keep their order.
-        kinds = np.asarray(meta.get("face_kind", []), dtype=np.int8)
-        parts = np.asarray(meta.get("face_part", []), dtype=np.int64)
+        kinds = np.asarray(glb_meta.get("face_kind", []), dtype=np.int8)
+        parts = np.asarray(glb_meta.get("face_part", []), dtype=np.int64)
         if len(kinds) != len(faces):
             kinds = np.full(len(faces), KIND_OTHER, dtype=np.int8)
             parts = np.full(len(faces), -1, dtype=np.int64)
@@ -535,10 +539,10 @@ def load_mesh(path: str | Path, *, crs: str | None = None) -> SceneMesh:
             faces,
             kinds,
             parts,
-            tuple(meta.get("part_names", ())),
-            np.asarray(meta.get("origin", [0, 0, 0]), dtype=np.float64),
-            meta.get("crs") or crs,
-            meta.get("vertical_crs"),
+            tuple(glb_meta.get("part_names", ())),
+            np.asarray(glb_meta.get("origin", [0, 0, 0]), dtype=np.float64),
+            glb_meta.get("crs") or crs,
+            glb_meta.get("vertical_crs"),
             path.stem,
         )
     return SceneMesh(

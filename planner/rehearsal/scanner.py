@@ -151,7 +151,7 @@ class ScannerModel:
         ne = int(math.floor((self.elevation_max_deg - self.elevation_min_deg) / s - 1e-9)) + 1
         el = self.elevation_min_deg + np.arange(ne) * s
         el = el[el < min(self.elevation_max_deg, 90.0 - 1e-9)]
-        return az, el
+        return np.asarray(az, np.float64), np.asarray(el, np.float64)
 
     @property
     def n_rays(self) -> int:
@@ -465,7 +465,7 @@ def write_simulation(
                 "initial_pose": np.round(s.initial_pose, 12).tolist(),
             }
         )
-    doc = {
+    doc: dict[str, Any] = {
         "format": SCANS_FORMAT,
         "crs": sim.crs,
         "origin": [float(c) for c in sim.origin],

@@ -107,6 +107,7 @@ def ortools_routing_tour(
         s = 0 if start is None else start
         manager = pywrapcp.RoutingIndexManager(n, 1, s)
     else:
+        assert dummy is not None  # augment_with_depot adds the depot for open paths
         s = dummy if start is None else start
         t = dummy if end is None else end
         manager = pywrapcp.RoutingIndexManager(n + 1, 1, [s], [t])

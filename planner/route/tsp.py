@@ -182,7 +182,7 @@ def mincut_subtours(
     """
     cap = np.rint(val * 1e6).astype(np.int32)
     on = cap > 0
-    graph = sp.csr_matrix(
+    graph = sp.csr_array(
         (
             np.concatenate([cap[on], cap[on]]),
             (np.concatenate([iu[on], iv[on]]), np.concatenate([iv[on], iu[on]])),

@@ -46,7 +46,7 @@ class Segments:
 
     def lines(self) -> NDArray[np.object_]:
         """The segments as an array of shapely LineStrings."""
-        return shapely.linestrings(np.stack([self.start, self.end], axis=1))
+        return np.asarray(shapely.linestrings(np.stack([self.start, self.end], axis=1)))
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -140,7 +140,7 @@ def extract_walls(
 
     # Split edges at boundary crossings: cut points are where the boundary ring crosses an edge.
     b_ring = shapely.boundary(boundary)
-    lines = shapely.linestrings(np.stack([start, end], axis=1))
+    lines = np.asarray(shapely.linestrings(np.stack([start, end], axis=1)))
     crossing = shapely.intersects(lines, b_ring)
     out_s, out_e, out_r = [start[~crossing]], [end[~crossing]], [ring[~crossing]]
     for i in np.flatnonzero(crossing):
