@@ -34,6 +34,7 @@ from planner.errors import ParameterError
 from planner.network.problem import CoverProblem
 from planner.params import PlanParameters
 from planner.site.model import Site
+from planner.site.walls import Walls
 
 _TICK_BITS = 40  # t in micrometres < 2**40 um = 1 100 km per wall
 
@@ -268,9 +269,74 @@ def build_coverage(
     if vis.n_viewers != n:
         raise ParameterError("build_coverage: visibility does not match the viewers.")
     walls = site.walls
+    pc = _pieces(vis, walls, n, seed)
+    group, rep_piece, rep_count = _groups(pc)
+    n_groups = len(rep_piece)
+    rep_ptr = np.concatenate([[0], np.cumsum(rep_count)]).astype(np.int64)
+    members = _group_members(vis, pc, rep_piece, rep_ptr, n)
+    scan = sp.csc_matrix(
+        (np.ones(len(members), bool), members, rep_ptr), shape=(n, n_groups)
+    ).tocsr()
+    scanned = pc.count > 0
+    length = pc.t1 - pc.t0
+    target = walls.target[pc.wall]
+    # bincount with weights is float64 (numpy's stubs say int): asarray only fixes the type
+    glen = np.asarray(
+        np.bincount(group[scanned], weights=length[scanned], minlength=n_groups), np.float64
+    )
+    gtl = np.asarray(
+        np.bincount(
+            group[scanned], weights=np.where(target, length, 0.0)[scanned], minlength=n_groups
+        ),
+        np.float64,
+    )
+    reach_groups = np.asarray(scan[reachable].sum(axis=0)).ravel() > 0
+    p_reach = np.zeros(len(pc.first), bool)
+    p_reach[scanned] = reach_groups[group[scanned]]
+    return Coverage(
+        xy=xy,
+        reachable=reachable,
+        candidate=cand_idx.astype(np.int64),
+        visibility=vis,
+        piece_wall=pc.wall.astype(np.int64),
+        piece_t0=pc.t0,
+        piece_t1=pc.t1,
+        piece_count=pc.count.astype(np.int64),
+        piece_group=group,
+        piece_reachable=p_reach,
+        piece_target=target,
+        scan=scan,
+        group_length_m=glen,
+        group_target_length_m=gtl,
+    )
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class _Pieces:
+    """Critical points of all walls and the pieces between consecutive ones.
+
+    ``crit`` (c,) sorted unique keys ``wall << _TICK_BITS | tick`` (tick = t in
+    :data:`T_RESOLUTION_M`); ``i0``/``i1`` (k,) position in ``crit`` of each visibility
+    interval's start/end; per piece (p,): ``first`` (its first critical point), ``wall``,
+    ``t0``/``t1`` (metres), ``count`` (viewers scanning it) and ``sig`` (p, 3) its signature
+    (two random-key sums over its viewers, and the count).
+    """
+
+    crit: NDArray[np.int64]
+    i0: NDArray[np.int64]
+    i1: NDArray[np.int64]
+    first: NDArray[np.int64]
+    wall: NDArray[np.int64]
+    t0: NDArray[np.float64]
+    t1: NDArray[np.float64]
+    count: NDArray[np.int64]
+    sig: NDArray[np.int64]
+
+
+def _pieces(vis: Visibility, walls: Walls, n: int, seed: int) -> _Pieces:
+    """Critical points as integer keys, and piece signatures by prefix sums of random keys."""
     nw = len(walls)
     wl_tick = np.round(walls.length / T_RESOLUTION_M).astype(np.int64)
-    # --- critical points as integer keys (wall << bits | tick) -------------------------------
     k0 = (vis.wall << _TICK_BITS) | np.round(vis.t0 / T_RESOLUTION_M).astype(np.int64)
     k1 = (vis.wall << _TICK_BITS) | np.round(vis.t1 / T_RESOLUTION_M).astype(np.int64)
     wall_ids = np.arange(nw, dtype=np.int64)
@@ -282,7 +348,6 @@ def build_coverage(
     is_piece = np.r_[cw[1:] == cw[:-1], False]  # piece j between crit j and j+1
     i0 = np.searchsorted(crit, k0)
     i1 = np.searchsorted(crit, k1)
-    # --- signatures by prefix sums -------------------------------------------------------------
     rng = np.random.default_rng(seed)
     r1 = rng.integers(0, 2**63, size=n, dtype=np.int64).astype(np.uint64)
     r2 = rng.integers(0, 2**63, size=n, dtype=np.int64).astype(np.uint64)
@@ -301,69 +366,57 @@ def build_coverage(
     np.add.at(cnt, i1, -1)
     cnt = np.cumsum(cnt)
     pj = np.flatnonzero(is_piece)
-    p_wall, p_t0, p_t1 = cw[pj], ct[pj], ct[pj + 1]
-    p_cnt = cnt[pj]
-    # --- groups ---------------------------------------------------------------------------------
-    scanned = p_cnt > 0
-    sig = np.stack([h1[pj].view(np.int64), h2[pj].view(np.int64), p_cnt], axis=1)
-    group = np.full(len(pj), -1, np.int64)
-    if scanned.any():
-        uniq, first, inv = np.unique(sig[scanned], axis=0, return_index=True, return_inverse=True)
-        group[scanned] = inv.ravel()
-        rep_local = np.flatnonzero(scanned)[first]  # representative piece (index into pj)
-        n_groups = len(uniq)
-    else:
-        rep_local = np.zeros(0, np.int64)
-        n_groups = 0
-    # --- members of each group by a sweep ------------------------------------------------------
+    sig = np.stack([h1[pj].view(np.int64), h2[pj].view(np.int64), cnt[pj]], axis=1)
+    return _Pieces(crit, i0, i1, pj, cw[pj], ct[pj], ct[pj + 1], cnt[pj], sig)
+
+
+def _groups(
+    pc: _Pieces,
+) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
+    """Scanned pieces with equal signatures form a group, numbered along the walls.
+
+    Returns ``group`` (p,) (-1: not scanned), and per group its representative piece (the
+    first along the walls, an index into ``pc.first``) and its number of viewers.
+    """
+    scanned = pc.count > 0
+    group = np.full(len(pc.first), -1, np.int64)
+    if not scanned.any():
+        return group, np.zeros(0, np.int64), np.zeros(0, np.int64)
+    uniq, first, inv = np.unique(pc.sig[scanned], axis=0, return_index=True, return_inverse=True)
+    group[scanned] = inv.ravel()
+    rep_local = np.flatnonzero(scanned)[first]  # representative piece (index into pc.first)
     # Number groups in the order of their representative piece along the walls.
-    order_rep = np.argsort(pj[rep_local], kind="stable")
-    relabel = np.empty(n_groups, np.int64)
-    relabel[order_rep] = np.arange(n_groups)
+    order_rep = np.argsort(pc.first[rep_local], kind="stable")
+    relabel = np.empty(len(uniq), np.int64)
+    relabel[order_rep] = np.arange(len(uniq))
     group[scanned] = relabel[group[scanned]]
-    rep_piece = pj[rep_local][order_rep]
-    rep_count = p_cnt[rep_local][order_rep]
-    rep_ptr = np.concatenate([[0], np.cumsum(rep_count)]).astype(np.int64)
-    ev_pos = np.concatenate([i1, i0])
-    ev_add = np.concatenate([np.zeros(len(i1), bool), np.ones(len(i0), bool)])
+    return group, rep_local[order_rep], pc.count[rep_local][order_rep]
+
+
+def _group_members(
+    vis: Visibility,
+    pc: _Pieces,
+    rep_piece: NDArray[np.int64],
+    rep_ptr: NDArray[np.int64],
+    n: int,
+) -> NDArray[np.int64]:
+    """Viewers of each group (CSC row indices, group ``g`` at ``rep_ptr[g]:rep_ptr[g+1]``).
+
+    One sweep over the interval start/end events along the critical points, reading the
+    active viewers at each group's representative piece.
+    """
+    ev_pos = np.concatenate([pc.i1, pc.i0])
+    ev_add = np.concatenate([np.zeros(len(pc.i1), bool), np.ones(len(pc.i0), bool)])
     ev_viewer = np.concatenate([vis.viewer, vis.viewer])
     ev_order = np.lexsort((ev_add, ev_pos))  # removals first at equal positions
-    members = _members(
-        m, ev_pos[ev_order], ev_viewer[ev_order], ev_add[ev_order], rep_piece, rep_ptr, n
-    )
-    scan = sp.csc_matrix(
-        (np.ones(len(members), bool), members, rep_ptr), shape=(n, n_groups)
-    ).tocsr()
-    length = p_t1 - p_t0
-    target = walls.target[p_wall]
-    # bincount with weights is float64 (numpy's stubs say int): asarray only fixes the type
-    glen = np.asarray(
-        np.bincount(group[scanned], weights=length[scanned], minlength=n_groups), np.float64
-    )
-    gtl = np.asarray(
-        np.bincount(
-            group[scanned], weights=np.where(target, length, 0.0)[scanned], minlength=n_groups
-        ),
-        np.float64,
-    )
-    reach_groups = np.asarray(scan[reachable].sum(axis=0)).ravel() > 0
-    p_reach = np.zeros(len(pj), bool)
-    p_reach[scanned] = reach_groups[group[scanned]]
-    return Coverage(
-        xy=xy,
-        reachable=reachable,
-        candidate=cand_idx.astype(np.int64),
-        visibility=vis,
-        piece_wall=p_wall.astype(np.int64),
-        piece_t0=p_t0,
-        piece_t1=p_t1,
-        piece_count=p_cnt.astype(np.int64),
-        piece_group=group,
-        piece_reachable=p_reach,
-        piece_target=target,
-        scan=scan,
-        group_length_m=glen,
-        group_target_length_m=gtl,
+    return _members(
+        len(pc.crit),
+        ev_pos[ev_order],
+        ev_viewer[ev_order],
+        ev_add[ev_order],
+        pc.first[rep_piece],
+        rep_ptr,
+        n,
     )
 
 

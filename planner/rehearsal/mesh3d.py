@@ -468,8 +468,6 @@ def load_mesh(path: str | Path, *, crs: str | None = None) -> SceneMesh:
     ------
     SiteNotFoundError, SiteFileError
     """
-    from planner.rehearsal.cloud_io import read_ply
-
     path = Path(path)
     if not path.is_file():
         raise SiteNotFoundError(f"Mesh file {str(path)!r} does not exist. Check the path.")
@@ -479,35 +477,47 @@ def load_mesh(path: str | Path, *, crs: str | None = None) -> SceneMesh:
             f"Cannot read mesh {str(path)!r}: use one of {', '.join(MESH_SUFFIXES)}."
         )
     if suffix == ".ply":
-        elements, comments = read_ply(path)
-        face = elements.get("face", {})
-        idx = face.get("vertex_indices", face.get("vertex_index"))
-        if idx is None or len(idx) == 0:
-            raise SiteFileError(f"{str(path)!r} has no faces: it is a point cloud, not a mesh.")
-        idx = _triangulate_faces(idx)
-        v = elements["vertex"]
-        xyz = np.stack([v["x"], v["y"], v["z"]], axis=1).astype(np.float64)
-        meta = _ply_meta(comments)
-        n = len(idx)
-        kind = face.get("kind")
-        part = face.get("part")
-        if kind is None or len(kind) != n:
-            kind = np.full(n, KIND_OTHER, dtype=np.int8)
-        if part is None or len(part) != n:
-            part = np.full(n, -1, dtype=np.int64)
-        origin = _round_origin(xyz)
-        nparts = int(part.max()) + 1 if len(part) else 0
-        return SceneMesh(
-            xyz - origin,
-            idx,
-            kind,
-            part,
-            tuple(f"part {i}" for i in range(nparts)),
-            origin,
-            meta.get("crs", crs),
-            meta.get("vertical_crs"),
-            path.stem,
-        )
+        return _load_ply_mesh(path, crs)
+    return _load_trimesh(path, suffix, crs)
+
+
+def _load_ply_mesh(path: Path, crs: str | None) -> SceneMesh:
+    """A PLY mesh; the CRS, vertical CRS, kinds and parts of :func:`export_mesh` come back."""
+    from planner.rehearsal.cloud_io import read_ply
+
+    elements, comments = read_ply(path)
+    face = elements.get("face", {})
+    idx = face.get("vertex_indices", face.get("vertex_index"))
+    if idx is None or len(idx) == 0:
+        raise SiteFileError(f"{str(path)!r} has no faces: it is a point cloud, not a mesh.")
+    idx = _triangulate_faces(idx)
+    v = elements["vertex"]
+    xyz = np.stack([v["x"], v["y"], v["z"]], axis=1).astype(np.float64)
+    meta = _ply_meta(comments)
+    n = len(idx)
+    kind = face.get("kind")
+    part = face.get("part")
+    if kind is None or len(kind) != n:
+        kind = np.full(n, KIND_OTHER, dtype=np.int8)
+    if part is None or len(part) != n:
+        part = np.full(n, -1, dtype=np.int64)
+    origin = _round_origin(xyz)
+    nparts = int(part.max()) + 1 if len(part) else 0
+    return SceneMesh(
+        xyz - origin,
+        idx,
+        kind,
+        part,
+        tuple(f"part {i}" for i in range(nparts)),
+        origin,
+        meta.get("crs", crs),
+        meta.get("vertical_crs"),
+        path.stem,
+    )
+
+
+def _load_trimesh(path: Path, suffix: str, crs: str | None) -> SceneMesh:
+    """GLB/glTF (with the planner's metadata when :func:`export_mesh` wrote it), OBJ, STL, OFF."""
     import trimesh
 
     try:

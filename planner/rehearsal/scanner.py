@@ -333,20 +333,9 @@ def simulate_scans(
 
     t_start = time.perf_counter()
     scanner = scanner or ScannerModel()
-    xy = np.asarray(standpoints_xy, dtype=np.float64)
-    if xy.ndim != 2 or xy.shape[1] != 2 or not np.isfinite(xy).all():
-        raise ParameterError(
-            f"standpoints_xy must be a finite (k, 2) array of x, y metres, got shape {xy.shape}."
-        )
-    ids = np.arange(len(xy)) if station_ids is None else np.asarray(station_ids, dtype=np.int64)
-    if ids.shape != (len(xy),) or len(np.unique(ids)) != len(ids):
-        raise ParameterError("station_ids must give one distinct id per standpoint.")
-    for name, value in (
-        ("translation_error_m", translation_error_m),
-        ("rotation_error_deg", rotation_error_deg),
-    ):
-        if not math.isfinite(value) or value < 0:
-            raise ParameterError(f"{name} must be >= 0, got {value}.")
+    xy, ids = _check_standpoints(
+        standpoints_xy, station_ids, translation_error_m, rotation_error_deg
+    )
     solid = mesh.face_kind != KIND_CLOSURE
     faces = mesh.faces[solid]
     kinds = mesh.face_kind[solid]
@@ -359,7 +348,6 @@ def simulate_scans(
         o3d.core.Tensor(faces.astype(np.uint32)),
     )
     dirs = scanner.ray_directions()
-    dirs.astype(np.float32)
     cos_wall = math.cos(math.radians(scanner.max_incidence_deg))
     cos_ground = math.cos(math.radians(scanner.ground_max_incidence_deg))
     limit_cos = np.where(kinds == KIND_GROUND, cos_ground, cos_wall)
@@ -382,21 +370,8 @@ def simulate_scans(
             heading + sign * math.radians(rotation_error_deg),
         )
         world_dirs = rotate(true_pose[:3, :3], dirs).astype(np.float32)
-        t_hit = np.empty(len(dirs), np.float32)
-        prim = np.empty(len(dirs), np.int64)
-        normals = np.empty((len(dirs), 3), np.float32)
-        origin = np.asarray(true_pose[:3, 3], np.float32)
-        for c0 in range(0, len(dirs), RAY_CHUNK):
-            c1 = min(c0 + RAY_CHUNK, len(dirs))
-            rays = np.empty((c1 - c0, 6), np.float32)
-            rays[:, :3] = origin
-            rays[:, 3:] = world_dirs[c0:c1]
-            t0 = time.perf_counter()
-            ans = scene.cast_rays(o3d.core.Tensor(rays), nthreads=0)
-            cast_seconds += time.perf_counter() - t0
-            t_hit[c0:c1] = ans["t_hit"].numpy()
-            prim[c0:c1] = ans["primitive_ids"].numpy().astype(np.int64)
-            normals[c0:c1] = ans["primitive_normals"].numpy()
+        t_hit, prim, normals, secs = _cast(scene, true_pose[:3, 3], world_dirs)
+        cast_seconds += secs
         hit = np.isfinite(t_hit) & (t_hit >= scanner.min_range_m) & (t_hit <= scanner.max_range_m)
         idx = np.flatnonzero(hit)
         p = prim[idx]
@@ -406,11 +381,10 @@ def simulate_scans(
         rng_m = t_hit[idx].astype(np.float64)
         if sigma > 0:
             rng_m = rng_m + rng.normal(0.0, sigma, size=len(rng_m))
-        points = dirs[idx] * rng_m[:, None]
         scans.append(
             SimulatedScan(
                 station_id=int(ids[k]),
-                points=points,
+                points=dirs[idx] * rng_m[:, None],
                 true_pose=true_pose,
                 initial_pose=initial_pose,
                 face_kind=kinds[p],
@@ -430,6 +404,61 @@ def simulate_scans(
         cast_seconds=cast_seconds,
         seconds=time.perf_counter() - t_start,
     )
+
+
+def _check_standpoints(
+    standpoints_xy: NDArray[np.float64] | Sequence[Sequence[float]],
+    station_ids: Sequence[int] | NDArray[np.int64] | None,
+    translation_error_m: float,
+    rotation_error_deg: float,
+) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    """Validated standpoints (k, 2) and station ids (k,) of :func:`simulate_scans`."""
+    xy = np.asarray(standpoints_xy, dtype=np.float64)
+    if xy.ndim != 2 or xy.shape[1] != 2 or not np.isfinite(xy).all():
+        raise ParameterError(
+            f"standpoints_xy must be a finite (k, 2) array of x, y metres, got shape {xy.shape}."
+        )
+    ids = np.arange(len(xy)) if station_ids is None else np.asarray(station_ids, dtype=np.int64)
+    if ids.shape != (len(xy),) or len(np.unique(ids)) != len(ids):
+        raise ParameterError("station_ids must give one distinct id per standpoint.")
+    for name, value in (
+        ("translation_error_m", translation_error_m),
+        ("rotation_error_deg", rotation_error_deg),
+    ):
+        if not math.isfinite(value) or value < 0:
+            raise ParameterError(f"{name} must be >= 0, got {value}.")
+    return xy, ids.astype(np.int64)
+
+
+def _cast(
+    scene: Any, origin: NDArray[np.float64], world_dirs: NDArray[np.float32]
+) -> tuple[NDArray[np.float32], NDArray[np.int64], NDArray[np.float32], float]:
+    """Cast rays from ``origin`` (3,) along ``world_dirs`` (r, 3) in chunks of
+    :data:`RAY_CHUNK`.
+
+    Returns the hit distance (r,) (metres, inf for no hit), the triangle hit (r,), its normal
+    (r, 3) and the seconds spent in open3d's ``cast_rays``.
+    """
+    import open3d as o3d
+
+    n = len(world_dirs)
+    t_hit = np.empty(n, np.float32)
+    prim = np.empty(n, np.int64)
+    normals = np.empty((n, 3), np.float32)
+    o = np.asarray(origin, np.float32)
+    seconds = 0.0
+    for c0 in range(0, n, RAY_CHUNK):
+        c1 = min(c0 + RAY_CHUNK, n)
+        rays = np.empty((c1 - c0, 6), np.float32)
+        rays[:, :3] = o
+        rays[:, 3:] = world_dirs[c0:c1]
+        t0 = time.perf_counter()
+        ans = scene.cast_rays(o3d.core.Tensor(rays), nthreads=0)
+        seconds += time.perf_counter() - t0
+        t_hit[c0:c1] = ans["t_hit"].numpy()
+        prim[c0:c1] = ans["primitive_ids"].numpy().astype(np.int64)
+        normals[c0:c1] = ans["primitive_normals"].numpy()
+    return t_hit, prim, normals, seconds
 
 
 def write_simulation(
