@@ -257,3 +257,15 @@ def test_local_search_improves_and_keeps_fixed_edges() -> None:
 def test_bad_input_is_rejected_clearly(dist: np.ndarray, kwargs: dict, match: str) -> None:
     with pytest.raises(ParameterError, match=match):
         solve_tsp(dist, **kwargs)
+
+
+def test_public_names_are_re_exported_from_tsp() -> None:
+    from planner.route import heuristics, tour, tsp
+
+    for mod, names in (
+        (tour, ("TourResult", "check_tour", "tour_length", "LENGTH_ATOL", "LENGTH_RTOL")),
+        (heuristics, ("nearest_neighbour_tour", "ortools_routing_tour", "improve_tour")),
+    ):
+        for name in names:
+            assert getattr(tsp, name) is getattr(mod, name)
+            assert name in tsp.__all__
