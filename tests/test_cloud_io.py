@@ -159,6 +159,7 @@ def test_mesh_ply_header_faces_and_big_endian_polygons(tmp_path: Path) -> None:
     assert qc == ["made by hand"]
     idx = q["face"]["vertex_indices"]
     assert idx.dtype == object and [list(f) for f in idx] == [[0, 1, 2, 3], [0, 2, 3]]
+    assert all(f.dtype.isnative for f in idx)
     assert q["vertex"]["y"].tolist() == [0, 0, 1, 1] and q["vertex"]["y"].dtype.isnative
 
 

@@ -146,8 +146,11 @@ def _native(column: NDArray[Any]) -> NDArray[Any]:
     """A plyfile column as an owned array in native byte order; uniform lists as (count, k)."""
     if column.dtype == object:
         lengths = {len(v) for v in column}
-        if len(lengths) > 1:
-            return np.array([np.asarray(v) for v in column] + [None], dtype=object)[:-1]
+        if len(lengths) > 1:  # polygons of varying length: an object array of native arrays
+            lists = np.empty(len(column), dtype=object)
+            for i, v in enumerate(column):
+                lists[i] = np.asarray(v, dtype=v.dtype.newbyteorder("="))
+            return lists
         k = lengths.pop() if lengths else 0
         base = column[0].dtype if len(column) else np.dtype(np.int32)
         column = np.array([np.asarray(v) for v in column], dtype=base).reshape(len(column), k)
