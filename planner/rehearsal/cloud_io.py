@@ -8,10 +8,10 @@ PCD/E57 scans) are dropped.
 
 Formats
 -------
-- **PLY** (ascii, binary little/big endian) through plyfile: the ``vertex`` element's scalar
-  properties; a ``comment crs EPSG:xxxx`` header line (written by :func:`write_cloud`) gives the
-  CRS. CloudCompare's ``scalar_`` prefix is removed (``scalar_intensity`` -> ``intensity``).
-  :func:`read_ply` / :func:`write_ply` give every element (meshes: faces and their properties).
+- **PLY** (ascii, binary little/big endian) through plyfile (:mod:`planner.rehearsal.ply`):
+  the ``vertex`` element's scalar properties; a ``comment crs EPSG:xxxx`` header line (written
+  by :func:`write_cloud`) gives the CRS. CloudCompare's ``scalar_`` prefix is removed
+  (``scalar_intensity`` -> ``intensity``).
 - **PCD** v0.7 (ascii, binary, binary_compressed) through open3d's tensor I/O (``open3d.t.io``);
   ``rgb`` comes back as ``red``/``green``/``blue``, normals as ``normal_x``/``_y``/``_z``.
 - **LAS/LAZ** through laspy (LAZ with the lazrs backend); the CRS from the header's WKT/GeoTIFF
@@ -27,24 +27,31 @@ Large map coordinates (UTM, RD) are kept in float64 everywhere here; PLY/PCD are
 from __future__ import annotations
 
 import re
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import plyfile
 from numpy.typing import NDArray
 
 from planner.errors import ParameterError, SiteFileError, SiteNotFoundError
 from planner.rehearsal.clouds import PointCloud
+from planner.rehearsal.ply import read_ply, storable, write_ply
 
 #: Coordinates up to this magnitude (metres) are written as float32 (about 0.5 mm resolution at
 #: 4 km); beyond it PLY/PCD coordinates are written as float64.
 FLOAT32_SAFE_M = 4096.0
 #: File suffixes :func:`read_cloud` understands.
 CLOUD_SUFFIXES = (".ply", ".pcd", ".las", ".laz", ".e57", ".bin", ".xyz", ".txt", ".csv")
-#: numpy dtypes PLY can store (everything else is widened to one of these when writing).
-_PLY_KINDS = frozenset(["i1", "u1", "i2", "u2", "i4", "u4", "f4", "f8"])
+
+__all__ = [
+    "CLOUD_SUFFIXES",
+    "FLOAT32_SAFE_M",
+    "read_cloud",
+    "read_ply",
+    "write_cloud",
+    "write_ply",
+]
 
 
 # --------------------------------------------------------------------------------------------
@@ -102,59 +109,6 @@ def read_cloud(path: str | Path, *, crs: str | None = None) -> PointCloud:
     if cloud.crs is None and crs is not None:
         cloud = PointCloud(cloud.xyz, cloud.fields, crs=crs, source=cloud.source)
     return cloud
-
-
-#: Triangle meshes: face lists of length 3 are memory-mapped in one go (plyfile's
-#: ``known_list_len``); other list lengths fall back to plyfile's row-by-row reader.
-_TRIANGLES = {"face": {"vertex_indices": 3, "vertex_index": 3}}
-
-
-def read_ply(path: str | Path) -> tuple[dict[str, dict[str, NDArray[Any]]], list[str]]:
-    """Read every element of a PLY file (ascii or binary) with plyfile.
-
-    Returns
-    -------
-    elements : dict
-        ``{element name: {property name: array}}`` in native byte order; scalar properties are
-        arrays of shape (count,), list properties (e.g. ``face.vertex_indices``) are arrays of
-        shape (count, k) when every list has the same length k (triangles), else object arrays.
-    comments : list of str
-        The header's ``comment`` lines, then its ``obj_info`` lines (without the keyword).
-
-    Raises
-    ------
-    SiteFileError
-        The file is not a PLY file, or its header or data is malformed or truncated.
-    """
-    path = Path(path)
-    try:
-        try:
-            ply = plyfile.PlyData.read(str(path), mmap="c", known_list_len=_TRIANGLES)
-        except plyfile.PlyElementParseError as exc:
-            if "unexpected list length" not in str(exc):
-                raise
-            ply = plyfile.PlyData.read(str(path), mmap=False)  # polygons of varying length
-    except (plyfile.PlyParseError, ValueError) as exc:
-        raise SiteFileError(f"{str(path)!r} is not a readable PLY file: {exc}.") from None
-    out: dict[str, dict[str, NDArray[Any]]] = {}
-    for el in ply.elements:
-        out[el.name] = {p.name: _native(el.data[p.name]) for p in el.properties}
-    return out, [*ply.comments, *ply.obj_info]
-
-
-def _native(column: NDArray[Any]) -> NDArray[Any]:
-    """A plyfile column as an owned array in native byte order; uniform lists as (count, k)."""
-    if column.dtype == object:
-        lengths = {len(v) for v in column}
-        if len(lengths) > 1:  # polygons of varying length: an object array of native arrays
-            lists = np.empty(len(column), dtype=object)
-            for i, v in enumerate(column):
-                lists[i] = np.asarray(v, dtype=v.dtype.newbyteorder("="))
-            return lists
-        k = lengths.pop() if lengths else 0
-        base = column[0].dtype if len(column) else np.dtype(np.int32)
-        column = np.array([np.asarray(v) for v in column], dtype=base).reshape(len(column), k)
-    return np.array(column, dtype=column.dtype.newbyteorder("="))
 
 
 def _crs_from_comments(comments: list[str]) -> str | None:
@@ -368,81 +322,6 @@ def _coord_dtype(xyz: NDArray[np.float64]) -> str:
     return "f4"
 
 
-def _storable(arr: NDArray[Any], *, widen_int: str = "i4") -> NDArray[Any] | None:
-    """``arr`` as a little-endian dtype PLY/PCD can store, or None for non-numeric data."""
-    a = np.asarray(arr)
-    if a.dtype == np.bool_:
-        a = a.astype(np.uint8)
-    if a.dtype.kind not in "iuf":
-        return None
-    if a.dtype.kind in "iu" and a.dtype.itemsize == 8:
-        a = a.astype(np.int32 if a.dtype.kind == "i" else np.uint32)
-    if a.dtype.newbyteorder("=").str[1:] not in _PLY_KINDS:
-        a = a.astype(np.float64 if a.dtype.kind == "f" else widen_int)
-    return a.astype(a.dtype.newbyteorder("<"), copy=False)
-
-
-def _record(columns: list[tuple[str, NDArray[Any]]], n: int) -> NDArray[Any]:
-    rec = np.empty(n, dtype=[(name, a.dtype, a.shape[1:]) for name, a in columns])
-    for name, a in columns:
-        rec[name] = a
-    return rec
-
-
-def write_ply(
-    path: str | Path,
-    vertex: Mapping[str, NDArray[Any]],
-    *,
-    faces: NDArray[np.int64] | None = None,
-    face_fields: Mapping[str, NDArray[Any]] | None = None,
-    comments: tuple[str, ...] = (),
-) -> Path:
-    """Write a binary little-endian PLY (plyfile) with a vertex element and optional triangles.
-
-    Parameters
-    ----------
-    vertex : mapping of str to ndarray, each shape (n,)
-        Vertex properties in order (``x``, ``y``, ``z`` first), written with their dtypes
-        (booleans as ``uchar``, 64-bit integers as 32-bit; non-numeric ones are dropped).
-    faces : ndarray, shape (m, 3), optional
-        Triangle vertex indices (written as ``list uchar int vertex_indices``).
-    face_fields : mapping of str to ndarray, each shape (m,), optional
-        Extra per-face scalar properties (e.g. ``red``, ``green``, ``blue``, ``kind``).
-    comments : tuple of str
-        Header comment lines (e.g. ``"crs EPSG:32632"``), ASCII without newlines.
-
-    Returns
-    -------
-    Path
-        The path written.
-    """
-    path = Path(path)
-    vcols = [(name, a) for name, arr in vertex.items() if (a := _storable(arr)) is not None]
-    n = len(vcols[0][1]) if vcols else 0
-    vrec = _record(vcols, n)
-    elements = [plyfile.PlyElement.describe(vrec, "vertex")]
-    frec = None
-    if faces is not None:
-        tri = np.asarray(faces, dtype="<i4").reshape(-1, 3)
-        fcols = [("vertex_indices\nlen", np.full(len(tri), 3, dtype="u1")), ("vertex_indices", tri)]
-        fcols += [
-            (k, a) for k, arr in (face_fields or {}).items() if (a := _storable(arr)) is not None
-        ]
-        frec = _record(fcols, len(tri))
-        props = [plyfile.PlyListProperty("vertex_indices", "u1", "i4")]
-        props += [plyfile.PlyProperty(k, a.dtype.str[1:]) for k, a in fcols[2:]]
-        elements.append(plyfile.PlyElement("face", props, len(tri)))
-    ply = plyfile.PlyData(elements, text=False, byte_order="<", comments=list(comments))
-    # plyfile builds and checks the header; the records are written in one block each (its
-    # own list writer goes row by row: 3 s instead of 10 ms for 200 000 triangles).
-    with path.open("wb") as fh:
-        fh.write(ply.header.encode("ascii") + b"\n")
-        fh.write(vrec.tobytes())
-        if frec is not None:
-            fh.write(frec.tobytes())
-    return path
-
-
 def _write_ply_cloud(path: Path, cloud: PointCloud) -> None:
     dt = _coord_dtype(cloud.xyz)
     vertex = {
@@ -470,7 +349,7 @@ def _write_pcd(path: Path, cloud: PointCloud) -> None:
         np.ascontiguousarray(cloud.xyz.astype(_coord_dtype(cloud.xyz)))
     )
     for name, arr in cloud.fields.items():
-        a = _storable(arr)
+        a = storable(arr)
         if a is not None and name != "positions":
             pcd.point[name] = o3d.core.Tensor(
                 np.ascontiguousarray(a.astype(a.dtype.newbyteorder("="))[:, None])

@@ -405,7 +405,7 @@ def export_mesh(mesh: SceneMesh, path: str | Path) -> Path:
     Path
         The file written.
     """
-    from planner.rehearsal.cloud_io import write_ply
+    from planner.rehearsal.ply import write_ply
 
     path = Path(path)
     suffix = path.suffix.lower()
@@ -483,7 +483,7 @@ def load_mesh(path: str | Path, *, crs: str | None = None) -> SceneMesh:
 
 def _load_ply_mesh(path: Path, crs: str | None) -> SceneMesh:
     """A PLY mesh; the CRS, vertical CRS, kinds and parts of :func:`export_mesh` come back."""
-    from planner.rehearsal.cloud_io import read_ply
+    from planner.rehearsal.ply import read_ply
 
     elements, comments = read_ply(path)
     face = elements.get("face", {})
