@@ -33,7 +33,7 @@ import stat
 import tempfile
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, BinaryIO, cast
 
 from planner.errors import (
     InputFileError,
@@ -295,14 +295,14 @@ def write_json(path: str | Path, obj: Any, *, what: str = "output file") -> Path
 # --------------------------------------------------------------------------------------------
 
 
-def _open_any(path: Path) -> IO[bytes]:
+def _open_any(path: Path) -> BinaryIO:
     lower = path.name.lower()
     with open(path, "rb") as fh:
         magic = fh.read(3)
     if lower.endswith(".gz") or magic[:2] == b"\x1f\x8b":
-        return gzip.open(path, "rb")
+        return cast(BinaryIO, gzip.open(path, "rb"))
     if lower.endswith(".bz2") or magic == b"BZh":
-        return bz2.open(path, "rb")
+        return cast(BinaryIO, bz2.open(path, "rb"))
     return open(path, "rb")
 
 

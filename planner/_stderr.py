@@ -35,7 +35,8 @@ def filter_native_stderr() -> None:
     except OSError:
         return
     _installed = True
-    sys.stderr.flush()
+    if sys.stderr is not None:
+        sys.stderr.flush()
     sys.stderr = open(real, "w", buffering=1, encoding="utf-8", errors="replace")  # noqa: SIM115
 
     def pump() -> None:

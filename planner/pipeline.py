@@ -184,14 +184,7 @@ def make_plan(
     if time_limit_s <= 0:
         raise ParameterError(f"time_limit_s must be > 0 s, got {time_limit_s}.")
     timings: dict[str, float] = {}
-    pins = None if pins_xy is None else np.atleast_2d(np.asarray(pins_xy, float))
-    if pins is not None and len(pins):
-        from planner.plan.evaluate import clearance_violations
-
-        bad = clearance_violations(site, pins, params)
-        if bad:
-            i, why = bad[0]
-            raise ParameterError(f"Pinned standpoint {pins[i].tolist()} {why}.")
+    pins = _checked_pins(site, params, pins_xy)
     start_xy = (
         np.asarray(start, float) if start is not None and not isinstance(start, int) else None
     )
@@ -249,7 +242,6 @@ def make_plan(
         plan["standpoints"] = []
         return PlanResult(plan, prep, problem, net, None, None)
     xy = problem.xy[net.chosen]
-    survey = None
     if params.objective == "survey-time":
         progress("survey time: trading stations for walking", None)
         t = time.perf_counter()
@@ -259,8 +251,8 @@ def make_plan(
         )  # fmt: skip
         timings["survey_time"] = time.perf_counter() - t
         solver["survey_time"] = survey
-        if survey["status"] != "optimal":
-            solver["status"] = "feasible"
+        # "optimal" only when the survey time is proven optimal
+        solver["status"] = "optimal" if survey["status"] == "optimal" else "feasible"
     t = time.perf_counter()
     ev = evaluate_standpoints(site, params, prep.coverage, xy)
     timings["evaluate"] = time.perf_counter() - t
@@ -320,6 +312,21 @@ def make_plan(
             "areas and stays uncovered (coverage.forbidden_only)."
         )
     return PlanResult(plan, prep, problem, net, route_obj, ev)
+
+
+def _checked_pins(
+    site: Site, params: PlanParameters, pins_xy: NDArray[np.float64] | None
+) -> NDArray[np.float64] | None:
+    """Pins as an (k, 2) array, refused when one breaks the clearance or stands in a building."""
+    pins = None if pins_xy is None else np.atleast_2d(np.asarray(pins_xy, float))
+    if pins is not None and len(pins):
+        from planner.plan.evaluate import clearance_violations
+
+        bad = clearance_violations(site, pins, params)
+        if bad:
+            i, why = bad[0]
+            raise ParameterError(f"Pinned standpoint {pins[i].tolist()} {why}.")
+    return pins
 
 
 def survey_time_json(

@@ -178,7 +178,17 @@ def plan_view(plan: dict[str, Any], *, name: str = "plan") -> PlanView:
         transformer = pyproj.Transformer.from_crs(str(plan["crs"]), "EPSG:4326", always_xy=True)
     except pyproj.exceptions.CRSError:
         raise CRSError(f"Plan crs {plan['crs']!r} is not a known CRS.") from None
-    sps = plan["standpoints"]
+    id_arr, xy_arr = _standpoints(plan["standpoints"])
+    row_of = {int(sid): r for r, sid in enumerate(id_arr)}
+    edges = _edges(plan.get("overlap_edges") or [], row_of)
+    raw_routes = _raw_routes(plan.get("route"))
+    lonlat = _transform(transformer, xy_arr)
+    routes = [_route_part(r, j, row_of, xy_arr) for j, r in enumerate(raw_routes)]
+    return PlanView(str(plan["crs"]), id_arr, xy_arr, lonlat, edges, routes, name, transformer)
+
+
+def _standpoints(sps: Any) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+    """Ids and coordinates of a plan's ``standpoints`` list (validated)."""
     if not isinstance(sps, list):
         raise InputFileError("Plan: 'standpoints' must be a list.")
     ids, xy = [], []
@@ -189,13 +199,14 @@ def plan_view(plan: dict[str, Any], *, name: str = "plan") -> PlanView:
         xy.append((_num(sp["x"], f"standpoint {i} x"), _num(sp["y"], f"standpoint {i} y")))
     if len(set(ids)) != len(ids):
         raise InputFileError("Plan: standpoint ids must be unique.")
-    id_arr = np.array(ids, dtype=np.int64)
-    xy_arr = np.array(xy, dtype=float).reshape(-1, 2)
-    row_of = {sid: r for r, sid in enumerate(ids)}
-    edges = []
-    raw_edges = plan.get("overlap_edges") or []
+    return np.array(ids, dtype=np.int64), np.array(xy, dtype=float).reshape(-1, 2)
+
+
+def _edges(raw_edges: Any, row_of: dict[int, int]) -> list[tuple[int, int, float]]:
+    """A plan's ``overlap_edges`` as (a, b, overlap_m), both ends standpoint ids (validated)."""
     if not isinstance(raw_edges, list):
         raise InputFileError("Plan: 'overlap_edges' must be a list.")
+    edges = []
     for j, e in enumerate(raw_edges):
         at = f"Plan: overlap edge {j}"
         if not isinstance(e, dict):
@@ -204,18 +215,18 @@ def plan_view(plan: dict[str, Any], *, name: str = "plan") -> PlanView:
         if a not in row_of or b not in row_of:
             raise InputFileError(f"{at} ({a}-{b}) does not join two standpoint ids.")
         edges.append((a, b, _num(e.get("overlap_m", 0.0), "overlap_m")))
-    raw = plan.get("route")
+    return edges
+
+
+def _raw_routes(raw: Any) -> list[Any]:
+    """The route objects of a plan: none, one, or one per reachable group."""
     if raw is None:
-        raw_routes = []
-    elif isinstance(raw, list):
-        raw_routes = raw
-    elif isinstance(raw, dict) and isinstance(raw.get("groups"), list):
-        raw_routes = raw["groups"]  # one route per reachable group (--split-unreachable)
-    else:
-        raw_routes = [raw]
-    lonlat = _transform(transformer, xy_arr)
-    routes = [_route_part(r, j, row_of, xy_arr) for j, r in enumerate(raw_routes)]
-    return PlanView(str(plan["crs"]), id_arr, xy_arr, lonlat, edges, routes, name, transformer)
+        return []
+    if isinstance(raw, list):
+        return raw
+    if isinstance(raw, dict) and isinstance(raw.get("groups"), list):
+        return raw["groups"]  # one route per reachable group (--split-unreachable)
+    return [raw]
 
 
 def _route_part(route: Any, j: int, row_of: dict[int, int], xy: NDArray[np.float64]) -> RoutePart:

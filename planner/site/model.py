@@ -218,6 +218,30 @@ def _site_lonlat(buildings: list[Feature]) -> tuple[float, float]:
     return float(centroid.x), float(centroid.y)
 
 
+def _check_build_args(max_range_m: Any, simplify_m: Any) -> tuple[float, float]:
+    """Validated ``(max_range_m, simplify_m)`` of :func:`build_site`, metres."""
+    max_range_m = finite_number(max_range_m, "max_range_m", error=SiteGeometryError)
+    simplify_m = finite_number(simplify_m, "simplify_m")
+    if max_range_m <= 0:
+        raise SiteGeometryError(f"max_range_m must be > 0, got {max_range_m}.")
+    if simplify_m < 0:
+        raise ParameterError(f"simplify_m must be >= 0 m, got {simplify_m}.")
+    return max_range_m, simplify_m
+
+
+def _metric_crs(crs: str | None, buildings: list[Feature], notes: list[str]) -> str:
+    """The working CRS: ``crs`` checked (a distortion warning goes to ``notes``), else the UTM
+    zone of the repaired buildings' centroid."""
+    lon, lat = _site_lonlat(buildings)
+    if not crs:
+        return utm_crs_for(lon, lat)
+    metric = check_crs(crs)
+    warning = crs_distortion_note(metric, lon, lat)
+    if warning:
+        notes.append(warning)
+    return metric
+
+
 def build_site(
     features: list[Feature],
     *,
@@ -248,12 +272,7 @@ def build_site(
     force : bool
         Skip the geometry complexity limits (:func:`check_complexity`).
     """
-    max_range_m = finite_number(max_range_m, "max_range_m", error=SiteGeometryError)
-    simplify_m = finite_number(simplify_m, "simplify_m")
-    if max_range_m <= 0:
-        raise SiteGeometryError(f"max_range_m must be > 0, got {max_range_m}.")
-    if simplify_m < 0:
-        raise ParameterError(f"simplify_m must be >= 0 m, got {simplify_m}.")
+    max_range_m, simplify_m = _check_build_args(max_range_m, simplify_m)
     by_kind: dict[str, list[Feature]] = {k: [] for k in KINDS}
     for f in features:
         by_kind[f.kind].append(f)
@@ -266,15 +285,8 @@ def build_site(
         raise SiteGeometryError(
             f"{source or name!r} has {len(by_kind['boundary'])} boundary features; at most one."
         )
-    lon, lat = _site_lonlat(by_kind["building"])
     notes: list[str] = []
-    if crs:
-        metric = check_crs(crs)
-        warning = crs_distortion_note(metric, lon, lat)
-        if warning:
-            notes.append(warning)
-    else:
-        metric = utm_crs_for(lon, lat)
+    metric = _metric_crs(crs, by_kind["building"], notes)
     fwd = _transformer("EPSG:4326", metric)
 
     def project(g: BaseGeometry) -> BaseGeometry:
