@@ -209,7 +209,7 @@ def test_pose_graph_recovers_a_consistent_network() -> None:
         assert dt < 1e-6 and da < 1e-5
     # A direction no edge constrains (zero information in y) does not drift: the constrained
     # residual components vanish and the free one stays at the scale of the start error.
-    from planner.rehearsal.registration import _edge_residual
+    from planner.rehearsal.registration.se3 import _edge_residual
 
     info_y = info.copy()
     info_y[:, 4, 4] = 0.0

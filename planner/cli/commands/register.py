@@ -69,12 +69,12 @@ def run(args: argparse.Namespace) -> int:
     import itertools
 
     from planner.errors import SiteFileError
+    from planner.plan.planfile import read_plan
     from planner.rehearsal.clouds import write_cloud
     from planner.rehearsal.registration import (
         RegistrationOptions,
         edges_from_plan,
         load_scan_dir,
-        read_plan,
         register_scans,
         registered_cloud,
         write_report,

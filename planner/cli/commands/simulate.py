@@ -102,8 +102,9 @@ def run(args: argparse.Namespace) -> int:
     """Simulate the scans and print a per-station summary."""
     from planner.errors import SiteFileError
     from planner.params import PlanParameters
+    from planner.plan.planfile import read_plan
     from planner.rehearsal.mesh3d import extrude_site
-    from planner.rehearsal.registration import read_plan, standpoints_from_plan
+    from planner.rehearsal.registration import standpoints_from_plan
     from planner.rehearsal.scanner import ScannerModel, simulate_scans, write_simulation
     from planner.site.model import load_site
 
