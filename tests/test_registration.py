@@ -112,7 +112,7 @@ def test_one_shared_facade_leaves_the_slide_along_it_free(square_plans, samples:
     edges, overlap = edges_from_plan(linked)
     res = register_scans(scans, edges, overlap_m=overlap, anchor_pose="true")
     e = res.edges
-    assert res.registrable  # connected, but ...
+    assert res.connected and not res.registrable  # connected, but ...
     assert all(s == EDGE_WEAK for s in e.status)
     assert np.all(e.horizontal_eigenvalues[:, 0] < 0.01)  # one wall direction only
     # The weak slide is along the shared facade: perpendicular to its (horizontal) normal.

@@ -20,10 +20,11 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
             "poses in DIR/poses.json; FPFH + RANSAC and an exhaustive levelled search where a "
             "pose is missing), then a pose graph over all working edges. Reports per edge the "
             "fitness, inlier RMSE and how well the shared geometry constrains the alignment "
-            "(smallest eigenvalues, weak sliding direction), and per station the final pose "
-            "error when the true pose is known. Stations without a working edge to the "
-            "network are reported and left out of the cloud. Exit code 1 when some station "
-            "could not be registered."
+            "(smallest translation and rotation eigenvalues, weak sliding direction). Per "
+            "station a status: registered, weakly constrained (predicted uncertainty above "
+            "the tolerance), inconsistent (a loop, the model or -- in simulation -- the true "
+            "pose contradicts it) or not registered (no working edge to the network; left out "
+            "of the cloud). Exit code 1 unless every station is registered."
         ),
     )
     p.add_argument("scans", metavar="DIR", help="folder of station scans (e.g. from `simulate`)")
@@ -60,12 +61,25 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         help="place the anchor at its true pose (known for simulated scans: like "
         "georeferencing with targets) or its initial pose; auto = true if known",
     )
+    p.add_argument(
+        "--model",
+        metavar="SITE",
+        help="site file (GeoJSON/OSM, extruded) or reference cloud to check each station's "
+        "distances against (p50/p95; inconsistent above --model-tolerance-m)",
+    )
+    p.add_argument(
+        "--model-tolerance-m",
+        type=float,
+        metavar="M",
+        help="largest allowed p95 distance of a station's points to --model, m (default 0.05)",
+    )
     p.add_argument("--json", action="store_true", help="print the JSON report to stdout")
     return p
 
 
 def run(args: argparse.Namespace) -> int:
     """Register, write the cloud and the report, print tables."""
+    import dataclasses
     import itertools
 
     from planner.errors import SiteFileError
@@ -103,6 +117,9 @@ def run(args: argparse.Namespace) -> int:
             raise SiteFileError(f"--voxel-m must be > 0, got {args.voxel_m}.")
         f = args.voxel_m / opts.voxel_m
         opts = RegistrationOptions(levels=tuple((v * f, d * f) for v, d in opts.levels))
+    if args.model_tolerance_m is not None:
+        opts = dataclasses.replace(opts, model_tolerance_m=args.model_tolerance_m)
+    model = _load_model(args.model) if args.model else None
     anchor_pose = args.anchor_pose
     if anchor_pose == "auto":
         idx = 0 if args.anchor is None else int(np.flatnonzero(scans.station_ids == args.anchor)[0])
@@ -113,6 +130,7 @@ def run(args: argparse.Namespace) -> int:
         overlap_m=overlap,
         anchor_id=args.anchor,
         anchor_pose=anchor_pose,
+        model=model,
         options=opts,
     )
     cloud = registered_cloud(scans, result)
@@ -130,36 +148,42 @@ def run(args: argparse.Namespace) -> int:
     return 0 if result.registrable else 1
 
 
+def _load_model(path: str) -> Any:
+    """A site file (extruded) or a reference point cloud, by suffix."""
+    from planner.rehearsal.clouds import CLOUD_SUFFIXES, read_cloud
+
+    if Path(path).suffix.lower() in CLOUD_SUFFIXES:
+        return read_cloud(path)
+    from planner.rehearsal.mesh3d import extrude_site
+    from planner.site.model import load_site
+
+    return extrude_site(load_site(path))
+
+
 def summary(result: Any, anchor_pose: str) -> str:
-    """Markdown tables of the edges and stations, then the messages."""
-    e, s = result.edges, result.stations
+    """Markdown tables of the edges and stations (the library's per-station table), then the
+    messages."""
+    from planner.rehearsal.registration.report import station_markdown
+
+    e = result.edges
     lines = [
         f"anchor: station {result.anchor_id} (placed at its {anchor_pose} pose); "
         f"{result.seconds:.1f} s",
         "",
-        "| edge | overlap m | init | status | fitness | RMSE mm | min eig (t) | horiz. spread "
-        "| weak slide (world) | graph residual mm |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| edge | overlap m | init | status | fitness | RMSE mm | min eig (t) | min eig (r) "
+        "| horiz. spread | weak slide (world) | graph residual mm |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for j in range(len(e)):
         d = e.weak_translation_world[j]
         lines.append(
             f"| {e.a[j]}-{e.b[j]} | {e.overlap_m[j]:.1f} | {e.init[j]} | {e.status[j]} | "
             f"{e.fitness[j]:.3f} | {e.inlier_rmse_m[j] * 1000:.2f} | "
-            f"{e.translation_eigenvalues[j, 0]:.4f} | {e.horizontal_eigenvalues[j, 0]:.4f} | "
+            f"{e.translation_eigenvalues[j, 0]:.4f} | {e.rotation_eigenvalues[j, 0]:.4f} | "
+            f"{e.horizontal_eigenvalues[j, 0]:.4f} | "
             f"({d[0]:+.2f}, {d[1]:+.2f}, {d[2]:+.2f}) | {e.graph_residual_m[j] * 1000:.2f} |"
         )
-    lines += [
-        "",
-        "| station | registered | points | error mm | error deg | initial error m / deg |",
-        "|---|---|---|---|---|---|",
-    ]
-    for i in range(len(s.station_id)):
-        lines.append(
-            f"| {s.station_id[i]} | {'yes' if s.registered[i] else 'NO'} | {s.n_points[i]:,} | "
-            f"{s.error_m[i] * 1000:.2f} | {s.error_deg[i]:.4f} | "
-            f"{s.initial_error_m[i]:.3f} / {s.initial_error_deg[i]:.2f} |"
-        )
+    lines += ["", result.headline, "", station_markdown(result)]
     if result.messages:
         lines.append("")
         lines += [f"- {m}" for m in result.messages]

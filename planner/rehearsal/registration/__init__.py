@@ -91,6 +91,11 @@ from planner.rehearsal.registration.options import (
     MIN_KERNEL_M,
     NORMAL_AGREEMENT,
     PLANAR_RATIO,
+    STATION_INCONSISTENT,
+    STATION_NOT_REGISTERED,
+    STATION_REGISTERED,
+    STATION_STATUSES,
+    STATION_WEAK,
     RegistrationOptions,
 )
 from planner.rehearsal.registration.posegraph import optimise_pose_graph, pose_graph_cost
@@ -113,7 +118,12 @@ from planner.rehearsal.registration.scans import (
     scan_set_from_simulation,
     standpoints_from_plan,
 )
-from planner.rehearsal.registration.se3 import constraint_matrix, horizontal_spread, pose_difference
+from planner.rehearsal.registration.se3 import (
+    constraint_matrix,
+    horizontal_spread,
+    pose_difference,
+    rotation_constraint,
+)
 
 __all__ = [
     "DEGENERATE_RATIO",
@@ -124,6 +134,11 @@ __all__ = [
     "MIN_KERNEL_M",
     "NORMAL_AGREEMENT",
     "PLANAR_RATIO",
+    "STATION_INCONSISTENT",
+    "STATION_NOT_REGISTERED",
+    "STATION_REGISTERED",
+    "STATION_STATUSES",
+    "STATION_WEAK",
     "EdgeResults",
     "PairResult",
     "RegistrationOptions",
@@ -140,6 +155,7 @@ __all__ = [
     "register_pair",
     "register_scans",
     "registered_cloud",
+    "rotation_constraint",
     "scan_set_from_simulation",
     "standpoints_from_plan",
     "write_report",

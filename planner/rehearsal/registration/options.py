@@ -9,6 +9,12 @@ from planner.errors import ParameterError
 
 #: Edge status values.
 EDGE_OK, EDGE_WEAK, EDGE_FAILED, EDGE_INCONSISTENT = "ok", "weak", "failed", "inconsistent"
+#: Station status values (:mod:`planner.rehearsal.registration.assess`), best first.
+STATION_REGISTERED = "registered"
+STATION_WEAK = "weakly constrained"
+STATION_INCONSISTENT = "inconsistent"
+STATION_NOT_REGISTERED = "not registered"
+STATION_STATUSES = (STATION_REGISTERED, STATION_WEAK, STATION_INCONSISTENT, STATION_NOT_REGISTERED)
 #: (P2) eigenvalue ratio of a planar neighbourhood.
 PLANAR_RATIO = 0.05
 #: (I1) smallest cosine between the normals of two corresponding points (45 degrees).
@@ -53,7 +59,20 @@ class RegistrationOptions:
         An edge that disagrees with the optimised network by more than this (RMS motion of its
         matched points, metres) is ``inconsistent`` and dropped (R4').
     weak_eigenvalue : float
-        An edge whose smallest translation eigenvalue is below this is ``weak``.
+        An edge whose smallest translation or rotation eigenvalue (both as shares of points,
+        the rotation at the scan's range) is below this is ``weak``.
+    max_error_m, max_error_deg : float
+        Pose tolerance, metres and degrees (default 1 cm / 0.05 deg): in simulation (true
+        poses known) a station farther than this from its true pose is not ``registered``;
+        a station whose predicted uncertainty times ``sigma_factor`` exceeds it is
+        ``weakly constrained``.
+    sigma_factor : float
+        How many predicted standard deviations must fit into the tolerance.
+    model_tolerance_m : float
+        With a model: a station whose points' 95th-percentile distance to the model exceeds
+        this is ``inconsistent`` (metres; set it above the model's own accuracy and clutter).
+    model_points : int
+        Points per station (an even subset) used for the distance to the model.
     global_voxel_m : float
         Voxel of the FPFH + RANSAC global initialisation (used when a pose is missing).
     ransac_iterations : int
@@ -76,6 +95,11 @@ class RegistrationOptions:
     max_correction_deg: float = 20.0
     max_graph_residual_m: float = 0.02
     weak_eigenvalue: float = 0.005
+    max_error_m: float = 0.01
+    max_error_deg: float = 0.05
+    sigma_factor: float = 3.0
+    model_tolerance_m: float = 0.05
+    model_points: int = 20_000
     global_voxel_m: float = 0.4
     ransac_iterations: int = 200_000
     search_cell_m: float = 0.5
@@ -103,7 +127,7 @@ class RegistrationOptions:
         if not cells or any(not (math.isfinite(c) and c > 0) for c in cells):
             raise ParameterError(f"normal_cells_m must be positive sizes, got {cells!r}.")
         object.__setattr__(self, "normal_cells_m", cells)
-        for name in ("max_iterations", "max_icp_points", "ransac_iterations"):
+        for name in ("max_iterations", "max_icp_points", "ransac_iterations", "model_points"):
             if int(getattr(self, name)) < 1:
                 raise ParameterError(f"{name} must be >= 1, got {getattr(self, name)}.")
         if not 0 <= self.min_fitness <= 1:
@@ -117,6 +141,10 @@ class RegistrationOptions:
             "search_cell_m",
             "search_step_deg",
             "max_correction_deg",
+            "max_error_m",
+            "max_error_deg",
+            "sigma_factor",
+            "model_tolerance_m",
         ):
             if not getattr(self, name) > 0:
                 raise ParameterError(f"{name} must be > 0, got {getattr(self, name)}.")

@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from planner.rehearsal.registration.options import RegistrationOptions
+from planner.rehearsal.registration.options import STATION_REGISTERED, RegistrationOptions
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -40,6 +40,11 @@ class EdgeResults:
         Eigenvalues of ``mean n n^T``, ascending (sum 1).
     weak_translation_world : ndarray, shape (E, 3)
         The least constrained sliding direction, in the world frame (unit vector).
+    rotation_eigenvalues : ndarray, shape (E, 3)
+        Rotation eigenvalues with the translation free, as shares of points at b's scan range
+        (:func:`~planner.rehearsal.registration.se3.rotation_constraint`), ascending.
+    weak_rotation_axis_world : ndarray, shape (E, 3)
+        The least constrained rotation axis, world frame (unit vector).
     horizontal_eigenvalues : ndarray, shape (E, 2)
         Eigenvalues of the horizontal (x, y) block of ``mean n n^T`` in a's levelled frame,
         ascending: the spread of the shared walls' directions (0 = one facade direction only).
@@ -66,6 +71,8 @@ class EdgeResults:
     weak_direction: NDArray[np.float64]
     translation_eigenvalues: NDArray[np.float64]
     weak_translation_world: NDArray[np.float64]
+    rotation_eigenvalues: NDArray[np.float64]
+    weak_rotation_axis_world: NDArray[np.float64]
     horizontal_eigenvalues: NDArray[np.float64]
     weak_horizontal_world: NDArray[np.float64]
     graph_residual_m: NDArray[np.float64]
@@ -93,8 +100,14 @@ class StationResults:
     Attributes
     ----------
     station_id : ndarray, shape (k,), int64
+    status : tuple of str
+        ``registered``, ``weakly constrained``, ``inconsistent`` or ``not registered``
+        (:mod:`planner.rehearsal.registration.assess`).
+    reason : tuple of str
+        Why a station is not ``registered`` (empty when it is).
     registered : ndarray, shape (k,), bool
-        In the anchor's component (its points are in the registered cloud).
+        In the anchor's component (its points are in the registered cloud) -- *connected*,
+        not necessarily trustworthy: see ``status``.
     component : ndarray, shape (k,), int64
         Connected component of the non-failed edges (0 = the anchor's).
     pose : ndarray, shape (k, 4, 4)
@@ -107,9 +120,21 @@ class StationResults:
         The initial pose's error against the true pose (NaN if either is unknown).
     n_points : ndarray, shape (k,), int64
         Points of the full scan.
+    sigma_translation_m, sigma_rotation_deg : ndarray, shape (k,)
+        Predicted standard deviation of the pose in its weakest slide / rotation, from the
+        network's information (:mod:`~planner.rehearsal.registration.assess`, (1)-(2));
+        metres, degrees; 0 for the anchor, NaN off the network.
+    weak_translation_world, weak_rotation_axis_world : ndarray, shape (k, 3)
+        Their directions (world frame, unit vectors).
+    cycle_checked : ndarray, shape (k,), bool
+        The station lies on a loop of working edges (its edges were cross-checked).
+    model_p50_m, model_p95_m : ndarray, shape (k,)
+        Median and 95th percentile of its points' distance to the model (NaN without one).
     """
 
     station_id: NDArray[np.int64]
+    status: tuple[str, ...]
+    reason: tuple[str, ...]
     registered: NDArray[np.bool_]
     component: NDArray[np.int64]
     pose: NDArray[np.float64]
@@ -118,6 +143,13 @@ class StationResults:
     initial_error_m: NDArray[np.float64]
     initial_error_deg: NDArray[np.float64]
     n_points: NDArray[np.int64]
+    sigma_translation_m: NDArray[np.float64]
+    weak_translation_world: NDArray[np.float64]
+    sigma_rotation_deg: NDArray[np.float64]
+    weak_rotation_axis_world: NDArray[np.float64]
+    cycle_checked: NDArray[np.bool_]
+    model_p50_m: NDArray[np.float64]
+    model_p95_m: NDArray[np.float64]
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -149,13 +181,38 @@ class RegistrationResult:
 
     @property
     def registrable(self) -> bool:
-        """True when every station is registered into one network."""
+        """True only when **every** station's status is ``registered`` (the headline)."""
+        return all(s == STATION_REGISTERED for s in self.stations.status)
+
+    @property
+    def connected(self) -> bool:
+        """Every station is in the anchor's network (a weaker claim than :attr:`registrable`)."""
         return bool(self.stations.registered.all())
 
     @property
     def unregistered_ids(self) -> NDArray[np.int64]:
         """Ids of the stations left out of the registered cloud."""
         return self.stations.station_id[~self.stations.registered]
+
+    def ids_with_status(self, status: str) -> list[int]:
+        """Station ids with this status."""
+        return [
+            int(i) for i, s in zip(self.stations.station_id, self.stations.status) if s == status
+        ]
+
+    @property
+    def headline(self) -> str:
+        """One line: ``registered`` only when every station is; else which and what to do."""
+        from planner.rehearsal.registration.report import headline
+
+        return headline(self)
+
+    def station_table(self) -> list[dict[str, Any]]:
+        """The per-station table shown by the CLI, ``--json`` and the workbench (one dict per
+        station; numbers rounded, NaN/inf as None)."""
+        from planner.rehearsal.registration.report import station_rows
+
+        return station_rows(self)
 
     def to_json(self) -> dict[str, Any]:
         """A JSON-ready report (numbers rounded sensibly)."""
@@ -170,6 +227,8 @@ class RegistrationResult:
             "origin": [float(c) for c in self.origin],
             "anchor": self.anchor_id,
             "registrable": self.registrable,
+            "connected": self.connected,
+            "headline": self.headline,
             "seconds": round(self.seconds, 3),
             "messages": list(self.messages),
             "options": {
@@ -188,6 +247,8 @@ class RegistrationResult:
                     "correspondences": int(e.correspondences[i]),
                     "min_eigenvalue": num(e.eigenvalues[i, 0], 5),
                     "translation_eigenvalues": [num(v, 5) for v in e.translation_eigenvalues[i]],
+                    "rotation_eigenvalues": [num(v, 5) for v in e.rotation_eigenvalues[i]],
+                    "weak_rotation_axis_world": [num(v, 3) for v in e.weak_rotation_axis_world[i]],
                     "weak_translation_world": [num(v, 3) for v in e.weak_translation_world[i]],
                     "horizontal_eigenvalues": [num(v, 5) for v in e.horizontal_eigenvalues[i]],
                     "weak_horizontal_world": [num(v, 3) for v in e.weak_horizontal_world[i]],
@@ -199,19 +260,13 @@ class RegistrationResult:
             ],
             "stations": [
                 {
-                    "id": int(s.station_id[i]),
-                    "registered": bool(s.registered[i]),
+                    **row,
                     "component": int(s.component[i]),
-                    "points": int(s.n_points[i]),
                     "pose": None
                     if not np.isfinite(s.pose[i]).all()
                     else np.round(s.pose[i], 9).tolist(),
-                    "error_m": num(s.error_m[i], 5),
-                    "error_deg": num(s.error_deg[i], 4),
-                    "initial_error_m": num(s.initial_error_m[i], 4),
-                    "initial_error_deg": num(s.initial_error_deg[i], 3),
                 }
-                for i in range(len(s.station_id))
+                for i, row in enumerate(self.station_table())
             ],
         }
 

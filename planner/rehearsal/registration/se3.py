@@ -112,3 +112,53 @@ def _edge_residual(
 ) -> NDArray[np.float64]:
     """log(inv(P_a) P_b inv(T_ab)): the small motion, in a's frame, from measured to estimated."""
     return _log(np.linalg.solve(pa, pb) @ np.linalg.inv(tab))
+
+
+def rotation_constraint(
+    points: NDArray[np.float64], normals: NDArray[np.float64], radius_m: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """How well matched planes fix the **rotation** once the translation is free.
+
+    With ``H`` the normalised normal matrix of :func:`constraint_matrix` (rotation coordinates
+    ``L * omega``, metres at the RMS lever arm ``L`` of the matches about their centroid), the
+    rotation information with the translation eliminated is the Schur complement
+
+    ``S = H_rr - H_rt H_tt^+ H_tr``                                                    (1)
+
+    (``^+``: pseudo-inverse, so a free slide does not fake a rotation constraint). A rotation
+    ``omega`` moves a point at distance ``R`` by ``R |omega|``; measured as the equivalent
+    share of points that would fix a *translation* of that size,
+
+    ``lambda_rot = eig(S) (L / R)^2``                                                  (2)
+
+    which is comparable with the translation eigenvalues (both in [0, 1]). ``R`` is the scan's
+    RMS range (``radius_m``): a yaw error of 2 deg moves points at 30 m by 1.05 m.
+
+    Parameters
+    ----------
+    points : ndarray, shape (n, 3)
+        Matched points, metres.
+    normals : ndarray, shape (n, 3)
+        Their unit plane normals.
+    radius_m : float
+        Lever arm at which a rotation error matters (the source scan's RMS range), metres.
+
+    Returns
+    -------
+    eigenvalues : ndarray, shape (3,)
+        Ascending ``lambda_rot`` (2).
+    weak_axis : ndarray, shape (3,)
+        Unit rotation axis of the smallest one (same frame as ``points``).
+    """
+    p = np.asarray(points, dtype=np.float64)
+    n = np.asarray(normals, dtype=np.float64)
+    if len(p) == 0:
+        return np.zeros(3), np.array([0.0, 0.0, 1.0])
+    q = p - p.mean(axis=0)
+    scale = math.sqrt(max(float(np.mean(np.einsum("ij,ij->i", q, q))), 1e-12))
+    jac = np.concatenate([np.cross(q, n) / scale, n], axis=1)
+    h = jac.T @ jac / len(p)
+    schur = h[:3, :3] - h[:3, 3:] @ np.linalg.pinv(h[3:, 3:], rcond=1e-9) @ h[3:, :3]  # (1)
+    w, v = np.linalg.eigh(0.5 * (schur + schur.T))
+    factor = (scale / max(float(radius_m), 1e-9)) ** 2  # (2)
+    return np.clip(w, 0.0, None) * factor, v[:, 0]
