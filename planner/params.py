@@ -34,6 +34,14 @@ class PlanParameters:
         wall length, metres (paper: 50).
     clearance_m : float
         No standpoint or route closer than this to a building or obstacle, metres (default 1).
+    registrability : {"length", "geometry"}
+        ``length``: an overlap edge needs ``min_overlap_m`` of shared wall (the paper);
+        ``geometry``: the shared walls must also fix the planar pose
+        (:mod:`planner.coverage.registrability`, criterion (7)).
+    min_constraint_m : float
+        With ``geometry``: smallest eigenvalue of ``sum l_i n_i n_i^T`` over the shared wall
+        pieces (the shared length in the weaker direction) and the rotation equivalent at
+        ``max_range_m``, metres.
     connectivity : bool
         Require the chosen standpoints to be connected in the overlap graph.
     closed_route : bool
@@ -46,12 +54,16 @@ class PlanParameters:
     max_incidence_deg: float = 70.0
     min_overlap_m: float = 50.0
     clearance_m: float = 1.0
+    registrability: str = "length"
+    min_constraint_m: float = 2.0
     connectivity: bool = True
     closed_route: bool = True
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
+            if f.type in ("str", str):
+                continue
             if f.type in ("bool", bool):
                 if not isinstance(value, bool):
                     raise ParameterError(f"{f.name} must be true or false, got {value!r}.")
@@ -81,6 +93,14 @@ class PlanParameters:
             raise ParameterError(f"min_overlap_m must be >= 0 m, got {self.min_overlap_m}.")
         if self.clearance_m < 0:
             raise ParameterError(f"clearance_m must be >= 0 m, got {self.clearance_m}.")
+        if self.registrability not in ("length", "geometry"):
+            raise ParameterError(
+                f"registrability must be 'length' (the paper: shared wall length only) or "
+                f"'geometry' (the shared walls must also fix the pose), got "
+                f"{self.registrability!r}."
+            )
+        if self.min_constraint_m < 0:
+            raise ParameterError(f"min_constraint_m must be >= 0 m, got {self.min_constraint_m}.")
 
     @property
     def tan_incidence(self) -> float:

@@ -7,6 +7,7 @@ and returns the plan in the public format, re-checked by :func:`planner.plan.eva
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -19,6 +20,7 @@ from shapely.geometry.base import BaseGeometry
 
 from planner.coverage.grid import Candidates, build_candidates
 from planner.coverage.pieces import Coverage, build_coverage, cover_problem
+from planner.coverage.registrability import registrable_overlap
 from planner.errors import InfeasibleError, ParameterError
 from planner.network.problem import CoverProblem
 from planner.params import PlanParameters
@@ -200,6 +202,19 @@ def make_plan(
     problem = cover_problem(
         prep.coverage, params, n_walls=len(site.walls), pinned=pinned_rows, forbid=forbid
     )
+    if params.registrability != "length":  # only the edge set changes (registrability (7))
+        vis = prep.coverage.visibility.subset(problem.candidate)
+        problem = dataclasses.replace(
+            problem,
+            overlap_m=registrable_overlap(
+                problem.overlap_m,
+                vis,
+                site.walls,
+                registrability=params.registrability,
+                min_constraint_m=params.min_constraint_m,
+                max_range_m=params.max_range_m,
+            ),
+        )
     timings["problem"] = time.perf_counter() - t
     opts: dict[str, Any] = {
         "connectivity": params.connectivity,

@@ -19,6 +19,9 @@ from planner.rehearsal.mesh3d import extrude_site
 from planner.rehearsal.registration import (
     EDGE_OK,
     EDGE_WEAK,
+    STATION_REGISTERED,
+    STATION_WEAK,
+    RegistrationOptions,
     ScanSet,
     constraint_matrix,
     edges_from_plan,
@@ -28,6 +31,7 @@ from planner.rehearsal.registration import (
     register_pair,
     register_scans,
     registered_cloud,
+    rotation_constraint,
     scan_set_from_simulation,
     standpoints_from_plan,
 )
@@ -155,14 +159,47 @@ def test_global_initialisation_without_poses(campus) -> None:  # type: ignore[no
     assert res.stations.error_m.max() < 0.01 and res.stations.error_deg.max() < 0.1
 
 
+def _p2pl_median_m(src, tgt, transform) -> float:  # type: ignore[no-untyped-def]
+    """Median |point-to-plane| distance of the transformed source to the target, with the
+    target's normals from open3d's own k-NN estimate (independent of our ICP), metres."""
+    import open3d as o3d
+    from scipy.spatial import cKDTree
+
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(tgt))
+    pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=0.5, max_nn=30))
+    n = np.asarray(pc.normals)
+    p = apply_transform(transform, src)
+    d, idx = cKDTree(tgt).query(p, distance_upper_bound=0.3)
+    ok = np.isfinite(d)
+    return float(np.median(np.abs(np.einsum("ij,ij->i", p[ok] - tgt[idx[ok]], n[idx[ok]]))))
+
+
 def test_small_gicp_reference_transform() -> None:
+    """The pair ships with two published estimates of the same transform (small_gicp's and
+    fast_gicp's, both GICP) that differ by 0.23 deg / 19 mm -- more than this test's limits.
+    Our ICP converges to the same pose from either start (identity: 0.5 deg / 0.71 m off;
+    features), 0.184 deg from small_gicp's and 0.11 deg from fast_gicp's. The reference is
+    their consensus (mean rotation and translation), held to the original 2 cm / 0.2 deg;
+    and our pose must fit the target at least as well as either estimate (independent
+    normals)."""
+    from scipy.spatial.transform import Rotation
+
     src = read_cloud(data_path("pointclouds", "small_gicp_source.ply"))
     tgt = read_cloud(data_path("pointclouds", "small_gicp_target.ply"))
-    ref = np.loadtxt(data_path("pointclouds", "small_gicp_T_target_source.txt"))
+    refs = [
+        np.loadtxt(data_path("pointclouds", "small_gicp_T_target_source.txt")),
+        np.loadtxt(data_path("pointclouds", "fast_gicp_relative.txt")),
+    ]
+    assert pose_difference(*refs)[1] > 0.2  # the estimates disagree by more than the limit
+    consensus = np.eye(4)
+    consensus[:3, :3] = Rotation.from_matrix(np.stack([r[:3, :3] for r in refs])).mean().as_matrix()
+    consensus[:3, 3] = np.mean([r[:3, 3] for r in refs], axis=0)
+    worst_ref = max(_p2pl_median_m(src.xyz, tgt.xyz, r) for r in refs)
     for init in ("identity", "features"):
         r = register_pair(src, tgt, init=init)
-        dt, da = pose_difference(ref, r.transform)
+        dt, da = pose_difference(consensus, r.transform)
         assert dt < 0.02 and da < 0.2, (init, dt, da)
+        assert _p2pl_median_m(src.xyz, tgt.xyz, r.transform) <= worst_ref
         assert r.fitness > 0.5 and r.inlier_rmse_m < 0.03
 
 
@@ -265,3 +302,105 @@ def test_cli_register(tmp_path: Path, samples: Path, capsys: pytest.CaptureFixtu
     n_edges = len(json.loads(CAMPUS_PLAN.read_text())["overlap_edges"])
     assert report["format"] == "scanplan.registration/1" and len(report["edges"]) == n_edges
     assert read_cloud(reg).crs == "EPSG:32632"
+
+
+# --------------------------------------------------------------------------------------------
+# Issue 11: honest per-station status
+# --------------------------------------------------------------------------------------------
+
+#: The campus planned as a workbench user would after lowering the sliders (min_overlap_m 20,
+#: max_range_m 30): 7 standpoints; the only edge between {0, 1, 2} and {3, 4, 5, 6} (2-3) shares
+#: 20.8 m of one straight facade, so ICP slides the east group along it.
+WEAK_BRIDGE_PLAN = ROOT / "tests" / "data" / "campus_plan_overlap20_range30.json"
+
+
+def _assert_headline_matches_table(res) -> None:  # type: ignore[no-untyped-def]
+    rows = res.station_table()
+    assert [r["id"] for r in rows] == res.stations.station_id.tolist()
+    bad = {r["id"]: r["status"] for r in rows if r["status"] != STATION_REGISTERED}
+    assert res.registrable == (not bad)
+    assert res.headline.startswith("registered") == (not bad)
+    for status in set(bad.values()):
+        ids = sorted(i for i, s in bad.items() if s == status)
+        assert f"{status}: station(s) {ids}" in res.headline
+    assert all(r["reason"] for r in rows if r["status"] != STATION_REGISTERED)
+    assert res.to_json()["stations"][0]["status"] == rows[0]["status"]
+
+
+def test_weak_bridge_slides_a_station_group_1_m_and_is_flagged(samples: Path) -> None:
+    """The issue's 1 m case, reproduced: connected, every edge ok or weak, yet stations 3-6
+    end 1.34 m off (seed 0). The status says so -- from the conditioning alone, and from the
+    model and the truth as well."""
+    plan = json.loads(WEAK_BRIDGE_PLAN.read_text())
+    site = load_site(samples / "campus.geojson")
+    ids, xy = standpoints_from_plan(plan)
+    scanner = ScannerModel.from_parameters(
+        PlanParameters.from_json(plan["parameters"]), angular_step_deg=1.0
+    )
+    sim = simulate_scans(extrude_site(site), xy, station_ids=ids, scanner=scanner, seed=0)
+    scans = scan_set_from_simulation(sim)
+    edges, overlap = edges_from_plan(plan)
+    res = register_scans(
+        scans, edges, overlap_m=overlap, anchor_pose="true", model=extrude_site(site)
+    )
+    st = res.stations
+    assert res.connected and set(res.edges.status) <= {EDGE_OK, EDGE_WEAK}
+    far = st.station_id[st.error_m > 0.10].tolist()
+    assert far == [3, 4, 5, 6]  # the regression: > 10 cm off after `register`
+    assert not res.registrable
+    assert res.ids_with_status(STATION_WEAK) == far
+    assert res.ids_with_status(STATION_REGISTERED) == [0, 1, 2]
+    i3 = scans.index_of(3)
+    assert st.sigma_translation_m[i3] > 0.01  # predicted: the slide is barely fixed ...
+    assert abs(st.weak_translation_world[i3][0]) > 0.99  # ... along the facade (x)
+    assert st.model_p95_m[i3] > 1.0 and st.model_p50_m[i3] < 0.01  # slid along itself
+    assert "weakly constrained: station(s) [3, 4, 5, 6]" in res.headline
+    assert any("station 3 is weakly constrained" in m and "add a standpoint near" in m
+               for m in res.messages)  # fmt: skip
+    _assert_headline_matches_table(res)
+    # Without truth and model the conditioning alone flags the same stations.
+    blind = ScanSet(scans.station_ids, scans.clouds, scans.initial_poses,
+                    np.full_like(scans.true_poses, np.nan), scans.origin, scans.crs)  # fmt: skip
+    res2 = register_scans(blind, edges, overlap_m=overlap)
+    assert res2.ids_with_status(STATION_WEAK) == far
+
+
+def test_station_beyond_the_icp_basin_is_never_registered(campus) -> None:  # type: ignore[no-untyped-def]
+    _, _, sim = campus
+    base = scan_set_from_simulation(sim)
+    init = base.initial_poses.copy()
+    i = base.index_of(5)
+    init[i] = base.true_poses[i] @ yaw_pose(4.0, -3.0, 0.0, math.radians(35.0))
+    scans = ScanSet(base.station_ids, base.clouds, init, base.true_poses, base.origin, base.crs)
+    edges, overlap = edges_from_plan(json.loads(CAMPUS_PLAN.read_text()))
+    res = register_scans(scans, edges, overlap_m=overlap, anchor_pose="true")
+    row = {r["id"]: r for r in res.station_table()}[5]
+    assert row["status"] != STATION_REGISTERED, row
+    assert not res.registrable and "station(s) [5]" in res.headline
+    _assert_headline_matches_table(res)
+
+
+def test_rotation_weak_edges_are_flagged() -> None:
+    """Two small perpendicular patches 25 m away fix both slides but barely the heading."""
+    from planner.rehearsal.registration.edges import EdgeFit
+
+    rng = np.random.default_rng(3)
+    s = rng.uniform(0, 1.0, (2000, 2))
+    wall_x = np.column_stack([np.full(1000, 25.0), s[:1000, 0], s[:1000, 1]])
+    wall_y = np.column_stack([25.0 + s[1000:, 0], np.zeros(1000), s[1000:, 1]])
+    pts = np.vstack([wall_x, wall_y])
+    nrm = np.vstack([np.tile([1.0, 0, 0], (1000, 1)), np.tile([0, 1.0, 0], (1000, 1))])
+    _, _, wt, _ = constraint_matrix(pts, nrm)
+    wr, axis = rotation_constraint(pts, nrm, 25.0)
+    assert wt[1] > 0.4  # x and y slides fixed (z is free: no ground here)
+    # By hand: a rotation about a horizontal axis in the patches' plane is fixed by one patch
+    # only (the other's normal is along that axis), through its 1 m height spread: mean square
+    # lever arm 1/12 m^2 on half the points, S = 1/24 m^2; as a share at the 25 m range
+    # (1/24) / 25^2 = 6.7e-5 -- far below weak_eigenvalue.
+    assert abs(axis[2]) < 0.1
+    assert wr[0] == pytest.approx((1 / 24) / 25.0**2, rel=0.05)
+    opts = RegistrationOptions()
+    fit = EdgeFit("poses", np.eye(4), np.eye(4), 0.5, 0.002, 2000, np.zeros(6), np.zeros(6),
+                  np.array([0.3, 0.3, 0.4]), np.zeros(3), wr, axis, np.array([0.5, 0.5]),
+                  np.zeros(3), np.eye(6), 2000.0, 0.0)  # fmt: skip
+    assert not fit.failed(opts) and fit.weak(opts) and fit.status(opts) == EDGE_WEAK

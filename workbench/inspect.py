@@ -215,7 +215,7 @@ def simulate_and_register(
         seed=seed,
     )
     scans = scan_set_from_simulation(sim)
-    result = register_scans(scans, edges, anchor_pose="true") if len(edges) else None
+    result = register_scans(scans, edges, anchor_pose="true", model=mesh) if len(edges) else None
     cloud = _placed_cloud(scans, result)
     return _finish(
         cloud,
@@ -319,21 +319,21 @@ def histogram_figure(data: InspectData) -> Any:
 
 
 def edge_table(result: RegistrationResult | None) -> str:
-    """Markdown list of the registration edges with status, fitness and RMSE."""
+    """The registration's headline, its per-station table (the library's, as shown by
+    ``planner register``) and the edges with status, fitness and RMSE, as Markdown."""
     if result is None:
         return "No registration (uploaded cloud or a single station)."
+    from planner.rehearsal.registration.report import station_markdown
+
     e = result.edges
     rows = [
         f"{int(e.a[i])}–{int(e.b[i])}: **{e.status[i]}**, fitness {e.fitness[i]:.3f}, "
         f"RMSE {1000 * e.inlier_rmse_m[i]:.1f} mm"
         for i in range(len(e))
     ]
-    head = (
-        "registered into one network"
-        if result.registrable
-        else (f"NOT all registered (left out: {result.unregistered_ids.tolist()})")
+    return "  \n".join(
+        [f"Registration: **{result.headline}**", "", station_markdown(result), "", *rows]
     )
-    return "  \n".join([f"Registration: {head}", *rows])
 
 
 class InspectPanel:

@@ -19,6 +19,7 @@ from scipy.sparse.csgraph import connected_components
 
 from planner.coverage.overlap import pairwise_overlap
 from planner.coverage.pieces import Coverage, merge_runs, subtract_intervals
+from planner.coverage.registrability import registrable_overlap
 from planner.coverage.visibility import compute_visibility
 from planner.params import PlanParameters
 from planner.site.model import Site
@@ -46,7 +47,8 @@ class Evaluation:
     overlap_m : ndarray, shape (k, k)
         Shared scanned length between standpoints (all walls), metres; diagonal = own total.
     edges : ndarray, shape (e, 2), int64
-        Pairs with overlap >= ``min_overlap_m``.
+        Pairs with overlap >= ``min_overlap_m`` (and, with ``registrability: geometry``, shared
+        walls that fix the pose: :mod:`planner.coverage.registrability`).
     components : list of ndarray
         Connected components of the overlap graph (standpoint indices), largest first.
     clearance_violations : list of (int, str)
@@ -147,6 +149,16 @@ def evaluate_standpoints(
     overlap = pairwise_overlap(vis).toarray() if k else np.zeros((0, 0))
     iu, ju = np.triu_indices(k, 1)
     keep = overlap[iu, ju] >= params.min_overlap_m - 1e-9
+    if k and params.registrability != "length":  # registrability criterion (7)
+        geo = registrable_overlap(
+            sp.csr_matrix(overlap),
+            vis,
+            walls,
+            registrability=params.registrability,
+            min_constraint_m=params.min_constraint_m,
+            max_range_m=params.max_range_m,
+        ).toarray()
+        keep &= geo[iu, ju] > 0
     edges = np.stack([iu[keep], ju[keep]], axis=1).astype(np.int64)
     comps: list[NDArray[np.int64]] = []
     if k:

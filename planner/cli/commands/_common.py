@@ -61,6 +61,23 @@ def add_param_args(p: argparse.ArgumentParser) -> None:
             metavar="V",
             help=f"{_HELP[name]}; default {getattr(defaults, name)}",
         )
+    g.add_argument(
+        "--registrability",
+        choices=("length", "geometry"),
+        default=defaults.registrability,
+        help="when two standpoints are registrable neighbours: 'length' = at least "
+        "--min-overlap-m of shared wall (the paper); 'geometry' = also the shared walls fix "
+        f"the planar pose (see --min-constraint-m); default {defaults.registrability}",
+    )
+    g.add_argument(
+        "--min-constraint-m",
+        type=float,
+        default=defaults.min_constraint_m,
+        metavar="V",
+        help="with --registrability geometry: the shared wall length in the weaker direction "
+        "(smallest eigenvalue of sum l n n^T) and its rotation equivalent at --max-range-m "
+        f"must be at least this, m; default {defaults.min_constraint_m}",
+    )
     g.add_argument("--force", action="store_true",
                    help="build the candidate grid even above the size limit")  # fmt: skip
 
@@ -72,7 +89,10 @@ def add_output_args(p: argparse.ArgumentParser, what: str) -> None:
 
 
 def params_from_args(args: argparse.Namespace, **overrides: Any) -> PlanParameters:
-    values = {name: getattr(args, name) for name in NUMERIC_PARAMETERS}
+    values: dict[str, Any] = {name: getattr(args, name) for name in NUMERIC_PARAMETERS}
+    for name in ("registrability", "min_constraint_m"):
+        if getattr(args, name, None) is not None:
+            values[name] = getattr(args, name)
     values.update(overrides)
     return PlanParameters(**values)
 

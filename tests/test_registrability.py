@@ -1,0 +1,144 @@
+"""Geometric registrability (planner/coverage/registrability.py): known answers, a brute-force
+reference, and the planning consequence on the square and campus samples."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from planner.coverage.overlap import pairwise_overlap
+from planner.coverage.registrability import pair_geometry, registrable_overlap
+from planner.coverage.visibility import Visibility
+from planner.errors import ParameterError
+from planner.params import PlanParameters
+from planner.site.walls import Walls
+
+
+def _walls(segments: list[tuple[float, float, float, float]]) -> Walls:
+    s = np.array([[a, b] for a, b, _, _ in segments], float)
+    e = np.array([[c, d] for _, _, c, d in segments], float)
+    v = (e - s) / np.hypot(*(e - s).T)[:, None]
+    n = np.stack([v[:, 1], -v[:, 0]], axis=1)
+    k = len(segments)
+    return Walls(s, e, n, np.ones(k, bool), np.full(k, 10.0), np.zeros(k, np.int64))
+
+
+def _vis(rows: list[tuple[int, int, float, float]], n_viewers: int) -> Visibility:
+    rows = sorted(rows)
+    v = np.array([r[0] for r in rows], np.int64)
+    ptr = np.zeros(n_viewers + 1, np.int64)
+    np.cumsum(np.bincount(v, minlength=n_viewers), out=ptr[1:])
+    return Visibility(
+        v,
+        np.array([r[1] for r in rows], np.int64),
+        np.array([r[2] for r in rows], float),
+        np.array([r[3] for r in rows], float),
+        ptr,
+    )
+
+
+def test_one_straight_facade_fixes_no_slide_along_it() -> None:
+    walls = _walls([(0, 0, 100, 0)])
+    vis = _vis([(0, 0, 0.0, 60.0), (1, 0, 10.0, 70.0)], 2)
+    g = pair_geometry(vis, walls, max_range_m=50.0)
+    assert g.shared_m == pytest.approx([50.0])
+    assert g.translation_m == pytest.approx([0.0], abs=1e-9)  # (4): slide along x is free
+    assert abs(g.weak_direction[0, 0]) == pytest.approx(1.0)
+    # (5)-(6): one straight piece turns about its centre with S = l^3 / 12.
+    assert g.rotation_m == pytest.approx([50.0**3 / 12 / 25.0**2])
+
+
+def test_two_perpendicular_walls_fix_both_slides() -> None:
+    walls = _walls([(0, 0, 15, 0), (15, 0, 15, 15)])
+    vis = _vis([(0, 0, 0.0, 15.0), (0, 1, 0.0, 15.0), (1, 0, 0.0, 15.0), (1, 1, 0.0, 15.0)], 2)
+    g = pair_geometry(vis, walls, max_range_m=50.0)
+    assert g.shared_m == pytest.approx([30.0])
+    assert g.translation_m == pytest.approx([15.0])  # N = diag(15, 15)
+
+
+def _brute(walls: Walls, vis: Visibility, a: int, b: int, r: float) -> tuple[float, float]:
+    """Sample the shared pieces at 1 mm and build H of eq. (1) numerically."""
+    h = np.zeros((3, 3))
+    for w in range(len(walls)):
+        ia = [(x, y) for v, ww, x, y in zip(vis.viewer, vis.wall, vis.t0, vis.t1, strict=True)
+              if v == a and ww == w]  # fmt: skip
+        ib = [(x, y) for v, ww, x, y in zip(vis.viewer, vis.wall, vis.t0, vis.t1, strict=True)
+              if v == b and ww == w]  # fmt: skip
+        for x0, x1 in ia:
+            for y0, y1 in ib:
+                lo, hi = max(x0, y0), min(x1, y1)
+                if hi <= lo:
+                    continue
+                s = np.arange(lo, hi, 1e-3) + 5e-4
+                p = walls.start[w] - walls.start.mean(axis=0) + walls.direction[w] * s[:, None]
+                n = walls.normal[w]
+                jac = np.stack([np.full(len(s), n[0]), np.full(len(s), n[1]),
+                                p[:, 0] * n[1] - p[:, 1] * n[0]], axis=1)  # fmt: skip
+                h += jac.T @ jac * 1e-3
+    lam_t = float(np.linalg.eigvalsh(h[:2, :2])[0])
+    schur = h[2, 2] - h[2, :2] @ np.linalg.pinv(h[:2, :2], rcond=1e-9) @ h[:2, 2]
+    return lam_t, float(schur) / (r / 2) ** 2
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    st.lists(
+        st.tuples(st.integers(0, 1), st.integers(0, 2), st.floats(0, 9), st.floats(0.5, 6)),
+        min_size=2,
+        max_size=8,
+    )
+)
+def test_pair_geometry_matches_a_sampled_reference(raw) -> None:  # type: ignore[no-untyped-def]
+    walls = _walls([(0, 0, 20, 0), (20, 0, 26, 12), (-3, 5, -3, 25)])
+    rows = []
+    for v, w, t0, ln in raw:  # intervals of one viewer on one wall must not overlap
+        if not any(r[0] == v and r[1] == w and t0 < r[3] and r[2] < t0 + ln for r in rows):
+            rows.append((v, w, t0, t0 + ln))
+    vis = _vis(rows, 2)
+    g = pair_geometry(vis, walls, max_range_m=30.0)
+    ov = pairwise_overlap(vis).toarray()
+    if len(g.a) == 0:
+        assert ov[0, 1] == 0
+        return
+    lam_t, lam_r = _brute(walls, vis, 0, 1, 30.0)
+    assert g.shared_m[0] == pytest.approx(ov[0, 1], abs=1e-9)
+    assert g.translation_m[0] == pytest.approx(lam_t, abs=2e-3 * max(1.0, g.shared_m[0]))
+    assert g.rotation_m[0] == pytest.approx(lam_r, rel=2e-3, abs=1e-3)
+
+
+def test_registrable_overlap_drops_only_unconstrained_pairs() -> None:
+    walls = _walls([(0, 0, 100, 0), (100, 0, 100, 30)])
+    # 0-1 share 50 m of one facade; 1-2 share 25 m + 25 m around the corner
+    vis = _vis(
+        [(0, 0, 0.0, 60.0), (1, 0, 10.0, 100.0), (1, 1, 0.0, 25.0), (2, 0, 75.0, 100.0),
+         (2, 1, 0.0, 30.0)],
+        3,
+    )  # fmt: skip
+    ov = pairwise_overlap(vis)
+    geo = registrable_overlap(
+        ov, vis, walls, registrability="geometry", min_constraint_m=2.0, max_range_m=50.0
+    ).toarray()
+    assert geo[0, 1] == 0 and geo[1, 0] == 0  # one facade: dropped
+    assert geo[1, 2] == pytest.approx(50.0)  # two directions: kept
+    np.testing.assert_allclose(np.diag(geo), np.diag(ov.toarray()))
+    same = registrable_overlap(
+        ov, vis, walls, registrability="length", min_constraint_m=2.0, max_range_m=50.0
+    )
+    assert same is ov
+    with pytest.raises(ParameterError, match="registrability"):
+        registrable_overlap(ov, vis, walls, registrability="x", min_constraint_m=1, max_range_m=1)
+
+
+def test_parameters_validate_registrability() -> None:
+    p = PlanParameters(registrability="geometry", min_constraint_m=3)
+    assert p.to_json()["registrability"] == "geometry" and p.min_constraint_m == 3.0
+    assert PlanParameters.from_json({}).registrability == "length"
+    with pytest.raises(ParameterError, match="registrability"):
+        PlanParameters(registrability="area")
+    with pytest.raises(ParameterError, match="min_constraint_m"):
+        PlanParameters(min_constraint_m=-1)
+    assert math.isfinite(PlanParameters().min_constraint_m)
