@@ -244,6 +244,14 @@ def make_plan(
         solver["single_standpoint_suffices"] = not np.isfinite(net.max_connectable_overlap_m)
     if net.status == "infeasible":
         solver["message"] = net.message
+        if params.registrability == "geometry":
+            solver["message"] += (
+                f" (With registrability 'geometry' an edge also needs shared walls that fix the "
+                f"pose, min_constraint_m = {params.min_constraint_m:g} m: some wall groups are "
+                "only linkable along one straight facade, where scans slide. Lower "
+                "--min-constraint-m or --min-overlap-m, raise --max-range-m, or plan with "
+                "--registrability length and check the result with `register`.)"
+            )
         solver["unlinked_wall_groups"] = _unlinked_walls(prep, problem, net.unlinked)
         ev = evaluate_standpoints(site, params, prep.coverage, np.zeros((0, 2)))
         plan = plan_dict(site, params, ev, solver=solver, route=None, timings_s=timings)

@@ -142,3 +142,58 @@ def test_parameters_validate_registrability() -> None:
     with pytest.raises(ParameterError, match="min_constraint_m"):
         PlanParameters(min_constraint_m=-1)
     assert math.isfinite(PlanParameters().min_constraint_m)
+
+
+def test_single_facade_plan_is_not_registrable_under_geometry(samples) -> None:  # type: ignore[no-untyped-def]
+    """The square's 3-standpoint plan at min_overlap_m 15 links its standpoints only through one
+    straight facade each; re-checked under ``geometry`` it has no edge, and planning under
+    ``geometry`` says the site cannot be linked (and how to relax it)."""
+    from planner.coverage.visibility import compute_visibility
+    from planner.pipeline import make_plan, prepare
+    from planner.plan.evaluate import evaluate_standpoints
+    from planner.site.model import load_site
+
+    site = load_site(samples / "square.geojson")
+    length = PlanParameters(min_overlap_m=15.0)
+    plan = make_plan(site, length, time_limit_s=30, route=False).plan
+    xy = np.array([[s["x"], s["y"]] for s in plan["standpoints"]])
+    assert len(xy) == 3 and len(plan["overlap_edges"]) == 2
+    geometry = length.replace(registrability="geometry", min_constraint_m=2.0)
+    prep = prepare(site, geometry)
+    ev = evaluate_standpoints(site, geometry, prep.coverage, xy)
+    assert len(ev.edges) == 0 and not ev.connected  # one facade each: not registrable
+    g = pair_geometry(compute_visibility(site, xy, length), site.walls, max_range_m=50.0)
+    assert np.all(g.translation_m[g.shared_m >= 15.0] < 1e-6)
+    # A lone box: every link between standpoints at different corners shares one facade only
+    # (no candidate sees three walls of a convex building), so no registrable network exists.
+    planned = make_plan(site, geometry, time_limit_s=30, route=False).plan
+    assert planned["solver"]["status"] == "infeasible" and planned["standpoints"] == []
+    assert planned["parameters"]["registrability"] == "geometry"
+    assert "min-constraint-m" in planned["solver"]["message"]
+
+
+def test_geometry_refuses_the_sliding_campus_plan(samples) -> None:  # type: ignore[no-untyped-def]
+    """The issue's 1 m case (campus, min_overlap_m 20, max_range_m 30, see
+    ``test_registration.py``): under ``length`` the plan's bridge edge 2-3 shares one straight
+    facade (lambda_t ~ 0); under ``geometry`` the planner does not produce such a network."""
+    import json
+    from pathlib import Path
+
+    from planner.coverage.visibility import compute_visibility
+    from planner.pipeline import make_plan
+    from planner.site.model import load_site
+
+    site = load_site(samples / "campus.geojson")
+    plan = json.loads(
+        (Path(__file__).parent / "data" / "campus_plan_overlap20_range30.json").read_text()
+    )
+    params = PlanParameters.from_json(plan["parameters"])
+    xy = np.array([[s["x"], s["y"]] for s in plan["standpoints"]])
+    g = pair_geometry(compute_visibility(site, xy, params), site.walls, max_range_m=30.0)
+    bridge = int(np.flatnonzero((g.a == 2) & (g.b == 3))[0])
+    assert g.shared_m[bridge] == pytest.approx(20.8, abs=0.1)
+    assert g.translation_m[bridge] < 1e-6  # one straight facade
+    geo = params.replace(registrability="geometry")
+    planned = make_plan(site, geo, time_limit_s=30, route=False).plan
+    assert planned["solver"]["status"] == "infeasible"
+    assert "registrability 'geometry'" in planned["solver"]["message"]

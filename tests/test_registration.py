@@ -200,13 +200,17 @@ def test_small_gicp_reference_transform() -> None:
         dt, da = pose_difference(consensus, r.transform)
         assert dt < 0.02 and da < 0.2, (init, dt, da)
         assert _p2pl_median_m(src.xyz, tgt.xyz, r.transform) <= worst_ref
-        assert r.fitness > 0.5 and r.inlier_rmse_m < 0.03
+        assert r.fitness > 0.5 and r.inlier_rmse_m < 0.03 and r.status == EDGE_OK
 
 
 def test_amsterdam_runs_register_and_report_distances() -> None:
     a = read_cloud(data_path("pointclouds", "amsterdam_mls_run1_sidewalk_2386_9702.laz"))
     b = read_cloud(data_path("pointclouds", "amsterdam_mls_run2_sidewalk_2386_9702.laz"))
     r = register_pair(b, a)
+    # Per-pair status (same rules as a network edge): both slides and the heading are fixed by
+    # the street's facades and kerbs (smallest eigenvalues measured 0.012 / 0.008).
+    assert r.status == EDGE_OK
+    assert r.translation_eigenvalues[0] > 0.005 and r.rotation_eigenvalues[0] > 0.005
     # Both runs are georeferenced: the correction is small at the tile.
     centre = a.xyz.mean(axis=0)
     moved = apply_transform(r.transform, centre[None])[0] - centre

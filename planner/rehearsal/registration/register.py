@@ -25,7 +25,13 @@ from planner.rehearsal.registration.edges import EdgeFit, fit_edges
 from planner.rehearsal.registration.global_init import _global_init
 from planner.rehearsal.registration.icp import _icp, _prepare
 from planner.rehearsal.registration.network import Network, solve_network
-from planner.rehearsal.registration.options import EDGE_INCONSISTENT, RegistrationOptions
+from planner.rehearsal.registration.options import (
+    EDGE_FAILED,
+    EDGE_INCONSISTENT,
+    EDGE_OK,
+    EDGE_WEAK,
+    RegistrationOptions,
+)
 from planner.rehearsal.registration.report import edge_messages, station_messages
 from planner.rehearsal.registration.results import (
     EdgeResults,
@@ -34,7 +40,11 @@ from planner.rehearsal.registration.results import (
     StationResults,
 )
 from planner.rehearsal.registration.scans import ScanSet
-from planner.rehearsal.registration.se3 import constraint_matrix, horizontal_spread
+from planner.rehearsal.registration.se3 import (
+    constraint_matrix,
+    horizontal_spread,
+    rotation_constraint,
+)
 
 
 def register_pair(
@@ -99,6 +109,11 @@ def register_pair(
         )
     w, v, wt, vt = constraint_matrix(out.points, out.normals)
     wh, vh = horizontal_spread(out.normals)
+    centred = s_loc - s_loc.mean(axis=0)
+    radius = float(np.sqrt(np.mean(np.einsum("ij,ij->i", centred, centred))))
+    wr, _ = rotation_constraint(out.points, out.normals, radius)
+    failed = out.fitness < opts.min_fitness or not out.rmse <= opts.max_rmse_m
+    weak = wt[0] < opts.weak_eigenvalue or wr[0] < opts.weak_eigenvalue
     return PairResult(
         transform=unshift @ out.transform @ shift,
         fitness=out.fitness,
@@ -110,6 +125,8 @@ def register_pair(
         weak_translation=vt[:, 0],
         horizontal_eigenvalues=wh,
         weak_horizontal=vh,
+        rotation_eigenvalues=wr,
+        status=EDGE_FAILED if failed or len(out.points) < 6 else EDGE_WEAK if weak else EDGE_OK,
         init=how,
         seconds=time.perf_counter() - t0,
     )

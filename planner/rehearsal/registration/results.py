@@ -290,6 +290,11 @@ class PairResult:
         Of the (x, y) block of ``mean n n^T`` (z taken as up).
     weak_horizontal : ndarray, shape (3,)
         Least constrained horizontal slide (target frame, z = 0).
+    rotation_eigenvalues : ndarray, shape (3,)
+        Rotation eigenvalues with the translation free, as shares of points at the source's
+        RMS radius about its centroid (no scanner position is known), ascending.
+    status : str
+        ``ok``, ``weak`` or ``failed`` by the same rules as a network edge (R3).
     init : str
         ``"given"``, ``"identity"`` or ``"features"``.
     seconds : float
@@ -305,5 +310,7 @@ class PairResult:
     weak_translation: NDArray[np.float64]
     horizontal_eigenvalues: NDArray[np.float64]
     weak_horizontal: NDArray[np.float64]
+    rotation_eigenvalues: NDArray[np.float64]
+    status: str
     init: str
     seconds: float
