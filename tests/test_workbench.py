@@ -602,10 +602,15 @@ def test_inspect_simulate_register_and_display(app):
     assert data.registration is not None and len(data.registration.edges) == len(app.edges)
     # the registered simulated cloud lies on the model: median within a few millimetres
     reg = data.registration
-    assert reg.registrable and set(reg.edges.status) <= {"ok", "weak"}
+    # the square's plan links its stations through one facade each: connected, but the
+    # per-station status (issue 11) says the slide along it is not fixed -- and shows it
+    assert reg.connected and set(reg.edges.status) <= {"ok", "weak"}
+    assert not reg.registrable and "weakly constrained" in reg.headline
     assert data.stats.median_m < 0.01
     assert "points shown" in panel.summary.content and panel.histogram.visible
     assert data.registration.edges.status[0] in app.inspect.edges_md.content
+    assert reg.headline in app.inspect.edges_md.content
+    assert "| station | status |" in app.inspect.edges_md.content
     assert set(panel._station_boxes) == set(range(k))
     # hide station 1: its points disappear from the display
     panel._station_boxes[1].value = False
