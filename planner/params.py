@@ -41,7 +41,7 @@ class PlanParameters:
     min_constraint_m : float
         With ``geometry``: smallest eigenvalue of ``sum l_i n_i n_i^T`` over the shared wall
         pieces (the shared length in the weaker direction) and the rotation equivalent at
-        ``max_range_m``, metres.
+        ``max_range_m``, metres (default 5: calibrated with the simulator, see the README).
     connectivity : bool
         Require the chosen standpoints to be connected in the overlap graph.
     closed_route : bool
@@ -55,7 +55,7 @@ class PlanParameters:
     min_overlap_m: float = 50.0
     clearance_m: float = 1.0
     registrability: str = "length"
-    min_constraint_m: float = 2.0
+    min_constraint_m: float = 5.0
     connectivity: bool = True
     closed_route: bool = True
 

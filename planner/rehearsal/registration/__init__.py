@@ -54,10 +54,11 @@ Network
      are left out. Stations are grouped into connected components of the remaining edges; only
      the anchor's component is registered, and a station with no edge to it is reported as
      *not registrable* and is not merged.
-(R4) Pose graph per component (open3d ``global_optimization``, Levenberg-Marquardt), the
-     anchor held fixed, node poses started along a maximum-fitness spanning tree. Each edge's
-     information matrix is its weighted point-to-plane normal matrix, so a direction the shared
-     geometry does not constrain gets no weight.
+(R4) Pose graph per component: our own Levenberg-Marquardt
+     (:func:`~planner.rehearsal.registration.posegraph.optimise_pose_graph`; open3d's pose
+     graph is not used), the anchor held fixed, node poses started along a maximum-fitness
+     spanning tree. Each edge's information matrix is its weighted point-to-plane normal
+     matrix, so a direction the shared geometry does not constrain gets no weight.
 (R4') An edge whose ICP result the optimised network contradicts by more than
      ``max_graph_residual_m`` (RMS motion of its matched points) converged to a wrong alignment
      (e.g. turned by 90 degrees between orthogonal walls): the worst such edge is marked
@@ -65,6 +66,10 @@ Network
      its start pose so that a direction no edge constrains stays where it started.
 (R5) Per station the optimised pose and, when the true pose is known (simulation), its error;
      per edge, the disagreement between its ICP result and the optimised poses.
+(R6) Per station a status -- ``registered``, ``weakly constrained``, ``inconsistent`` or ``not
+     registered`` -- from the network's predicted pose uncertainty, loop checks, the distance
+     to a model and (simulation) the true error (:mod:`.assess`); the headline says
+     "registered" only when every station is (:mod:`.report`).
 
 Constraint strength of an edge
 ------------------------------
@@ -73,7 +78,9 @@ and its eigenvector are the weakest constrained combination of motion. The 3x3 t
 block ``mean n_i n_i^T`` (trace 1) says which **sliding direction** is weak: two scans sharing
 one flat facade and some ground leave the slide along the facade unconstrained (eigenvalue ~0,
 eigenvector along the facade), while two walls at a corner and the ground constrain every
-direction (1/3 each at best). An edge whose smallest translation eigenvalue is below
+direction (1/3 each at best). The rotation with the translation free is the Schur complement
+of H (:func:`~planner.rehearsal.registration.se3.rotation_constraint`, as a share of points at
+the scan's range). An edge whose smallest translation or rotation eigenvalue is below
 ``weak_eigenvalue`` is reported ``weak``.
 
 Frames

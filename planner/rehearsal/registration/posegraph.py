@@ -119,6 +119,44 @@ def pose_graph_cost(
     return cost
 
 
+def _normal_equations(
+    p: NDArray[np.float64],
+    edges: NDArray[np.int64],
+    transforms: NDArray[np.float64],
+    information: NDArray[np.float64],
+    fixed: int,
+    col: dict[int, int],
+    nvar: int,
+    eps: float = 1e-6,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Gauss-Newton ``H = sum J^T Lambda J`` and ``g = sum J^T Lambda r`` of the edge terms, with
+    central-difference Jacobians of the right perturbations of the free nodes."""
+    h = np.zeros((nvar, nvar))
+    g = np.zeros(nvar)
+    for (a, b), tab, lam in zip(edges, transforms, information, strict=True):
+        r0 = _edge_residual(p[a], p[b], tab)
+        blocks = []
+        for node, is_a in ((a, True), (b, False)):
+            if node == fixed:
+                continue
+            jac = np.empty((6, 6))
+            for d in range(6):
+                step = np.zeros(6)
+                step[d] = eps
+                plus, minus = p[node] @ _exp(step), p[node] @ _exp(-step)
+                if is_a:
+                    rp, rm = _edge_residual(plus, p[b], tab), _edge_residual(minus, p[b], tab)
+                else:
+                    rp, rm = _edge_residual(p[a], plus, tab), _edge_residual(p[a], minus, tab)
+                jac[:, d] = (rp - rm) / (2 * eps)
+            blocks.append((col[node], jac))
+        for ci, ji in blocks:
+            g[ci : ci + 6] += ji.T @ lam @ r0
+            for cj, jj in blocks:
+                h[ci : ci + 6, cj : cj + 6] += ji.T @ lam @ jj
+    return h, g
+
+
 def optimise_pose_graph(
     poses: NDArray[np.float64],
     edges: NDArray[np.int64],
@@ -146,7 +184,6 @@ def optimise_pose_graph(
     nvar = 6 * len(free)
     if nvar == 0 or len(edges) == 0:
         return p
-    eps = 1e-6
     mu = 1e-4
     start = p.copy()
     # Weak prior towards the start poses: 1e-9 of the mean edge information per node.
@@ -160,31 +197,7 @@ def optimise_pose_graph(
 
     cost = total(p)
     for _ in range(max_iterations):
-        h = np.zeros((nvar, nvar))
-        g = np.zeros(nvar)
-        for (a, b), tab, lam in zip(edges, transforms, information, strict=True):
-            r0 = _edge_residual(p[a], p[b], tab)
-            blocks = []
-            for node, is_a in ((a, True), (b, False)):
-                if node == fixed:
-                    continue
-                jac = np.empty((6, 6))
-                for d in range(6):
-                    step = np.zeros(6)
-                    step[d] = eps
-                    plus, minus = p[node] @ _exp(step), p[node] @ _exp(-step)
-                    if is_a:
-                        rp = _edge_residual(plus, p[b], tab)
-                        rm = _edge_residual(minus, p[b], tab)
-                    else:
-                        rp = _edge_residual(p[a], plus, tab)
-                        rm = _edge_residual(p[a], minus, tab)
-                    jac[:, d] = (rp - rm) / (2 * eps)
-                blocks.append((col[node], jac))
-            for ci, ji in blocks:
-                g[ci : ci + 6] += ji.T @ lam @ r0
-                for cj, jj in blocks:
-                    h[ci : ci + 6, cj : cj + 6] += ji.T @ lam @ jj
+        h, g = _normal_equations(p, edges, transforms, information, fixed, col, nvar)
         for n in free:  # prior terms (Jacobian ~ identity near the start)
             ci = col[n]
             g[ci : ci + 6] += prior * _log(np.linalg.solve(start[n], p[n]))
