@@ -38,6 +38,14 @@ class PlanParameters:
         wall length, metres (paper: 50).
     clearance_m : float
         No standpoint or route closer than this to a building or obstacle, metres (default 1).
+    registrability : {"length", "geometry"}
+        ``length``: an overlap edge needs ``min_overlap_m`` of shared wall (the paper);
+        ``geometry``: the shared walls must also fix the planar pose
+        (:mod:`planner.coverage.registrability`, criterion (7)).
+    min_constraint_m : float
+        With ``geometry``: smallest eigenvalue of ``sum l_i n_i n_i^T`` over the shared wall
+        pieces (the shared length in the weaker direction) and the rotation equivalent at
+        ``max_range_m``, metres (default 5: calibrated with the simulator, see the README).
     connectivity : bool
         Require the chosen standpoints to be connected in the overlap graph.
     closed_route : bool
@@ -58,6 +66,8 @@ class PlanParameters:
     max_incidence_deg: float = 70.0
     min_overlap_m: float = 50.0
     clearance_m: float = 1.0
+    registrability: str = "length"
+    min_constraint_m: float = 5.0
     connectivity: bool = True
     closed_route: bool = True
     objective: str = "count"
@@ -100,6 +110,14 @@ class PlanParameters:
                 f"walk_speed_mps must be > 0 m/s, got {self.walk_speed_mps}; a walking robot "
                 "does about 1 m/s."
             )
+        if self.registrability not in ("length", "geometry"):
+            raise ParameterError(
+                f"registrability must be 'length' (the paper: shared wall length only) or "
+                f"'geometry' (the shared walls must also fix the pose), got "
+                f"{self.registrability!r}."
+            )
+        if self.min_constraint_m < 0:
+            raise ParameterError(f"min_constraint_m must be >= 0 m, got {self.min_constraint_m}.")
 
     @property
     def tan_incidence(self) -> float:

@@ -7,6 +7,7 @@ and returns the plan in the public format, re-checked by :func:`planner.plan.eva
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -19,6 +20,7 @@ from shapely.geometry.base import BaseGeometry
 
 from planner.coverage.grid import Candidates, build_candidates
 from planner.coverage.pieces import Coverage, build_coverage, cover_problem
+from planner.coverage.registrability import registrable_overlap
 from planner.errors import InfeasibleError, ParameterError
 from planner.network.problem import CoverProblem
 from planner.params import PlanParameters
@@ -198,6 +200,7 @@ def make_plan(
     problem = cover_problem(
         prep.coverage, params, n_walls=len(site.walls), pinned=pinned_rows, forbid=forbid
     )
+    problem = _with_registrability(problem, prep, params)
     timings["problem"] = time.perf_counter() - t
     if len(problem.targets) == 0:
         raise ParameterError(
@@ -235,7 +238,16 @@ def make_plan(
         solver["max_connectable_overlap_m"] = _finite(net.max_connectable_overlap_m, 3)
         solver["single_standpoint_suffices"] = not np.isfinite(net.max_connectable_overlap_m)
     if net.status == "infeasible":
-        solver["message"] = net.message
+        message = net.message
+        if params.registrability == "geometry":
+            message += (
+                f" (With registrability 'geometry' an edge also needs shared walls that fix the "
+                f"pose, min_constraint_m = {params.min_constraint_m:g} m: some wall groups are "
+                "only linkable along one straight facade, where scans slide. Lower "
+                "--min-constraint-m or --min-overlap-m, raise --max-range-m, or plan with "
+                "--registrability length and check the result with `register`.)"
+            )
+        solver["message"] = message
         solver["unlinked_wall_groups"] = _unlinked_walls(prep, problem, net.unlinked)
         ev = evaluate_standpoints(site, params, prep.coverage, np.zeros((0, 2)))
         plan = plan_dict(site, params, ev, solver=solver, route=None, timings_s=timings)
@@ -314,6 +326,28 @@ def make_plan(
     return PlanResult(plan, prep, problem, net, route_obj, ev)
 
 
+def _with_registrability(
+    problem: CoverProblem, prep: Prepared, params: PlanParameters
+) -> CoverProblem:
+    """The cover problem with the overlap edges the registrability rule allows: unchanged for
+    ``length``; for ``geometry`` only pairs whose shared walls fix the pose (criterion (7) of
+    :mod:`planner.coverage.registrability`). Only the edge set changes."""
+    if params.registrability == "length":
+        return problem
+    vis = prep.coverage.visibility.subset(problem.candidate)
+    return dataclasses.replace(
+        problem,
+        overlap_m=registrable_overlap(
+            problem.overlap_m,
+            vis,
+            prep.site.walls,
+            registrability=params.registrability,
+            min_constraint_m=params.min_constraint_m,
+            max_range_m=params.max_range_m,
+        ),
+    )
+
+
 def _checked_pins(
     site: Site, params: PlanParameters, pins_xy: NDArray[np.float64] | None
 ) -> NDArray[np.float64] | None:
@@ -364,9 +398,13 @@ def _survey_time_plan(
     reachable = int(prep.coverage.reachable.sum())
     full = reachable <= SURVEY_FULL_POOL_MAX
     if full:  # every reachable candidate: dominance for the count is not exact for time
-        sprob = cover_problem(
-            prep.coverage, params, n_walls=len(prep.site.walls), pinned=pinned_rows,
-            forbid=forbid, reduce=False,
+        sprob = _with_registrability(
+            cover_problem(
+                prep.coverage, params, n_walls=len(prep.site.walls), pinned=pinned_rows,
+                forbid=forbid, reduce=False,
+            ),
+            prep,
+            params,
         )  # fmt: skip
         row_of = {int(c): i for i, c in enumerate(sprob.candidate)}
         start = np.array([row_of[int(c)] for c in problem.candidate[net.chosen]], np.int64)
