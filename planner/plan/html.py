@@ -1,0 +1,271 @@
+"""A plan as one self-contained 3D HTML page (``planner export PLAN --html plan.html``).
+
+The page is viser's embedded client with the scene serialized into it
+(``viser.ViserServer.scene.as_html()``, viser >= 1.0): one file of about 1–3 MB that any
+browser with WebGL opens from disk, without Python or a server. It shows the extruded site
+(ground, walls, roofs, obstacles), the boundary and restricted areas, the observable walls left
+uncovered (red), the standpoints numbered in visiting order, the overlap edges (orange) and the
+route (blue).
+
+viser is an **optional** dependency of :mod:`planner` (the workbench needs it anyway); it is
+imported inside :func:`plan_to_html` only, so importing this module, the CLI or the pipeline
+never loads it. A temporary viser server bound to 127.0.0.1 on a free port holds the scene
+while it is serialized and is stopped before returning. ``planner`` never imports ``workbench``;
+the workbench's own "save the scene" is :meth:`workbench.jupyter.Workbench.save_html`.
+
+Coordinates: the scene is the plan's CRS (metres, z up) shifted by a round local origin (the
+site's boundary centre rounded to whole metres) so that the browser's float32 keeps millimetres.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import socket
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from planner.errors import SiteFileError, SiteNotFoundError
+from planner.plan.export import PlanView, plan_view, read_plan
+from planner.site.model import Site, load_site
+
+#: Height of the scanner head (standpoint markers, overlap edges), metres.
+SCANNER_Z_M = 1.5
+#: Height at which the route and the uncovered walls are drawn, metres.
+LINE_Z_M = 0.3
+#: Face colours per mesh kind (RGB 0-255): ground, wall, roof, obstacle.
+KIND_RGB = {
+    "ground": (226, 233, 219),
+    "wall": (214, 204, 188),
+    "roof": (170, 90, 70),
+    "obstacle": (120, 96, 80),
+}
+STANDPOINT_RGB = (30, 90, 200)
+OVERLAP_RGB = (255, 140, 0)
+ROUTE_RGB = (20, 80, 235)
+UNCOVERED_RGB = (220, 30, 30)
+BOUNDARY_RGB = (40, 40, 40)
+RESTRICTED_RGB = (235, 120, 40)
+
+
+def find_plan_site(plan: dict[str, Any], plan_path: str | Path | None = None) -> Path:
+    """The site file a plan was made from (``plan["site"]["source"]``).
+
+    A relative source is looked up from the working directory, then from the plan's folder.
+
+    Raises
+    ------
+    SiteNotFoundError
+        The plan names no site file, or the file is not there.
+    """
+    source = str(((plan.get("site") or {}).get("source")) or "")
+    tries = [Path(source)] if source else []
+    if source and plan_path is not None and not Path(source).is_absolute():
+        tries.append(Path(plan_path).resolve().parent / source)
+    for p in tries:
+        if p.is_file():
+            return p
+    said = f"names {source!r}, which is not there" if source else "names no site file"
+    raise SiteNotFoundError(
+        f"The plan {said}: give the site with --site SITE (the .geojson / .osm it was planned on)."
+    )
+
+
+def _rings(geom: Any) -> list[NDArray[np.float64]]:
+    import shapely
+
+    out = []
+    for part in shapely.get_parts(geom):
+        if part.geom_type == "Polygon" and not part.is_empty:
+            out += [np.asarray(r.coords)[:, :2] for r in [part.exterior, *part.interiors]]
+    return out
+
+
+def _segments(polylines: list[NDArray[np.float64]], origin: NDArray[np.float64], z: float) -> Any:
+    """Consecutive-point segments of polylines, shape (n, 2, 3), float32, local coordinates."""
+    segs = [np.stack([p[:-1], p[1:]], axis=1) for p in polylines if len(p) >= 2]
+    if not segs:
+        return np.zeros((0, 2, 3), np.float32)
+    s = np.concatenate(segs) - origin
+    return np.concatenate([s, np.full((*s.shape[:2], 1), z)], axis=2).astype(np.float32)
+
+
+def _draw_site(scene: Any, site: Site, origin: NDArray[np.float64]) -> None:
+    from planner.rehearsal.mesh3d import KIND_NAMES, extrude_site
+
+    mesh = extrude_site(site, ground_margin_m=10.0, origin=(origin[0], origin[1], 0.0))
+    shift = mesh.origin - np.array([origin[0], origin[1], 0.0])
+    for code, kind in enumerate(KIND_NAMES):
+        if kind not in KIND_RGB:
+            continue
+        faces = mesh.faces[mesh.face_kind == code]
+        if len(faces) == 0:
+            continue
+        scene.add_mesh_simple(
+            f"/site/{kind}",
+            vertices=(mesh.vertices + shift).astype(np.float32),
+            faces=faces.astype(np.uint32),
+            color=KIND_RGB[kind],
+            flat_shading=True,
+        )
+    scene.add_line_segments(
+        "/site/boundary",
+        _segments(_rings(site.boundary), origin, 0.05),
+        colors=BOUNDARY_RGB,
+        thickness=0.25,
+    )
+    restricted = [r for g in site.restricted for r in _rings(g)]
+    if restricted:
+        scene.add_line_segments(
+            "/site/restricted",
+            _segments(restricted, origin, 0.06),
+            colors=RESTRICTED_RGB,
+            thickness=0.2,
+        )
+
+
+def _draw_plan(
+    scene: Any, plan: dict[str, Any], view: PlanView, origin: NDArray[np.float64]
+) -> None:
+    uncovered = np.asarray((plan.get("coverage") or {}).get("uncovered") or [], float)
+    if uncovered.size:
+        segs = uncovered.reshape(-1, 2, 2)
+        scene.add_line_segments(
+            "/plan/uncovered",
+            _segments(list(segs), origin, LINE_Z_M),
+            colors=UNCOVERED_RGB,
+            thickness=0.3,
+        )
+    row = {int(i): r for r, i in enumerate(view.ids.tolist())}
+    if view.edges:
+        ends = np.array([[view.xy[row[a]], view.xy[row[b]]] for a, b, _ in view.edges])
+        scene.add_line_segments(
+            "/plan/overlap",
+            _segments(list(ends), origin, SCANNER_Z_M),
+            colors=OVERLAP_RGB,
+            thickness=0.18,
+        )
+    for k, part in enumerate(view.routes):
+        if len(part.polyline_xy) >= 2:
+            scene.add_line_segments(
+                f"/plan/route/{k}",
+                _segments([part.polyline_xy], origin, LINE_Z_M),
+                colors=ROUTE_RGB,
+                thickness=0.3,
+            )
+    visit = view.visit_of()
+    for sid, xy in zip(view.ids.tolist(), view.xy, strict=True):
+        pos = (float(xy[0] - origin[0]), float(xy[1] - origin[1]), SCANNER_Z_M)
+        scene.add_icosphere(
+            f"/plan/standpoints/{sid}", radius=0.8, color=STANDPOINT_RGB, position=pos
+        )
+        text = f"{visit[sid]}" if sid in visit else f"id {sid}"
+        scene.add_label(f"/plan/labels/{sid}", text, position=(pos[0], pos[1], pos[2] + 1.2))
+
+
+def plan_to_html(plan: dict[str, Any], *, site: Site | None = None, name: str = "plan") -> str:
+    """The self-contained HTML page of a plan (and of its site, when given).
+
+    Parameters
+    ----------
+    plan : dict
+        A plan in the plan format (``planner plan`` / ``check`` / the workbench).
+    site : Site, optional
+        The site it was planned on, in the plan's CRS: buildings, boundary, restricted areas.
+    name : str
+        Used in error messages.
+
+    Returns
+    -------
+    str
+        A complete HTML document (viser's client with the scene embedded).
+
+    Raises
+    ------
+    SiteFileError
+        The plan is malformed, the site's CRS differs from the plan's, or viser is missing.
+    """
+    view = plan_view(plan, name=name)
+    if site is not None and site.crs != view.crs:
+        raise SiteFileError(
+            f"The site is in {site.crs} but the plan in {view.crs}: load it with crs={view.crs!r}."
+        )
+    try:
+        import viser
+    except ImportError:
+        raise SiteFileError(
+            "Writing HTML needs the optional dependency viser (pip install viser==1.1.1, as "
+            "pinned in environment.txt)."
+        ) from None
+    if site is not None:
+        minx, miny, maxx, maxy = site.boundary.bounds
+        origin = np.round([0.5 * (minx + maxx), 0.5 * (miny + maxy)])
+    elif len(view.xy):
+        origin = np.round(view.xy.mean(axis=0))
+    else:
+        origin = np.zeros(2)
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = int(s.getsockname()[1])
+    with contextlib.redirect_stdout(io.StringIO()):  # viser prints a banner with its URL
+        server = viser.ViserServer(host="127.0.0.1", port=port, verbose=False)
+    try:
+        scene = server.scene
+        if site is not None:
+            _draw_site(scene, site, origin)
+        _draw_plan(scene, plan, view, origin)
+        extent = 40.0
+        if site is not None:
+            minx, miny, maxx, maxy = site.boundary.bounds
+            extent = max(maxx - minx, maxy - miny, 20.0)
+        server.initial_camera.position = (0.0, -0.9 * extent, 0.8 * extent)
+        server.initial_camera.look_at = (0.0, 0.0, 0.0)
+        return scene.as_html()
+    finally:
+        with contextlib.redirect_stdout(io.StringIO()):
+            server.stop()
+
+
+def export_html(
+    plan: dict[str, Any] | str | Path,
+    out: str | Path,
+    *,
+    site: Site | str | Path | None = None,
+) -> Path:
+    """Write :func:`plan_to_html` to ``out``; return its path.
+
+    Parameters
+    ----------
+    plan : dict or path
+        The plan, or the path of ``plan.json``.
+    out : path
+        The HTML file to write.
+    site : Site or path, optional
+        The site; default the file the plan names (``site.source``, see :func:`find_plan_site`).
+
+    Raises
+    ------
+    SiteNotFoundError, SiteFileError, CRSError
+    """
+    plan_path = None
+    name = "plan"
+    if not isinstance(plan, dict):
+        plan_path = Path(plan)
+        name = plan_path.stem
+        plan = read_plan(plan_path)
+    crs = plan.get("crs") if isinstance(plan.get("crs"), str) else None
+    if site is None:
+        site = find_plan_site(plan, plan_path)
+    if not isinstance(site, Site):
+        site = load_site(Path(site), crs=crs)
+    text = plan_to_html(plan, site=site, name=name)
+    target = Path(out)
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        target.write_text(text, encoding="utf-8")
+    except OSError as exc:
+        raise SiteFileError(f"Cannot write {str(target)!r}: {exc}.") from None
+    return target
