@@ -5,10 +5,23 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-$(shell cksum environment.txt | cut -d' ' -f1)
 SITE   ?= sample_sites/campus.geojson
 PORT   ?= 8080
+NB_PORT ?= 8888
+NB_MODULES := notebooks/nbplot.py notebooks/build_notebooks.py
+# Jupyter refuses to run as root unless told to (containers, CI machines).
+ALLOW_ROOT := $(if $(filter 0,$(shell id -u)),--allow-root)
 
-.PHONY: setup run plan test test-fast lint format bench clean
+.PHONY: setup system-run system-test run plan test test-fast notebook notebooks lint format \
+	bench clean
 
 setup: $(STAMP)
+
+# Debian packages beyond Python (installed when root or passwordless sudo, else one line says
+# what to run): libusb-1.0-0 for open3d; for the tests also chromium + chromium-driver.
+system-run:
+	@PYTHON=$(PYTHON) bash scripts/setup_system.sh run
+
+system-test:
+	@PYTHON=$(PYTHON) bash scripts/setup_system.sh test
 
 $(STAMP): environment.txt
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -18,25 +31,33 @@ $(STAMP): environment.txt
 	@rm -f $(VENV)/.installed-*
 	@touch $(STAMP)
 
-run: setup
+run: system-run setup
 	$(PY) -m workbench $(SITE) --port $(PORT)
 
 plan: setup
 	$(PY) -m planner plan $(SITE) --out out/plan.json
 
-test: setup
+test: system-test setup
 	$(PY) -m pytest -q
 
-test-fast: setup
+test-fast: system-run setup
 	$(PY) -m pytest -q -m "not e2e"
 
+# JupyterLab on notebooks/ (prints the URL with its token; Ctrl+C to stop).
+notebook: system-run setup
+	cd notebooks && ../$(VENV)/bin/jupyter lab --no-browser --ip 127.0.0.1 --port $(NB_PORT) $(ALLOW_ROOT)
+
+# Regenerate the .ipynb files from their jupytext sources notebooks/NN_*.py.
+notebooks: setup
+	$(PY) notebooks/build_notebooks.py
+
 lint: setup
-	$(VENV)/bin/ruff check planner workbench tests bench
-	$(VENV)/bin/ruff format --check planner workbench tests bench
+	$(VENV)/bin/ruff check planner workbench tests bench $(NB_MODULES)
+	$(VENV)/bin/ruff format --check planner workbench tests bench $(NB_MODULES)
 
 format: setup
-	$(VENV)/bin/ruff format planner workbench tests bench
-	$(VENV)/bin/ruff check --fix planner workbench tests bench
+	$(VENV)/bin/ruff format planner workbench tests bench $(NB_MODULES)
+	$(VENV)/bin/ruff check --fix planner workbench tests bench $(NB_MODULES)
 
 bench: setup
 	@for b in bench/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done

@@ -26,6 +26,7 @@ import contextlib
 import html
 import socket
 import weakref
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -77,11 +78,26 @@ def _free_port(host: str) -> int:
         return int(s.getsockname()[1])
 
 
+@contextlib.contextmanager
+def quiet_viser() -> Iterator[None]:
+    """Silence viser's banner and "Server stopped" lines (printed with rich, which in a
+    notebook writes to the cell output rather than to stdout)."""
+    import rich
+
+    console = rich.get_console()
+    was = console.quiet
+    console.quiet = True
+    try:
+        yield
+    finally:
+        console.quiet = was
+
+
 def _shutdown(app: App, server: viser.ViserServer) -> None:
     """Stop the app's background planning and the server (idempotent; also at exit)."""
     with contextlib.suppress(Exception):
         app.close()
-    with contextlib.suppress(Exception):
+    with contextlib.suppress(Exception), quiet_viser():
         server.stop()
 
 
@@ -142,7 +158,8 @@ class Workbench:
             raise ParameterError(f"time_limit_s must be > 0 s, got {time_limit_s}.")
         self.timeout_s = float(timeout_s)
         self._host = host
-        server = viser.ViserServer(host=host, port=port or _free_port(host), verbose=False)
+        with quiet_viser():
+            server = viser.ViserServer(host=host, port=port or _free_port(host), verbose=False)
         try:
             app = build_app(
                 server,
@@ -223,13 +240,13 @@ class Workbench:
             raise SolverError("This workbench is closed; create a new Workbench to show it.")
         try:
             from IPython import get_ipython
-            from IPython.display import HTML, display
+            from IPython.display import IFrame, display
         except ImportError:
             get_ipython = None  # type: ignore[assignment]
         if get_ipython is None or get_ipython() is None:
             print(f"workbench: open {self.url}")
             return
-        display(HTML(self.iframe_html(height=height)))
+        display(IFrame(self.url, width="100%", height=int(height)))
 
     def save_html(self, path: str | Path) -> Path:
         """Write the scene as drawn now as one self-contained HTML file (viser's serializer).

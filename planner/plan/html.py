@@ -22,6 +22,7 @@ from __future__ import annotations
 import contextlib
 import io
 import socket
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -49,6 +50,21 @@ ROUTE_RGB = (20, 80, 235)
 UNCOVERED_RGB = (220, 30, 30)
 BOUNDARY_RGB = (40, 40, 40)
 RESTRICTED_RGB = (235, 120, 40)
+
+
+@contextlib.contextmanager
+def _quiet() -> Iterator[None]:
+    """Silence viser's rich console output (banner, "Server stopped") and stdout."""
+    import rich
+
+    console = rich.get_console()
+    was = console.quiet
+    console.quiet = True
+    try:
+        with contextlib.redirect_stdout(io.StringIO()):
+            yield
+    finally:
+        console.quiet = was
 
 
 def find_plan_site(plan: dict[str, Any], plan_path: str | Path | None = None) -> Path:
@@ -210,7 +226,7 @@ def plan_to_html(plan: dict[str, Any], *, site: Site | None = None, name: str = 
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = int(s.getsockname()[1])
-    with contextlib.redirect_stdout(io.StringIO()):  # viser prints a banner with its URL
+    with _quiet():  # viser prints a banner with its URL
         server = viser.ViserServer(host="127.0.0.1", port=port, verbose=False)
     try:
         scene = server.scene
@@ -225,7 +241,7 @@ def plan_to_html(plan: dict[str, Any], *, site: Site | None = None, name: str = 
         server.initial_camera.look_at = (0.0, 0.0, 0.0)
         return scene.as_html()
     finally:
-        with contextlib.redirect_stdout(io.StringIO()):
+        with _quiet():
             server.stop()
 
 
