@@ -77,6 +77,8 @@ def test_page_is_viser_client_with_the_plan_scene(square_plan: dict[str, Any]) -
     for node in ("/site/ground", "/site/wall", "/site/roof", "/site/boundary", "/plan/overlap"):
         assert node in by_name, f"{node} missing"
     assert "/plan/route/0" in by_name and "/plan/uncovered" in by_name
+    types = {m["type"] for m in msgs}
+    assert {"SetCameraPositionMessage", "SetCameraLookAtMessage"} <= types  # opens on the site
     # markers at the standpoints, in local coordinates (minus the rounded boundary centre)
     minx, miny, maxx, maxy = site.boundary.bounds
     origin = np.round([0.5 * (minx + maxx), 0.5 * (miny + maxy)])

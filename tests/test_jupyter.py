@@ -124,6 +124,11 @@ def test_set_params_replans_and_moves_the_controls(wb: Workbench) -> None:
     plan = wb.set_params(connectivity=True, min_overlap_m=10.0, time_limit_s=30)
     assert len(plan["standpoints"]) == 3 and wb.app.gui.time_limit.value == 30.0
     assert wb.app.gui.params["min_overlap_m"].value == 10.0
+    wb.params = PlanParameters(min_overlap_m=10.0, closed_route=False)  # assignment: same path
+    assert wb.app.gui.closed_route.value is False and wb.plan["route"]["closed"] is False
+    wb.params = PlanParameters(min_overlap_m=10.0)
+    with pytest.raises(ParameterError, match="PlanParameters"):
+        wb.params = {"min_overlap_m": 5.0}  # type: ignore[assignment]
 
 
 def test_infeasible_params_raise_and_keep_the_plan(wb: Workbench) -> None:

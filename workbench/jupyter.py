@@ -280,8 +280,21 @@ class Workbench:
 
     @property
     def params(self) -> PlanParameters:
-        """The parameters the controls show (and the newest plan request used)."""
+        """The parameters the controls show (and the newest plan request used).
+
+        Assigning a :class:`~planner.params.PlanParameters` is :meth:`set_params` with all of
+        its fields (it waits for the plan and raises the same errors).
+        """
         return self._app.params
+
+    @params.setter
+    def params(self, params: PlanParameters) -> None:
+        if not isinstance(params, PlanParameters):
+            raise ParameterError(
+                f"params must be a PlanParameters, got {type(params).__name__}; to change a few "
+                "values use set_params(name=value, ...)."
+            )
+        self.set_params(**params.to_json())
 
     @property
     def plan(self) -> dict[str, Any] | None:
