@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from planner.errors import InfeasibleError, ParameterError, SiteNotFoundError
+from planner.errors import InfeasibleError, ParameterError, SiteNotFoundError, SolverError
 from planner.params import NUMERIC_PARAMETERS, PlanParameters
 from workbench import Workbench
 from workbench.jupyter import REPO_ROOT, _move_controls, resolve_site_path
@@ -191,5 +191,9 @@ def test_close_stops_the_server_and_is_idempotent() -> None:
     w.close()
     w.close()
     assert w.closed and "closed" in repr(w)
+    with pytest.raises(SolverError, match="closed"):
+        w.set_params(min_overlap_m=5.0)
+    with pytest.raises(SolverError, match="closed"):
+        w.standpoints = [[0.0, 0.0]]
     with pytest.raises(OSError), socket.create_connection(("127.0.0.1", port), timeout=2):
         pass

@@ -34,7 +34,13 @@ import numpy as np
 import viser
 from numpy.typing import NDArray
 
-from planner.errors import InfeasibleError, ParameterError, SiteNotFoundError, SolverError
+from planner.errors import (
+    InfeasibleError,
+    ParameterError,
+    SiteFileError,
+    SiteNotFoundError,
+    SolverError,
+)
 from planner.params import NUMERIC_PARAMETERS, PlanParameters
 from planner.site.model import Site, load_site
 from workbench.app import SAMPLES_DIR, App, AppOptions, build_app
@@ -133,6 +139,9 @@ class Workbench:
     ------
     SiteNotFoundError, SiteFileError, ParameterError
         The site cannot be read, or the parameters are invalid.
+    SolverError
+        With ``wait``: the first plan did not arrive within ``timeout_s`` (the server keeps
+        running; call :meth:`wait` again).
     """
 
     def __init__(
@@ -209,6 +218,13 @@ class Workbench:
         """Stop background planning and the server (safe to call twice)."""
         self._finalizer()
 
+    def _check_open(self) -> None:
+        if self.closed:
+            raise SolverError(
+                f"This workbench ({self._app.site.name}) is closed: its server and planner are "
+                "stopped. Create a new Workbench."
+            )
+
     def __repr__(self) -> str:
         state = "closed" if self.closed else self.url
         return f"<Workbench {self._app.site.name!r} at {state}>"
@@ -229,15 +245,10 @@ class Workbench:
         return self.iframe_html()
 
     def show(self, *, height: int = 640) -> None:
-        """Show the live app inline in the notebook (outside IPython: print its URL).
-
-        Raises
-        ------
-        SolverError
-            The workbench is closed.
-        """
+        """Show the live app inline in the notebook (outside IPython: print its URL)."""
         if self.closed:
-            raise SolverError("This workbench is closed; create a new Workbench to show it.")
+            print(f"This workbench ({self._app.site.name}) is closed; create a new Workbench.")
+            return
         try:
             from IPython import get_ipython
             from IPython.display import IFrame, display
@@ -259,7 +270,7 @@ class Workbench:
             out.parent.mkdir(parents=True, exist_ok=True)
             out.write_text(self._server.scene.as_html(), encoding="utf-8")
         except OSError as exc:
-            raise SiteNotFoundError(f"Cannot write {str(out)!r}: {exc}.") from None
+            raise SiteFileError(f"Cannot write {str(out)!r}: {exc}.") from None
         return out
 
     # ---- reading and changing the plan from code -----------------------------------------
@@ -273,6 +284,7 @@ class Workbench:
             Still planning after ``timeout_s`` (default :attr:`timeout_s`) seconds.
         """
         limit = self.timeout_s if timeout_s is None else float(timeout_s)
+        self._check_open()
         if not self._app.wait_idle(limit):
             raise SolverError(
                 f"Still planning after {limit:.0f} s; call wait() again, or lower the time limit."
@@ -340,6 +352,7 @@ class Workbench:
         SolverError
             Still planning after :attr:`timeout_s`.
         """
+        self._check_open()
         app, g = self._app, self._app.gui
         limit = changes.pop("time_limit_s", None)
         try:
@@ -388,7 +401,10 @@ class Workbench:
         ------
         ParameterError
             ``xy`` is not a finite ``(k, 2)`` array, or ``pinned`` has the wrong length.
+        SolverError
+            The workbench is closed.
         """
+        self._check_open()
         try:
             q = np.asarray(xy, dtype=float)
         except (TypeError, ValueError):
