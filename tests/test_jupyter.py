@@ -197,3 +197,8 @@ def test_close_stops_the_server_and_is_idempotent() -> None:
         w.standpoints = [[0.0, 0.0]]
     with pytest.raises(OSError), socket.create_connection(("127.0.0.1", port), timeout=2):
         pass
+
+
+def test_a_first_plan_too_slow_stops_the_server() -> None:
+    with pytest.raises(SolverError, match="did not arrive within 0 s"):
+        Workbench(SQUARE, backend="thread", timeout_s=0.0)

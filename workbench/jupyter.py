@@ -140,8 +140,8 @@ class Workbench:
     SiteNotFoundError, SiteFileError, ParameterError
         The site cannot be read, or the parameters are invalid.
     SolverError
-        With ``wait``: the first plan did not arrive within ``timeout_s`` (the server keeps
-        running; call :meth:`wait` again).
+        With ``wait``: the first plan did not arrive within ``timeout_s`` (the server is
+        stopped again).
     """
 
     def __init__(
@@ -184,7 +184,14 @@ class Workbench:
         # Runs on close(), when the object is collected, or at interpreter (kernel) exit.
         self._finalizer = weakref.finalize(self, _shutdown, app, server)
         if wait:
-            self.wait()
+            try:
+                self.wait()
+            except SolverError:
+                self.close()  # the caller gets no object to close: do not leave a server behind
+                raise SolverError(
+                    f"The first plan of {loaded.name!r} did not arrive within {self.timeout_s:.0f}"
+                    " s; pass a larger timeout_s, a smaller time_limit_s, or wait=False."
+                ) from None
 
     # ---- the running app -----------------------------------------------------------------
 
