@@ -38,9 +38,9 @@ EXPECTED = (
 )
 #: Per-cell limit handed to nbclient, seconds.
 CELL_TIMEOUT_S = 300
-#: Notebooks 1-4 must run in < 30 s on 2 idle cores, 5 (live workbench, seven plans of the
-#: campus) and 6 (ray casting and ICP of 0.7 M points) in < 45 s; these budgets allow for a
-#: loaded machine.
+#: Notebooks 1-4 must run in < 30 s on 2 idle cores; 5 (live workbench, five plans of the
+#: campus) and 6 (ray casting and ICP of 0.7 M points) took 70 s and 50 s with the machine's
+#: load at 6-8. These budgets allow for a loaded machine.
 NOTEBOOK_BUDGET_S = {name: 90.0 for name in EXPECTED} | {
     "05_what_if.ipynb": 150.0,
     "06_inspect_registration.ipynb": 150.0,
