@@ -15,6 +15,8 @@ from planner.errors import ParameterError
 
 #: Largest candidate grid built without ``force=True`` (documented in the README).
 MAX_CANDIDATES = 200_000
+#: Walk models (``walk_model``): continuous free space (default) or the octilinear grid.
+WALK_MODELS = ("free", "grid")
 
 
 @dataclass(frozen=True, slots=True)
@@ -38,6 +40,12 @@ class PlanParameters:
         Require the chosen standpoints to be connected in the overlap graph.
     closed_route : bool
         Plan a closed loop (``True``) or an open path.
+    min_gap_m : float
+        The plan may leave observable wall uncovered only in maximal contiguous stretches each
+        shorter than this, metres (listed as ``coverage.ignored_slivers``); 0 = cover exactly.
+    walk_model : str
+        ``"free"``: walking distances and route polylines are shortest paths in the continuous
+        walkable space (any angle); ``"grid"``: the paper's octilinear moves on the grid.
     """
 
     grid_step_m: float = 1.5
@@ -48,10 +56,14 @@ class PlanParameters:
     clearance_m: float = 1.0
     connectivity: bool = True
     closed_route: bool = True
+    min_gap_m: float = 0.05
+    walk_model: str = "free"
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
+            if f.type in ("str", str):
+                continue
             if f.type in ("bool", bool):
                 if not isinstance(value, bool):
                     raise ParameterError(f"{f.name} must be true or false, got {value!r}.")
@@ -81,6 +93,12 @@ class PlanParameters:
             raise ParameterError(f"min_overlap_m must be >= 0 m, got {self.min_overlap_m}.")
         if self.clearance_m < 0:
             raise ParameterError(f"clearance_m must be >= 0 m, got {self.clearance_m}.")
+        if self.min_gap_m < 0:
+            raise ParameterError(f"min_gap_m must be >= 0 m (0 = exact), got {self.min_gap_m}.")
+        if self.walk_model not in WALK_MODELS:
+            raise ParameterError(
+                f"walk_model must be one of {', '.join(WALK_MODELS)}, got {self.walk_model!r}."
+            )
 
     @property
     def tan_incidence(self) -> float:

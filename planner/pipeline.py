@@ -277,6 +277,7 @@ def make_plan(
             end=_standpoint_index(end, xy),
             time_limit_s=route_time_limit_s,
             split_unreachable=split_unreachable,
+            walk_model=params.walk_model,
         )
         timings["route"] = time.perf_counter() - t
         if isinstance(route_obj, list):

@@ -58,3 +58,39 @@ def sampled_visibility(
             ok[idx[hit]] = False
         out.append((w, t, ok))
     return out
+
+
+def shortest_walks(
+    free, points: NDArray[np.float64], *, tol_m: float = 1e-3
+) -> NDArray[np.float64]:
+    """Shortest-path lengths between all ``points`` (shape (k, 2)) inside the polygon ``free``.
+
+    Full visibility graph: every vertex of every ring is a node (no reflex or tangency pruning)
+    and every pair whose segment shapely says lies in ``free`` grown by ``tol_m`` is an edge;
+    then Dijkstra. Slow (O(v^2) shapely tests) and shares no code with
+    :mod:`planner.route.visgraph`. Returns a (k, k) matrix, metres (``inf``: no path).
+    """
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import dijkstra
+
+    region = shapely.buffer(free, tol_m)
+    shapely.prepare(region)
+    rings = []
+    for poly in shapely.get_parts(free):
+        rings += [np.asarray(poly.exterior.coords)[:-1]]
+        rings += [np.asarray(r.coords)[:-1] for r in poly.interiors]
+    q = np.asarray(points, float).reshape(-1, 2)
+    pts = np.vstack([q, *rings])
+    i, j = np.triu_indices(len(pts), 1)
+    ok = shapely.covers(region, shapely.linestrings(np.stack([pts[i], pts[j]], axis=1)))
+    i, j = i[ok], j[ok]
+    w = np.maximum(np.hypot(*(pts[i] - pts[j]).T), 1e-12)
+    g = sp.coo_matrix((np.r_[w, w], (np.r_[i, j], np.r_[j, i])), shape=(len(pts),) * 2).tocsr()
+    return dijkstra(g, indices=np.arange(len(q)))[:, : len(q)]
+
+
+def shortest_walk(
+    free, a: NDArray[np.float64], b: NDArray[np.float64], *, tol_m: float = 1e-3
+) -> float:
+    """Shortest-path length from ``a`` to ``b`` inside ``free`` (see :func:`shortest_walks`)."""
+    return float(shortest_walks(free, np.array([a, b], float), tol_m=tol_m)[0, 1])

@@ -1,22 +1,33 @@
-"""Candidate standpoint grid, octilinear walking graph and reachability.
+"""Candidate standpoint grid, walkable free space, reachability and the octilinear grid graph.
 
 Candidates are the grid points ``(i*g, j*g)`` (``g = grid_step_m``, integers ``i, j``, in the
-site CRS) inside the boundary and outside buildings and obstacles grown by ``clearance_m`` and
-outside restricted areas. The walking graph joins 8-neighbours whose straight move stays in
-that free space. Only the component the robot walks in is *reachable* (by default the one with
-the most candidates).
+site CRS) inside the boundary, at least ``clearance_m`` from every building and obstacle (a
+*closed* constraint: a point exactly ``clearance_m`` away is a candidate, up to
+:data:`CLEARANCE_TOL_M`, so 1 mm footprint snapping cannot drop a row of points lying exactly at
+the clearance) and outside restricted areas.
+
+**Reachability is decided on the continuous walkable space**, never on the grid: the free space
+``F = boundary - buffer(buildings + obstacles, clearance_m) - restricted`` is a (multi)polygon and
+its connected parts (polygons of positive area; parts touching in a single point or joined by a
+zero-width line are separate, so a street exactly ``2 * clearance_m`` wide is not walkable) are
+the areas the robot can walk in. A candidate belongs to the part within :data:`PART_SNAP_M` of it;
+the *reachable* part is the one holding ``start_xy`` (else the part with the most candidates),
+and a candidate is reachable iff it lies in that part. A 2.6 m street with 1 m clearance is thus
+walkable whether or not grid points line up along it.
+
+The octilinear walking graph (8-neighbour moves whose straight segment stays in ``F``, the
+paper's ``G_d``) is still built: it is the ``grid`` walk model of :mod:`planner.route.walking`.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
 import shapely
 from numpy.typing import NDArray
-from scipy.sparse.csgraph import connected_components
 from shapely.geometry.base import BaseGeometry
 
 from planner.errors import ParameterError, SiteGeometryError, TooManyCandidatesError
@@ -25,6 +36,13 @@ from planner.site.model import Site
 
 #: Segments of the circle used when growing obstacles by the clearance.
 BUFFER_QUAD_SEGS = 16
+#: Tolerance of the closed clearance constraint, metres: a point at distance
+#: ``>= clearance_m - CLEARANCE_TOL_M`` from every building/obstacle keeps clearance.
+CLEARANCE_TOL_M = 1e-6
+#: A candidate belongs to a free-space part within this distance of it, metres. The polygon
+#: ``F`` differs from the exact offset set by the buffer's circle chords (inside, <= 1.2 mm at
+#: 1 m clearance) and GEOS's input simplification (measured <= 0.4 mm on Munich's old town).
+PART_SNAP_M = 1e-3
 #: Octilinear neighbour offsets (di, dj); the other four are their reverses.
 _OFFSETS = np.array([[1, 0], [0, 1], [1, 1], [1, -1]])
 
@@ -46,11 +64,20 @@ class Candidates:
     edge_length_m : ndarray, shape (e,)
         Length of each move, metres (``g`` or ``g*sqrt(2)``).
     component : ndarray, shape (n,), int64
-        Connected component of each candidate in the walking graph.
+        Free-space part (index into :attr:`parts`) each candidate lies in; ``-1`` for a
+        candidate in no part of positive area (e.g. on the centre line of a street exactly
+        ``2 * clearance_m`` wide).
     reachable : ndarray, shape (n,), bool
-        Candidate lies in the component the robot walks in.
+        Candidate lies in the free-space part the robot walks in (:attr:`main_part`).
     free : shapely geometry
-        Free space: boundary minus grown obstacles minus restricted areas.
+        Free space: boundary minus grown obstacles minus restricted areas (prepared).
+    parts : ndarray of shapely Polygon, shape (q,)
+        Connected parts of :attr:`free`, largest area first.
+    main_part : int
+        Index of the reachable part in :attr:`parts` (``-1`` if there is none).
+    walk_model : str
+        Default walk model of the route (``"free"`` or ``"grid"``, see
+        :mod:`planner.route.walking`).
     """
 
     xy: NDArray[np.float64]
@@ -61,6 +88,9 @@ class Candidates:
     component: NDArray[np.int64]
     reachable: NDArray[np.bool_]
     free: BaseGeometry
+    parts: NDArray[np.object_] = field(default_factory=lambda: np.zeros(0, dtype=object))
+    main_part: int = -1
+    walk_model: str = "free"
 
     def __len__(self) -> int:
         return int(self.xy.shape[0])
@@ -91,6 +121,53 @@ def estimate_candidate_count(site: Site, params: PlanParameters) -> int:
     return int(math.ceil(area / params.grid_step_m**2))
 
 
+def free_parts(free: BaseGeometry) -> NDArray[np.object_]:
+    """Connected parts of the free space (polygons of positive area), largest area first."""
+    parts = np.asarray(shapely.get_parts(free), dtype=object)
+    parts = parts[shapely.area(parts) > 0] if len(parts) else parts
+    return parts[np.argsort(-shapely.area(parts), kind="stable")] if len(parts) else parts
+
+
+def keeps_clearance(site: Site, xy: NDArray[np.float64], clearance_m: float) -> NDArray[np.bool_]:
+    """Points (shape (k, 2), site CRS) that may be standpoints: inside the boundary, outside
+    restricted areas, not inside a building/obstacle and at distance ``>= clearance_m -``
+    :data:`CLEARANCE_TOL_M` from every one (the closed clearance constraint), shape (k,)."""
+    pts = shapely.points(np.asarray(xy, dtype=float).reshape(-1, 2))
+    ok = shapely.covers(site.boundary, pts)
+    if len(site.restricted):
+        ok &= ~shapely.contains(shapely.union_all(site.restricted), pts)
+    blocked = np.asarray(shapely.get_parts(site.blocked()), dtype=object)
+    if len(blocked):
+        tree = shapely.STRtree(blocked)
+        if clearance_m > CLEARANCE_TOL_M:
+            hit = tree.query(pts[ok], predicate="dwithin", distance=clearance_m - CLEARANCE_TOL_M)
+        else:
+            hit = tree.query(pts[ok], predicate="intersects")
+        ok[np.flatnonzero(ok)[hit[0]]] = False
+    return ok
+
+
+def part_of(
+    parts: NDArray[np.object_], xy: NDArray[np.float64], *, main: int = -1
+) -> NDArray[np.int64]:
+    """Free-space part of each point (shape (k, 2)): index into ``parts`` of a part within
+    :data:`PART_SNAP_M`, ``main`` when that one is among them, else the lowest; ``-1`` if none."""
+    xy = np.asarray(xy, dtype=float).reshape(-1, 2)
+    out = np.full(len(xy), -1, dtype=np.int64)
+    if len(parts) == 0 or len(xy) == 0:
+        return out
+    tree = shapely.STRtree(parts)
+    pt_i, part_i = tree.query(shapely.points(xy), predicate="dwithin", distance=PART_SNAP_M)
+    if len(pt_i) == 0:
+        return out
+    rank = np.where(part_i == main, -1, part_i)  # the main part wins ties
+    order = np.lexsort((rank, pt_i))
+    pt_i, part_i = pt_i[order], part_i[order]
+    first = np.r_[True, pt_i[1:] != pt_i[:-1]]
+    out[pt_i[first]] = part_i[first]
+    return out
+
+
 def build_candidates(
     site: Site,
     params: PlanParameters,
@@ -98,16 +175,16 @@ def build_candidates(
     start_xy: NDArray[np.float64] | None = None,
     force: bool = False,
 ) -> Candidates:
-    """Build the candidate grid and its walking graph.
+    """Build the candidate grid, its reachability on the free space and the grid graph.
 
     Parameters
     ----------
     site : Site
     params : PlanParameters
-        Uses ``grid_step_m`` and ``clearance_m``.
+        Uses ``grid_step_m``, ``clearance_m`` and ``walk_model``.
     start_xy : ndarray, shape (2,), optional
-        Where the robot starts (site CRS): the reachable component is the one nearest to it.
-        Default: the component with the most candidates.
+        Where the robot starts (site CRS): the reachable part is the free-space part holding it
+        (or the part nearest to it). Default: the part with the most candidates.
     force : bool
         Build even when more than :data:`~planner.params.MAX_CANDIDATES` candidates result.
 
@@ -133,37 +210,51 @@ def build_candidates(
             f"clearance_m = {params.clearance_m} m of buildings/obstacles or in restricted areas."
         )
     minx, miny, maxx, maxy = free.bounds
-    i = np.arange(math.ceil(minx / g), math.floor(maxx / g) + 1, dtype=np.int64)
-    j = np.arange(math.ceil(miny / g), math.floor(maxy / g) + 1, dtype=np.int64)
-    ii, jj = np.meshgrid(i, j, indexing="ij")
+    i = np.arange(math.ceil((minx - PART_SNAP_M) / g), math.floor((maxx + PART_SNAP_M) / g) + 1)
+    j = np.arange(math.ceil((miny - PART_SNAP_M) / g), math.floor((maxy + PART_SNAP_M) / g) + 1)
+    ii, jj = np.meshgrid(i.astype(np.int64), j.astype(np.int64), indexing="ij")
     ij = np.stack([ii.ravel(), jj.ravel()], axis=1)
     xy = ij.astype(float) * g
-    inside = shapely.contains_xy(free, xy[:, 0], xy[:, 1])
-    ij, xy = ij[inside], xy[inside]
+    near = shapely.dwithin(free, shapely.points(xy), PART_SNAP_M)  # cheap prefilter
+    ij, xy = ij[near], xy[near]
+    ok = keeps_clearance(site, xy, params.clearance_m)
+    ij, xy = ij[ok], xy[ok]
     if len(xy) == 0:
         raise SiteGeometryError(
             f"No grid point (step {g} m) lies in the free space; use a smaller grid_step_m or "
             "clearance_m."
         )
+    parts = free_parts(free)
+    comp = part_of(parts, xy)
+    main = _main_part(parts, comp, start_xy)
+    if main >= 0:
+        comp = part_of(parts, xy, main=main)
     edges, lengths = _walking_edges(ij, xy, g, free)
-    n = len(xy)
-    ncomp, comp = connected_components(
-        sp.coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(n, n)),
-        directed=False,
-    )
-    comp = comp.astype(np.int64)
+    return Candidates(
+        xy, ij, g, edges, lengths, comp, (comp == main) & (main >= 0), free,
+        parts=parts, main_part=main, walk_model=params.walk_model,
+    )  # fmt: skip
+
+
+def _main_part(
+    parts: NDArray[np.object_], comp: NDArray[np.int64], start_xy: NDArray[np.float64] | None
+) -> int:
+    """The part the robot walks in: the one holding (or nearest to) ``start_xy``, else the one
+    with the most candidates (ties: the larger area)."""
+    if len(parts) == 0:
+        return -1
     if start_xy is not None:
-        start = np.asarray(start_xy, dtype=float).reshape(2)
-        main = comp[int(np.argmin(np.hypot(*(xy - start).T)))]
-    else:
-        main = int(np.argmax(np.bincount(comp, minlength=ncomp)))
-    return Candidates(xy, ij, g, edges, lengths, comp, comp == main, free)
+        start = shapely.points(np.asarray(start_xy, dtype=float).reshape(2))
+        return int(np.argmin(shapely.distance(parts, start)))
+    counts = np.bincount(comp[comp >= 0], minlength=len(parts))
+    return int(np.argmax(counts)) if counts.sum() else 0
 
 
 def _walking_edges(
     ij: NDArray[np.int64], xy: NDArray[np.float64], g: float, free: BaseGeometry
 ) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
-    """8-neighbour moves whose straight segment is covered by the free space."""
+    """8-neighbour moves whose straight segment is covered by the free space (grown by
+    :data:`PART_SNAP_M`, so points exactly at the clearance are joined too)."""
     if len(ij) == 0:
         return np.zeros((0, 2), np.int64), np.zeros(0)
     lo = ij.min(axis=0)
@@ -184,7 +275,9 @@ def _walking_edges(
     if len(a) == 0:
         return np.zeros((0, 2), np.int64), np.zeros(0)
     segs = shapely.linestrings(np.stack([xy[a], xy[b]], axis=1))
-    ok = shapely.covers(free, segs)
+    grown = shapely.buffer(free, PART_SNAP_M, join_style="mitre")
+    shapely.prepare(grown)
+    ok = shapely.covers(grown, segs)
     a, b = a[ok], b[ok]
     e = np.sort(np.stack([a, b], axis=1), axis=1).astype(np.int64)
     length = np.hypot(*(xy[e[:, 1]] - xy[e[:, 0]]).T)

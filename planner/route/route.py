@@ -1,10 +1,11 @@
 """The stop-and-go route: the shortest walk that visits every chosen standpoint.
 
 :func:`plan_route` joins the standpoints to the walking graph, computes walking distances and
-leg paths (:mod:`planner.route.walking`), solves the TSP exactly (:mod:`planner.route.tsp`) and
-returns a
-:class:`Route` whose polyline is the path actually to walk (it keeps ``clearance_m``, stays out
-of restricted areas and inside the boundary, because every move of the walking graph does).
+leg paths (:mod:`planner.route.walking`; ``walk_model`` ``free`` = any-angle shortest walks in
+the continuous free space, the default, or ``grid`` = the paper's octilinear grid moves), solves
+the TSP exactly (:mod:`planner.route.tsp`) and returns a :class:`Route` whose polyline is the
+path actually to walk (it keeps ``clearance_m``, stays out of restricted areas and inside the
+boundary, because every edge of either walking graph does).
 """
 
 from __future__ import annotations
@@ -173,6 +174,8 @@ def _route_from_tour(
             f"{tour.length} m."
         )
     bound = min(tour.bound, length)
+    if length - bound <= 1e-9 * max(length, 1.0):  # proven optimal up to float rounding
+        bound = length
     return Route(
         order=order.astype(np.int64),
         closed=tour.closed,
@@ -196,6 +199,7 @@ def plan_route(
     end: int | None = None,
     time_limit_s: float = 30.0,
     split_unreachable: bool = False,
+    walk_model: str | None = None,
 ) -> Route | list[Route]:
     """Shortest walkable route through all points (exact TSP on walking distances).
 
@@ -215,6 +219,8 @@ def plan_route(
     split_unreachable : bool
         When some standpoints cannot reach the others, return one route per reachable group
         (largest first) instead of raising.
+    walk_model : {"free", "grid"}, optional
+        Walking model (default ``candidates.walk_model``, i.e. the plan's ``walk_model``).
 
     Returns
     -------
@@ -236,7 +242,7 @@ def plan_route(
             isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not 0 <= v < k
         ):
             raise ParameterError(f"{name} must be a standpoint index in 0..{k - 1}, got {v!r}.")
-    wd = walking_distances(candidates, p)
+    wd = walking_distances(candidates, p, walk_model=walk_model)
     dist_s = wd.seconds
     groups = wd.groups()
     if len(groups) > 1 and not split_unreachable:

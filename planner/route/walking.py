@@ -1,21 +1,26 @@
-"""Walking distances and paths between standpoints on the octilinear candidate grid.
+"""Walking distances and paths between standpoints, in one of two walk models.
 
-The walking graph ``G_d`` is :class:`planner.coverage.grid.Candidates`' graph: grid points joined
-to their
-8 neighbours where the straight move stays in the free space (``clearance_m`` from buildings and
-obstacles, outside restricted areas, inside the boundary). A standpoint that is not a grid point
+``free`` (the default, ``walk_model`` in :class:`~planner.params.PlanParameters`): shortest walks
+in the continuous walkable space, any angle, on the reduced visibility graph of
+:mod:`planner.route.visgraph` (exact for the free-space polygon; every leg keeps the clearance,
+stays out of restricted areas and inside the boundary).
+
+``grid`` (the paper's model, kept for comparison): the walking graph ``G_d`` is
+:class:`planner.coverage.grid.Candidates`' graph: grid points joined to their 8 neighbours
+where the straight move stays in the free space (``clearance_m`` from buildings and obstacles,
+outside restricted areas, inside the boundary). A standpoint that is not a grid point
 (pinned by the user) is joined to every grid point and every other such standpoint within
 :data:`CONNECT_RADII_STEPS` grid steps whose straight segment is covered by the free space too;
 the radius grows until at least one such move exists.
 
-:func:`walking_distances` runs one Dijkstra per standpoint on that graph
+:func:`walking_distances` runs one Dijkstra per standpoint on the model's graph
 (``scipy.sparse.csgraph.dijkstra`` with ``indices=``) and keeps the shortest-path trees, so the
 actual path of every leg can be rebuilt (:meth:`WalkingDistances.path`). :func:`astar_distance`
 is an A* search (Euclidean heuristic, admissible because no move is shorter than the straight
 line between its ends) kept as an independent check and as the alternative the benchmark
 measures: all-pairs A* in Python was 17x (20 standpoints) to 78x (100 standpoints) slower than
 one SciPy Dijkstra per standpoint on Helsinki 300 m (``bench/bench_route.py`` prints both), so
-Dijkstra is what this module uses.
+Dijkstra is what this module uses (in both models).
 """
 
 from __future__ import annotations
@@ -34,6 +39,8 @@ from scipy.spatial import cKDTree
 
 from planner.coverage.grid import Candidates
 from planner.errors import ParameterError, UnreachableError
+from planner.params import WALK_MODELS
+from planner.route.visgraph import attach_points, visibility_graph
 
 #: A point closer than this to a grid point (metres) is that grid point.
 ON_GRID_TOL_M = 1e-6
@@ -165,8 +172,15 @@ def _validate_points(points_xy: NDArray[np.float64]) -> NDArray[np.float64]:
     return p
 
 
+def _walk_model(candidates: Candidates, walk_model: str | None) -> str:
+    model = candidates.walk_model if walk_model is None else walk_model
+    if model not in WALK_MODELS:
+        raise ParameterError(f"walk_model must be one of {', '.join(WALK_MODELS)}, got {model!r}.")
+    return model
+
+
 def walking_graph(
-    candidates: Candidates, points_xy: NDArray[np.float64]
+    candidates: Candidates, points_xy: NDArray[np.float64], *, walk_model: str | None = None
 ) -> tuple[sp.csr_matrix, NDArray[np.float64], NDArray[np.int64], NDArray[np.bool_]]:
     """The walking graph with the points attached.
 
@@ -176,6 +190,10 @@ def walking_graph(
         Grid points, their 8-neighbour moves and the free space.
     points_xy : ndarray, shape (k, 2)
         Points to attach (site CRS, metres).
+    walk_model : {"free", "grid"}, optional
+        Default: ``candidates.walk_model``. ``free``: the reduced visibility graph of the free
+        space (nodes: its reflex vertices, then the distinct points; ``off_grid`` still says
+        which points are not grid points). ``grid``: the octilinear grid graph (below).
 
     Returns
     -------
@@ -193,6 +211,8 @@ def walking_graph(
         message names the points (index and x, y).
     """
     p = _validate_points(points_xy)
+    if _walk_model(candidates, walk_model) == "free":
+        return _free_walking_graph(candidates, p)
     n = len(candidates)
     g = candidates.grid_step_m
     adj = candidates.adjacency()
@@ -255,6 +275,27 @@ def walking_graph(
     return graph, graph_xy, node, ~on_grid
 
 
+def _free_walking_graph(
+    candidates: Candidates, p: NDArray[np.float64]
+) -> tuple[sp.csr_matrix, NDArray[np.float64], NDArray[np.int64], NDArray[np.bool_]]:
+    """The ``free`` model's graph: visibility graph of the free space with the points."""
+    vg = visibility_graph(candidates.free, candidates.parts if len(candidates.parts) else None)
+    graph, graph_xy, node, inside = attach_points(vg, p)
+    if not inside.all():
+        bad = np.flatnonzero(~inside)
+        raise UnreachableError(
+            "These standpoints lie outside the walkable free space (closer than clearance_m to "
+            "a building or obstacle, in a restricted area, or outside the boundary): "
+            + ", ".join(f"{i} at {_fmt(p[i])}" for i in bad)
+            + ". Move them into free space or lower clearance_m."
+        )
+    if len(candidates):
+        off_grid = cKDTree(candidates.xy).query(p)[0] > ON_GRID_TOL_M
+    else:
+        off_grid = np.ones(len(p), dtype=bool)
+    return graph, graph_xy, node, off_grid
+
+
 def _min_duplicates(
     row: NDArray[np.int64], col: NDArray[np.int64], data: NDArray[np.float64], size: int
 ) -> sp.csr_matrix:
@@ -266,7 +307,9 @@ def _min_duplicates(
     return sp.csr_matrix((data[first], (row[first], col[first])), shape=(size, size))
 
 
-def walking_distances(candidates: Candidates, points_xy: NDArray[np.float64]) -> WalkingDistances:
+def walking_distances(
+    candidates: Candidates, points_xy: NDArray[np.float64], *, walk_model: str | None = None
+) -> WalkingDistances:
     """Pairwise walking distances (and shortest-path trees) between points.
 
     Parameters
@@ -275,6 +318,8 @@ def walking_distances(candidates: Candidates, points_xy: NDArray[np.float64]) ->
         The candidate grid and its walking graph (:func:`planner.coverage.grid.build_candidates`).
     points_xy : ndarray, shape (k, 2)
         Points to join (site CRS, metres): grid points or user-pinned points in free space.
+    walk_model : {"free", "grid"}, optional
+        Default ``candidates.walk_model`` (see :func:`walking_graph`).
 
     Returns
     -------
@@ -289,7 +334,7 @@ def walking_distances(candidates: Candidates, points_xy: NDArray[np.float64]) ->
         ``points_xy`` is not a (k, 2) array of finite numbers.
     """
     t0 = time.perf_counter()
-    graph, graph_xy, node, off_grid = walking_graph(candidates, points_xy)
+    graph, graph_xy, node, off_grid = walking_graph(candidates, points_xy, walk_model=walk_model)
     p = np.asarray(points_xy, dtype=float)
     uniq, inv = np.unique(node, return_inverse=True)
     inv = np.asarray(inv).ravel()
@@ -357,13 +402,15 @@ def astar_distance(
     return math.inf, np.zeros(0, np.int64)
 
 
-def astar_matrix(candidates: Candidates, points_xy: NDArray[np.float64]) -> NDArray[np.float64]:
+def astar_matrix(
+    candidates: Candidates, points_xy: NDArray[np.float64], *, walk_model: str | None = None
+) -> NDArray[np.float64]:
     """All-pairs walking distances by one A* search per pair, shape (k, k), metres.
 
     The slow alternative to :func:`walking_distances` (kept as an independent check and for
     the benchmark's comparison).
     """
-    graph, graph_xy, node, _ = walking_graph(candidates, points_xy)
+    graph, graph_xy, node, _ = walking_graph(candidates, points_xy, walk_model=walk_model)
     k = len(node)
     out = np.zeros((k, k))
     for a in range(k):
