@@ -198,8 +198,9 @@ def make_plan(
     pinned_rows = np.arange(n_grid, n_grid + prep.n_extra, dtype=np.int64)
     t = time.perf_counter()
     problem = cover_problem(
-        prep.coverage, params, n_walls=len(site.walls), pinned=pinned_rows, forbid=forbid
-    )
+        prep.coverage, params, n_walls=len(site.walls), pinned=pinned_rows, forbid=forbid,
+        walls=site.walls,
+    )  # fmt: skip
     timings["problem"] = time.perf_counter() - t
     opts: dict[str, Any] = {
         "connectivity": params.connectivity,

@@ -157,7 +157,7 @@ def test_interval_set_operations():
 @given(st.integers(0, 10_000))
 def test_cover_problem_scan_matches_coverage(seed):
     site = small_site(seed)
-    params = PAPER.replace(grid_step_m=5.0, max_range_m=30.0)
+    params = PAPER.replace(grid_step_m=5.0, max_range_m=30.0, min_gap_m=0.0)  # every piece
     cands = build_candidates(site, params)
     cov = build_coverage(site, params, cands)
     prob = cover_problem(cov, params, n_walls=len(site.walls))

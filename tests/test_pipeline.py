@@ -62,8 +62,9 @@ def test_plan_json_stdout(capsys):
 
 def test_infeasible_connectivity_is_explained(tmp_path, capsys):
     out = tmp_path / "plan.json"
+    # --min-gap-m 0: every piece is a target, so each unlinked group is one whole 40 m corner
     rc = main(["plan", str(SAMPLES / "square.geojson"), "--min-overlap-m", "25",
-               "--out", str(out), "--quiet"])  # fmt: skip
+               "--min-gap-m", "0", "--out", str(out), "--quiet"])  # fmt: skip
     assert rc == 3
     text = capsys.readouterr().out
     assert "INFEASIBLE" in text and "20" in text

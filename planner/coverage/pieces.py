@@ -34,6 +34,7 @@ from planner.errors import ParameterError
 from planner.network.problem import CoverProblem
 from planner.params import PlanParameters
 from planner.site.model import Site
+from planner.site.walls import Segments
 
 _TICK_BITS = 40  # t in micrometres < 2**40 um = 1 100 km per wall
 
@@ -369,6 +370,7 @@ def cover_problem(
     pinned: NDArray[np.int64] | None = None,
     forbid: BaseGeometry | None = None,
     reduce: bool = True,
+    walls: Segments | None = None,
 ) -> CoverProblem:
     """The set-cover input: reachable, undominated viewers and the observable pieces.
 
@@ -376,7 +378,9 @@ def cover_problem(
     ----------
     coverage : Coverage
     params : PlanParameters
-        Uses ``min_overlap_m``.
+        Uses ``min_overlap_m`` and ``min_gap_m``: groups whose target pieces all lie in runs of
+        short pieces adding up to less than ``min_gap_m`` are not targets
+        (:mod:`planner.coverage.slivers`).
     n_walls : int
         ``len(site.walls)``.
     pinned : ndarray of int, optional
@@ -386,7 +390,11 @@ def cover_problem(
     reduce : bool
         Drop dominated candidates (exact for the plain and the connected cover, see
         :mod:`planner.coverage.overlap`).
+    walls : Segments, optional
+        The site's walls (``site.walls``): lets sliver runs continue around building corners.
     """
+    from planner.coverage.slivers import required_groups
+
     keep = coverage.reachable.copy()
     pinned = np.zeros(0, np.int64) if pinned is None else np.asarray(pinned, np.int64)
     if forbid is not None and not forbid.is_empty:
@@ -397,7 +405,10 @@ def cover_problem(
     rows = np.flatnonzero(keep).astype(np.int64)
     scan = coverage.scan[rows].tocsr()
     scanned = np.asarray(scan.sum(axis=0)).ravel() > 0
-    targets = np.flatnonzero(scanned & (coverage.group_target_length_m > 0)).astype(np.int64)
+    required = required_groups(coverage, params.min_gap_m, walls=walls)
+    targets = np.flatnonzero(scanned & (coverage.group_target_length_m > 0) & required).astype(
+        np.int64
+    )
     row_of = np.full(len(coverage.xy), -1, np.int64)
     row_of[rows] = np.arange(len(rows))
     return CoverProblem(

@@ -5,6 +5,12 @@ themselves (a fresh :func:`~planner.coverage.visibility.compute_visibility` call
 solver's
 variables: the observable wall is the union of what the reachable grid candidates scan, and the
 standpoints' union of intervals is subtracted from it interval by interval.
+
+Slivers (``min_gap_m``): the uncovered intervals are chained into maximal contiguous stretches
+(intervals on one wall are already maximal; intervals on two walls whose end points coincide
+within :data:`JOIN_TOL_M`, around a building corner, are one stretch). A stretch shorter than
+``min_gap_m`` is an *ignored sliver*; every other stretch is *uncovered*. This is measured here,
+independently of the piece runs the cover model exempts (:mod:`planner.coverage.slivers`).
 """
 
 from __future__ import annotations
@@ -16,6 +22,7 @@ import scipy.sparse as sp
 import shapely
 from numpy.typing import NDArray
 from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
 
 from planner.coverage.overlap import pairwise_overlap
 from planner.coverage.pieces import Coverage, merge_runs, subtract_intervals
@@ -25,6 +32,8 @@ from planner.site.model import Site
 
 #: A standpoint closer than ``clearance_m - CLEARANCE_TOL_M`` to a building breaks clearance.
 CLEARANCE_TOL_M = 1e-3
+#: Uncovered intervals whose end points are closer than this (metres) form one stretch.
+JOIN_TOL_M = 1e-6
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -38,11 +47,18 @@ class Evaluation:
     wall_length_m, unobservable_length_m, unreachable_length_m, observable_length_m : float
         Target wall totals, metres (as in the plan format).
     covered_length_m : float
-        Observable target wall scanned by at least one standpoint, metres.
+        Observable target wall scanned by at least one standpoint, metres (exact: slivers
+        count as not covered).
     uncovered : ndarray, shape (u, 4)
-        Observable wall stretches no standpoint scans: ``x0, y0, x1, y1`` (site CRS).
+        Observable wall no standpoint scans, in stretches of at least ``min_gap_m``:
+        ``x0, y0, x1, y1`` (site CRS), one row per wall interval.
     uncovered_wall : ndarray, shape (u,), int64
-        Wall index of each uncovered stretch.
+        Wall index of each uncovered interval.
+    slivers : ndarray, shape (s, 4)
+        Unscanned observable wall in maximal stretches shorter than ``min_gap_m`` (ignored
+        slivers), one row per wall interval.
+    sliver_count : int
+        Number of ignored sliver stretches (a stretch around a corner has two rows).
     overlap_m : ndarray, shape (k, k)
         Shared scanned length between standpoints (all walls), metres; diagonal = own total.
     edges : ndarray, shape (e, 2), int64
@@ -64,6 +80,8 @@ class Evaluation:
     covered_length_m: float
     uncovered: NDArray[np.float64]
     uncovered_wall: NDArray[np.int64]
+    slivers: NDArray[np.float64]
+    sliver_count: int
     overlap_m: NDArray[np.float64]
     edges: NDArray[np.int64]
     components: list[NDArray[np.int64]]
@@ -80,7 +98,20 @@ class Evaluation:
 
     @property
     def uncovered_length_m(self) -> float:
+        """Length of the uncovered stretches (slivers excluded), metres."""
         return float(np.hypot(*(self.uncovered[:, 2:] - self.uncovered[:, :2]).T).sum())
+
+    @property
+    def sliver_length_m(self) -> float:
+        """Length of the ignored slivers, metres."""
+        return float(np.hypot(*(self.slivers[:, 2:] - self.slivers[:, :2]).T).sum())
+
+    @property
+    def coverage_pct_ignoring_slivers(self) -> float:
+        """Covered share of the observable wall counting ignored slivers as covered, percent."""
+        if self.observable_length_m <= 0:
+            return 100.0
+        return 100.0 * (self.covered_length_m + self.sliver_length_m) / self.observable_length_m
 
     @property
     def connected(self) -> bool:
@@ -117,6 +148,26 @@ def clearance_violations(
     return out
 
 
+def sliver_stretches(
+    p0: NDArray[np.float64], p1: NDArray[np.float64], length: NDArray[np.float64], min_gap_m: float
+) -> tuple[NDArray[np.bool_], int]:
+    """Which uncovered intervals (ends ``p0``, ``p1``, shape (u, 2); ``length`` (u,), metres)
+    belong to a maximal stretch shorter than ``min_gap_m``; and how many such stretches.
+
+    Intervals whose end points coincide within :data:`JOIN_TOL_M` are chained into one stretch.
+    """
+    u = len(length)
+    if u == 0 or min_gap_m <= 0:
+        return np.zeros(u, dtype=bool), 0
+    ends = np.vstack([p0, p1])
+    pairs = cKDTree(ends).query_pairs(JOIN_TOL_M, output_type="ndarray") % u
+    adj = sp.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(u, u))
+    n, label = connected_components(adj, directed=False)
+    total = np.bincount(label, weights=length, minlength=n)
+    short = total < min_gap_m
+    return short[label], int(short.sum())
+
+
 def evaluate_standpoints(
     site: Site,
     params: PlanParameters,
@@ -143,6 +194,8 @@ def evaluate_standpoints(
     uncovered_len = float((unc_1 - unc_0).sum())
     p0 = walls.start[unc_w] + walls.direction[unc_w] * unc_0[:, None]
     p1 = walls.start[unc_w] + walls.direction[unc_w] * unc_1[:, None]
+    sliver, n_slivers = sliver_stretches(p0, p1, unc_1 - unc_0, params.min_gap_m)
+    segs = np.concatenate([p0, p1], axis=1) if len(unc_w) else np.zeros((0, 4))
     k = len(xy)
     overlap = pairwise_overlap(vis).toarray() if k else np.zeros((0, 0))
     iu, ju = np.triu_indices(k, 1)
@@ -162,8 +215,10 @@ def evaluate_standpoints(
         unreachable_length_m=coverage.unreachable_length_m,
         observable_length_m=coverage.observable_length_m,
         covered_length_m=coverage.observable_length_m - uncovered_len,
-        uncovered=np.concatenate([p0, p1], axis=1) if len(unc_w) else np.zeros((0, 4)),
-        uncovered_wall=unc_w,
+        uncovered=segs[~sliver],
+        uncovered_wall=unc_w[~sliver],
+        slivers=segs[sliver],
+        sliver_count=n_slivers,
         overlap_m=overlap,
         edges=edges,
         components=comps,

@@ -30,7 +30,8 @@ def _r(x: float, nd: int = 3) -> float:
 
 
 def coverage_json(ev: Evaluation) -> dict[str, Any]:
-    """The plan's ``coverage`` object (plus ``coverage_pct`` and ``observable_length_m``)."""
+    """The plan's ``coverage`` object (plus ``coverage_pct``, ``coverage_pct_ignoring_slivers``
+    and ``observable_length_m``)."""
     return {
         "wall_length_m": _r(ev.wall_length_m),
         "unobservable_length_m": _r(ev.unobservable_length_m),
@@ -38,7 +39,13 @@ def coverage_json(ev: Evaluation) -> dict[str, Any]:
         "observable_length_m": _r(ev.observable_length_m),
         "covered_length_m": _r(ev.covered_length_m),
         "coverage_pct": _r(ev.coverage_pct, 2),
+        "coverage_pct_ignoring_slivers": _r(ev.coverage_pct_ignoring_slivers, 2),
         "uncovered": [[_r(v) for v in row] for row in ev.uncovered],
+        "ignored_slivers": {
+            "count": int(ev.sliver_count),
+            "length_m": _r(ev.sliver_length_m, 4),
+            "segments": [[_r(v) for v in row] for row in ev.slivers],
+        },
         "unobservable": [[_r(v) for v in row] for row in ev.unobservable],
         "unreachable": [[_r(v) for v in row] for row in ev.unreachable],
     }

@@ -13,6 +13,7 @@ from planner.cli.commands._common import (
     load_site_from_args,
     params_from_args,
 )
+from planner.cli.commands.plan import add_gap_arg
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -33,6 +34,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         help="CSV with x,y (site CRS) or lon,lat header; GeoJSON points; or a plan.json",
     )
     add_param_args(p)
+    add_gap_arg(p)
     add_output_args(p, "report")
     return p
 
@@ -42,7 +44,7 @@ def run(args: argparse.Namespace) -> int:
     from planner.plan.planfile import read_standpoints
 
     progress = Progress(not (args.quiet or args.json))
-    params = params_from_args(args)
+    params = params_from_args(args, min_gap_m=args.min_gap_m)
     site = load_site_from_args(args)
     for note in site.notes:
         progress(f"note: {note}")
@@ -61,6 +63,8 @@ def summary(ev, crs: str) -> str:
         f"({ev.covered_length_m:.1f} of {ev.observable_length_m:.1f} m; "
         f"unobservable {ev.unobservable_length_m:.1f} m, unreachable "
         f"{ev.unreachable_length_m:.1f} m)",
+        f"ignoring slivers (stretches < min_gap_m: {ev.sliver_count}, "
+        f"{1000 * ev.sliver_length_m:.0f} mm): {ev.coverage_pct_ignoring_slivers:.2f} %",
         f"uncovered stretches: {len(ev.uncovered)} ({ev.uncovered_length_m:.1f} m)",
     ]
     for x0, y0, x1, y1 in ev.uncovered[:10]:

@@ -18,6 +18,20 @@ from planner.cli.commands._common import (
     params_from_args,
     xy_arg,
 )
+from planner.params import WALK_MODELS, PlanParameters
+
+
+def add_gap_arg(p: argparse.ArgumentParser) -> None:
+    """``--min-gap-m`` (plan and check)."""
+    p.add_argument(
+        "--min-gap-m",
+        type=float,
+        default=PlanParameters().min_gap_m,
+        metavar="V",
+        help="observable wall may stay uncovered only in contiguous stretches shorter than "
+        "this, m; they are listed as coverage.ignored_slivers (0 = cover exactly); default "
+        f"{PlanParameters().min_gap_m}",
+    )
 
 
 def _start_arg(text: str) -> int | tuple[float, float]:
@@ -43,6 +57,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     )
     add_site_args(p)
     add_param_args(p)
+    add_gap_arg(p)
     g = p.add_argument_group("network")
     g.add_argument(
         "--no-connectivity",
@@ -95,6 +110,13 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         help="route each reachable group separately instead of failing",
     )
     r.add_argument("--no-route", action="store_true", help="skip the route")
+    r.add_argument(
+        "--walk-model",
+        choices=WALK_MODELS,
+        default=PlanParameters().walk_model,
+        help="free: shortest walks in the continuous walkable space, any angle (default); "
+        "grid: the paper's octilinear moves on the candidate grid",
+    )
     add_output_args(p, "plan")
     return p  # fmt: skip
 
@@ -108,7 +130,11 @@ def run(args: argparse.Namespace) -> int:
     if args.end is not None and not args.open_route:
         raise ParameterError("--end only makes sense with --open-route.")
     params = params_from_args(
-        args, connectivity=not args.no_connectivity, closed_route=not args.open_route
+        args,
+        connectivity=not args.no_connectivity,
+        closed_route=not args.open_route,
+        min_gap_m=args.min_gap_m,
+        walk_model=args.walk_model,
     )
     t0 = time.perf_counter()
     site = load_site_from_args(args)
@@ -142,6 +168,15 @@ def run(args: argparse.Namespace) -> int:
     return 0 if plan["solver"]["status"] != "infeasible" else 3
 
 
+def _sliver_line(c: dict[str, Any]) -> str:
+    sl = c.get("ignored_slivers") or {"count": 0, "length_m": 0.0}
+    pct = c.get("coverage_pct_ignoring_slivers", c["coverage_pct"])
+    return (
+        f"ignoring {sl['count']} sliver(s) of {1000 * sl['length_m']:.0f} mm in all "
+        f"(stretches < min_gap_m): {pct:.2f} %"
+    )
+
+
 def summary(plan: dict[str, Any]) -> str:
     s = plan["solver"]
     c = plan["coverage"]
@@ -159,6 +194,7 @@ def summary(plan: dict[str, Any]) -> str:
         f"coverage of observable walls: {c['coverage_pct']:.1f} % of "
         f"{c['observable_length_m']:.1f} m (unobservable {c['unobservable_length_m']:.1f} m, "
         f"unreachable {c['unreachable_length_m']:.1f} m)",
+        _sliver_line(c),
         f"overlap edges: {len(plan['overlap_edges'])} "
         f"(network {'connected' if plan['network']['connected'] else 'NOT connected'})",
     ]
