@@ -215,8 +215,12 @@ def build_candidates(
     ii, jj = np.meshgrid(i.astype(np.int64), j.astype(np.int64), indexing="ij")
     ij = np.stack([ii.ravel(), jj.ravel()], axis=1)
     xy = ij.astype(float) * g
-    near = shapely.dwithin(free, shapely.points(xy), PART_SNAP_M)  # cheap prefilter
-    ij, xy = ij[near], xy[near]
+    if params.clearance_m > 2 * PART_SNAP_M:  # prefilter: points surely too close
+        inner = shapely.buffer(
+            site.blocked(), params.clearance_m - 2 * PART_SNAP_M, quad_segs=BUFFER_QUAD_SEGS
+        )
+        keep = ~shapely.contains_xy(inner, xy[:, 0], xy[:, 1])
+        ij, xy = ij[keep], xy[keep]
     ok = keeps_clearance(site, xy, params.clearance_m)
     ij, xy = ij[ok], xy[ok]
     if len(xy) == 0:
