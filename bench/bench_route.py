@@ -1,7 +1,12 @@
 """Benchmark: walking distances and the exact stop-and-go route against two baselines.
 
-Run: ``.venv/bin/python bench/bench_route.py [--ortools-s 2] [--network-s 60]``. Prints Markdown
-tables.
+Run: ``.venv/bin/python bench/bench_route.py [--ortools-s 2] [--network-s 60]
+[--walk-models-only]``. Prints Markdown tables.
+
+Walk-model table (first): for 60 seeded random reachable candidates on Munich Altstadt 150 m and
+Helsinki 300 m (OSM), the walking-distance matrix seconds of the ``free`` model (reduced
+visibility graph of the continuous free space, built in that time) and of the ``grid`` model
+(octilinear 1.5 m grid), and the exact closed-loop length of each (``free`` / ``grid``).
 
 Rows: the campus plan (paper parameters) and the block plan (its largest connectable
 ``min_overlap_m``, since 50 m is infeasible there), both from :func:`planner.pipeline.make_plan`
@@ -26,7 +31,7 @@ import argparse
 import time
 
 import numpy as np
-from _common import HELSINKI, SAMPLES, helsinki_bbox, table
+from _common import HELSINKI, SAMPLES, helsinki_bbox, table, timed
 
 from planner.coverage.grid import Candidates, build_candidates
 from planner.params import PlanParameters
@@ -123,11 +128,54 @@ def run(name: str, c: Candidates, pts: np.ndarray, ortools_s: float) -> tuple[li
     return t1, t2, t3
 
 
+def walk_model_row(name: str, c: Candidates, pts: np.ndarray) -> list:
+    """Distance-matrix seconds and exact loop length, free vs grid walk model, over the points
+    the grid graph joins (the grid can cut narrow streets off; the free model never does)."""
+    walking_distances(c, pts[:2], walk_model="free")  # numba warm-up (cached on disk)
+    runs = {}
+    for model in ("free", "grid"):
+        runs[model] = timed(lambda m=model: walking_distances(c, pts, walk_model=m))
+    keep = runs["grid"][0].groups()[0]
+    out: list = [name, f"{len(keep)} of {len(pts)}"]
+    lengths = []
+    for model in ("free", "grid"):
+        wd, sec = runs[model]
+        tour = solve_tsp(wd.matrix[np.ix_(keep, keep)], closed=True, time_limit_s=30.0)
+        out += [sec, tour.length, tour.status]
+        lengths.append(tour.length)
+    out.append(lengths[0] / lengths[1])
+    return out
+
+
+def walk_models_table() -> None:
+    from bench_visibility import MUNICH, MUNICH_CENTRE, box_lonlat
+
+    rows = []
+    sites = []
+    if MUNICH.exists():
+        sites.append(("Munich Altstadt 150 m", MUNICH, box_lonlat(*MUNICH_CENTRE, 150.0)))
+    if HELSINKI.exists():
+        sites.append(("Helsinki 300 m", HELSINKI, helsinki_bbox(300.0)))
+    for name, path, bbox in sites:
+        c = build_candidates(load_site(path, bbox=bbox), PlanParameters())
+        rows.append(walk_model_row(f"{name}, 60 random", c, synthetic(c, 60)))
+    print("\nWalk models: free space (any angle) vs octilinear grid\n")
+    print(table(
+        ["instance", "standpoints (grid-joined)", "free distances s", "free loop m", "status",
+         "grid distances s", "grid loop m", "status", "free/grid"],
+        rows,
+    ))  # fmt: skip
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--ortools-s", type=float, default=2.0, help="OR-Tools GLS time limit")
     ap.add_argument("--network-s", type=float, default=60.0, help="network time limit")
+    ap.add_argument("--walk-models-only", action="store_true", help="only the walk-model table")
     args = ap.parse_args()
+    walk_models_table()
+    if args.walk_models_only:
+        return
 
     instances: list[tuple[str, Candidates, np.ndarray]] = []
     for name in ("campus", "block"):

@@ -1,18 +1,29 @@
 """Benchmark: exact visibility + coverage + overlap, and the speed-up over brute force.
 
-Run: ``.venv/bin/python bench/bench_visibility.py``. Prints a Markdown table.
-Rows: the campus sample at the paper's parameters; Helsinki 300 m x 300 m (OSM) when
-``../shared/data`` is present. The brute-force reference (dense ray sampling with shapely at
+Run: ``.venv/bin/python bench/bench_visibility.py [--reachability-only]``. Prints Markdown
+tables. Rows: the campus sample at the paper's parameters; Helsinki 300 m x 300 m (OSM) when
+``../shared/data`` is present.
+
+Reachability table: seconds to decide reachability on the continuous free space (free-space
+polygon, its parts, the part of every candidate), the whole candidate build, and the wall
+left unreachable by the old rule (largest component of the 8-neighbour 1.5 m grid graph) against
+the free-space rule, on the samples, Munich Altstadt (Graggenau, 150 m, OSM) and Helsinki 300 m.
+The brute-force reference (dense ray sampling with shapely at
 1 cm, ``tests/brute_force.py``) is timed on a random sample of campus candidates and compared
 per candidate with the exact kernel.
 """
 
 from __future__ import annotations
 
-import numpy as np
-from _common import HELSINKI, SAMPLES, helsinki_bbox, table, timed
+import argparse
+import math
 
-from planner.coverage.grid import build_candidates
+import numpy as np
+import scipy.sparse as sp
+from _common import DATA, HELSINKI, SAMPLES, helsinki_bbox, table, timed
+from scipy.sparse.csgraph import connected_components
+
+from planner.coverage.grid import build_candidates, free_parts, free_space, part_of
 from planner.coverage.pieces import build_coverage, cover_problem
 from planner.coverage.visibility import compute_visibility
 from planner.params import PlanParameters
@@ -54,8 +65,67 @@ def speedup(site, params: PlanParameters, n_sample: int = 12) -> tuple[float, fl
     return per_brute, per_exact, per_brute / per_exact
 
 
+#: Munich Altstadt, Graggenau (narrow lanes east of Marienplatz), 150 m box centre (WGS84).
+MUNICH = DATA / "osm" / "munich_altstadt_valhalla.osm.bz2"
+MUNICH_CENTRE = (11.57685, 48.13830)
+
+
+def box_lonlat(lon: float, lat: float, size_m: float) -> tuple[float, float, float, float]:
+    dlat = size_m / 2 / 111_320.0
+    dlon = size_m / 2 / (111_320.0 * math.cos(math.radians(lat)))
+    return (lon - dlon, lat - dlat, lon + dlon, lat + dlat)
+
+
+def reachability_row(name: str, site, params: PlanParameters) -> list:
+    """Seconds of the free-space reachability and unreachable wall, grid rule vs free space."""
+    c, t_build = timed(lambda: build_candidates(site, params))
+
+    def reach() -> np.ndarray:
+        parts = free_parts(free_space(site, params.clearance_m))
+        return part_of(parts, c.xy)
+
+    _, t_reach = timed(reach, repeat=3)
+    n = len(c)
+    adj = sp.coo_matrix((np.ones(len(c.edges)), (c.edges[:, 0], c.edges[:, 1])), shape=(n, n))
+    comp = connected_components(adj, directed=False)[1]
+    old = comp == np.argmax(np.bincount(comp))
+    cov = build_coverage(site, params, c)
+    groups = np.asarray(cov.scan[np.flatnonzero(old)].sum(axis=0)).ravel() > 0
+    scanned = cov.piece_group >= 0
+    old_reach = np.zeros(len(cov.piece_group), bool)
+    old_reach[scanned] = groups[cov.piece_group[scanned]]
+    m = cov.piece_target & (cov.piece_count > 0)
+    before = float(cov.piece_length_m[m & ~old_reach].sum())
+    return [name, n, t_reach, t_build, cov.wall_length_m, before, cov.unreachable_length_m]
+
+
+def reachability_table(params: PlanParameters) -> None:
+    rows = [
+        reachability_row("campus", load_site(SAMPLES / "campus.geojson"), params),
+        reachability_row("block sample", load_site(SAMPLES / "block.geojson"), params),
+    ]
+    if MUNICH.exists():
+        site = load_site(MUNICH, bbox=box_lonlat(*MUNICH_CENTRE, 150.0))
+        rows.append(reachability_row("Munich Altstadt 150 m (OSM)", site, params))
+    if HELSINKI.exists():
+        site = load_site(HELSINKI, bbox=helsinki_bbox(300.0))
+        rows.append(reachability_row("Helsinki 300 m (OSM)", site, params))
+    print(table(
+        ["site", "candidates", "reachability s", "candidates s (all)", "wall m",
+         "unreachable, grid rule m", "unreachable, free space m"],
+        rows,
+    ))  # fmt: skip
+
+
 def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--reachability-only", action="store_true", help="only the reachability table")
+    args = ap.parse_args()
     params = PlanParameters()
+    print("\nReachability: continuous free space vs the grid graph\n")
+    reachability_table(params)
+    if args.reachability_only:
+        return
     campus = load_site(SAMPLES / "campus.geojson")
     rows = [run_site("campus (paper parameters)", campus, params)]
     rows.append(run_site("block sample", load_site(SAMPLES / "block.geojson"), params))

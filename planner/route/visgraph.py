@@ -30,6 +30,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 import scipy.sparse as sp
 import shapely
@@ -40,8 +41,6 @@ from planner.coverage.grid import PART_SNAP_M, part_of
 
 #: Relative tolerance of the tangency test (sine of the angle between segment and neighbour).
 TANGENT_TOL = 1e-9
-#: Vertex pairs tested per vectorised chunk (memory bound: ~10 arrays of this many floats).
-PAIR_CHUNK = 2_000_000
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -126,6 +125,40 @@ def _tangent(
     return ~(((sa > ta) & (sb < -tb)) | ((sa < -ta) & (sb > tb)))
 
 
+@numba.njit(cache=True)
+def _tangent_pairs(
+    xy: NDArray[np.float64], prev: NDArray[np.float64], nxt: NDArray[np.float64],
+    part: NDArray[np.int64], fill: bool, out: NDArray[np.int64],
+) -> int:  # fmt: skip
+    """Vertex pairs ``i < j`` of one part whose segment is tangent at both ends (as
+    :func:`_tangent`); counts them, and writes them to ``out`` (shape (count, 2)) if ``fill``."""
+    m = xy.shape[0]
+    k = 0
+    for i in range(m):
+        for j in range(i + 1, m):
+            if part[i] != part[j]:
+                continue
+            ok = True
+            for end in range(2):
+                a, b = (i, j) if end == 0 else (j, i)
+                dx, dy = xy[b, 0] - xy[a, 0], xy[b, 1] - xy[a, 1]
+                px, py = prev[a, 0] - xy[a, 0], prev[a, 1] - xy[a, 1]
+                qx, qy = nxt[a, 0] - xy[a, 0], nxt[a, 1] - xy[a, 1]
+                sa, sb = dx * py - dy * px, dx * qy - dy * qx
+                dn = np.hypot(dx, dy)
+                ta = TANGENT_TOL * dn * np.hypot(px, py)
+                tb = TANGENT_TOL * dn * np.hypot(qx, qy)
+                if (sa > ta and sb < -tb) or (sa < -ta and sb > tb):
+                    ok = False
+                    break
+            if ok:
+                if fill:
+                    out[k, 0] = i
+                    out[k, 1] = j
+                k += 1
+    return k
+
+
 def _visible(
     region: BaseGeometry, p: NDArray[np.float64], q: NDArray[np.float64]
 ) -> NDArray[np.bool_]:
@@ -154,23 +187,11 @@ def visibility_graph(
     region = shapely.buffer(free, PART_SNAP_M, join_style="mitre")
     shapely.prepare(region)
     xy, prev, nxt, part = reflex_vertices(parts)
-    m = len(xy)
-    iu, ju = np.triu_indices(m, 1)
-    same = part[iu] == part[ju]
-    iu, ju = iu[same], ju[same]
-    ea, eb = [], []
-    for s in range(0, len(iu), PAIR_CHUNK):
-        a, b = iu[s : s + PAIR_CHUNK], ju[s : s + PAIR_CHUNK]
-        tan = _tangent(xy[a], prev[a], nxt[a], xy[b]) & _tangent(xy[b], prev[b], nxt[b], xy[a])
-        a, b = a[tan], b[tan]
-        vis = _visible(region, xy[a], xy[b])
-        ea.append(a[vis])
-        eb.append(b[vis])
-    edges = (
-        np.stack([np.concatenate(ea), np.concatenate(eb)], axis=1).astype(np.int64)
-        if ea
-        else np.zeros((0, 2), np.int64)
-    )
+    # tangent at both ends (numba: all O(m^2) pairs, cheap), then visible (GEOS, vectorised)
+    count = _tangent_pairs(xy, prev, nxt, part, False, np.zeros((0, 2), np.int64))
+    pairs = np.zeros((count, 2), np.int64)
+    _tangent_pairs(xy, prev, nxt, part, True, pairs)
+    edges = pairs[_visible(region, xy[pairs[:, 0]], xy[pairs[:, 1]])]
     length = np.hypot(*(xy[edges[:, 1]] - xy[edges[:, 0]]).T) if len(edges) else np.zeros(0)
     return VisibilityGraph(
         xy, prev, nxt, part, parts, region, edges, length, time.perf_counter() - t0
