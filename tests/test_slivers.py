@@ -8,6 +8,8 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 from conftest import SAMPLES
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from planner.cli.main import main
 from planner.coverage.pieces import Coverage
@@ -132,3 +134,43 @@ def test_check_reports_coverage_with_and_without_slivers(tmp_path, capsys, squar
     rep0 = json.loads(out.read_text())
     assert rep0["coverage"]["ignored_slivers"]["count"] == 0
     assert len(rep0["coverage"]["uncovered"]) >= rep["coverage"]["ignored_slivers"]["count"]
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.lists(
+        st.lists(st.sampled_from([0.01, 0.02, 0.03, 0.04, 0.3, 1.0]), min_size=1, max_size=8),
+        min_size=1,
+        max_size=4,
+    ),
+    st.booleans(),
+    st.sampled_from([0.02, 0.05, 0.07]),
+)
+def test_leaving_every_exempt_piece_uncovered_only_makes_short_stretches(walls, joined, gap):
+    """Worst case for the rule: a plan that covers exactly the required pieces. The stretches
+    it leaves, measured by the evaluation's own chaining (from coordinates), are all slivers."""
+    cov = fake_coverage(walls)
+    segs = chain([sum(w) for w in walls], joined=joined)
+    ex = exempt_pieces(cov, gap, walls=segs)
+    # uncovered intervals: maximal runs of exempt pieces per wall, as coordinates
+    direction = segs.direction
+    p0, p1, length = [], [], []
+    k = 0
+    for w, lengths in enumerate(walls):
+        t = np.r_[0.0, np.cumsum(lengths)]
+        run = None
+        for j in range(len(lengths) + 1):
+            if j < len(lengths) and ex[k + j]:
+                run = j if run is None else run
+            elif run is not None:
+                p0.append(segs.start[w] + direction[w] * t[run])
+                p1.append(segs.start[w] + direction[w] * t[j])
+                length.append(t[j] - t[run])
+                run = None
+        k += len(lengths)
+    if length:
+        sliver, _ = sliver_stretches(np.array(p0), np.array(p1), np.array(length), gap)
+        assert sliver.all()
+    # and a plain "drop every short piece" rule would break it whenever short pieces touch
+    short = cov.piece_length_m < gap
+    assert not (ex & ~short).any()
