@@ -232,3 +232,18 @@ def test_reachable_iff_in_the_start_part_of_the_free_space(data):
     pick = rng.choice(len(c), min(len(c), 8), replace=False)
     d = shortest_walks(free, np.vstack([start, c.xy[pick]]))[0, 1:]
     assert np.array_equal(np.isfinite(d), c.reachable[pick])
+
+
+def test_grid_walk_model_names_the_cut_off_street_and_free_joins_it():
+    from planner.errors import UnreachableError
+
+    site, ang = street_site(2.6)
+    c = build_candidates(site, PARAMS)
+    comp = grid_components(c)
+    main = np.argmax(np.bincount(comp[c.reachable]))
+    cut = np.flatnonzero(in_street(c.xy, 2.6, ang) & (comp != main))[0]
+    pts = np.vstack([c.xy[np.flatnonzero(comp == main)[0]], c.xy[cut]])
+    with pytest.raises(UnreachableError, match="walk_model 'free'"):
+        plan_route(c, pts, walk_model="grid")
+    route = plan_route(c, pts)  # free (default)
+    assert np.isfinite(route.length_m) and route.length_m > 0

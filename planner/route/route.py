@@ -254,6 +254,12 @@ def plan_route(
             f"{int(main[0])} and the {len(main) - 1} other(s) it can reach (e.g. an enclosed "
             f"courtyard): {_name_points(others, p)}. Add a passage to the site, remove those "
             "standpoints, or ask for one route per reachable group (--split-unreachable)."
+            + (
+                " With walk_model 'grid' the octilinear grid can cut off narrow streets that "
+                "the free space joins: use walk_model 'free' (--walk-model free)."
+                if (walk_model or candidates.walk_model) == "grid"
+                else ""
+            )
         )
     routes = []
     for members in groups:
