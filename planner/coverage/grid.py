@@ -131,40 +131,59 @@ def free_parts(free: BaseGeometry) -> NDArray[np.object_]:
 def keeps_clearance(site: Site, xy: NDArray[np.float64], clearance_m: float) -> NDArray[np.bool_]:
     """Points (shape (k, 2), site CRS) that may be standpoints: inside the boundary, outside
     restricted areas, not inside a building/obstacle and at distance ``>= clearance_m -``
-    :data:`CLEARANCE_TOL_M` from every one (the closed clearance constraint), shape (k,)."""
-    pts = shapely.points(np.asarray(xy, dtype=float).reshape(-1, 2))
+    :data:`CLEARANCE_TOL_M` from every one (the closed clearance constraint), shape (k,).
+
+    The distance test runs against every ring edge of the buildings and obstacles (an STRtree
+    of segments: small envelopes, so each point meets only the few edges near it)."""
+    xy = np.asarray(xy, dtype=float).reshape(-1, 2)
+    pts = shapely.points(xy)
+    shapely.prepare(site.boundary)
     ok = shapely.covers(site.boundary, pts)
     if len(site.restricted):
         ok &= ~shapely.contains(shapely.union_all(site.restricted), pts)
-    blocked = np.asarray(shapely.get_parts(site.blocked()), dtype=object)
-    if len(blocked):
-        tree = shapely.STRtree(blocked)
-        if clearance_m > CLEARANCE_TOL_M:
-            hit = tree.query(pts[ok], predicate="dwithin", distance=clearance_m - CLEARANCE_TOL_M)
-        else:
-            hit = tree.query(pts[ok], predicate="intersects")
-        ok[np.flatnonzero(ok)[hit[0]]] = False
+    blocked = site.blocked()
+    if blocked.is_empty:
+        return ok
+    ok[ok] = ~shapely.intersects_xy(blocked, xy[ok, 0], xy[ok, 1])
+    rings = shapely.get_rings(shapely.get_parts(blocked))
+    coords, ring_of = shapely.get_coordinates(rings, return_index=True)
+    same = ring_of[1:] == ring_of[:-1]
+    edges = shapely.linestrings(np.stack([coords[:-1][same], coords[1:][same]], axis=1))
+    if clearance_m > CLEARANCE_TOL_M and len(edges):
+        idx = np.flatnonzero(ok)
+        hit = shapely.STRtree(edges).query(
+            pts[idx], predicate="dwithin", distance=clearance_m - CLEARANCE_TOL_M
+        )
+        ok[idx[hit[0]]] = False
     return ok
 
 
 def part_of(
     parts: NDArray[np.object_], xy: NDArray[np.float64], *, main: int = -1
 ) -> NDArray[np.int64]:
-    """Free-space part of each point (shape (k, 2)): index into ``parts`` of a part within
-    :data:`PART_SNAP_M`, ``main`` when that one is among them, else the lowest; ``-1`` if none."""
+    """Free-space part of each point (shape (k, 2)): index into ``parts`` of the part holding
+    it, else of a part within :data:`PART_SNAP_M` (``main`` if that one is among them, else the
+    lowest); ``-1`` if none."""
     xy = np.asarray(xy, dtype=float).reshape(-1, 2)
     out = np.full(len(xy), -1, dtype=np.int64)
     if len(parts) == 0 or len(xy) == 0:
         return out
+    for k, part in enumerate(parts):  # interiors: prepared point-in-polygon, fast
+        todo = np.flatnonzero(out < 0)
+        shapely.prepare(part)
+        out[todo[shapely.contains_xy(part, xy[todo, 0], xy[todo, 1])]] = k
+    rest = np.flatnonzero(out < 0)  # on or just outside a part's boundary
+    if len(rest) == 0:
+        return out
     tree = shapely.STRtree(parts)
-    pt_i, part_i = tree.query(shapely.points(xy), predicate="dwithin", distance=PART_SNAP_M)
+    pt_i, part_i = tree.query(shapely.points(xy[rest]), predicate="dwithin", distance=PART_SNAP_M)
     if len(pt_i) == 0:
         return out
     rank = np.where(part_i == main, -1, part_i)  # the main part wins ties
     order = np.lexsort((rank, pt_i))
     pt_i, part_i = pt_i[order], part_i[order]
     first = np.r_[True, pt_i[1:] != pt_i[:-1]]
-    out[pt_i[first]] = part_i[first]
+    out[rest[pt_i[first]]] = part_i[first]
     return out
 
 
@@ -231,8 +250,10 @@ def build_candidates(
     parts = free_parts(free)
     comp = part_of(parts, xy)
     main = _main_part(parts, comp, start_xy)
-    if main >= 0:
-        comp = part_of(parts, xy, main=main)
+    if main >= 0:  # a point on the boundary of the main part and another part: main
+        other = np.flatnonzero(comp != main)
+        near = shapely.dwithin(parts[main], shapely.points(xy[other]), PART_SNAP_M)
+        comp[other[near]] = main
     edges, lengths = _walking_edges(ij, xy, g, free)
     return Candidates(
         xy, ij, g, edges, lengths, comp, (comp == main) & (main >= 0), free,
