@@ -174,3 +174,15 @@ def test_leaving_every_exempt_piece_uncovered_only_makes_short_stretches(walls, 
     # and a plain "drop every short piece" rule would break it whenever short pieces touch
     short = cov.piece_length_m < gap
     assert not (ex & ~short).any()
+
+
+def test_new_parameters_are_validated_and_round_trip():
+    from planner.errors import ParameterError
+
+    with pytest.raises(ParameterError, match="min_gap_m must be >= 0"):
+        PlanParameters(min_gap_m=-0.01)
+    with pytest.raises(ParameterError, match="walk_model must be one of free, grid"):
+        PlanParameters(walk_model="diagonal")
+    p = PlanParameters(min_gap_m=0.0, walk_model="grid")
+    assert PlanParameters.from_json(json.loads(json.dumps(p.to_json()))) == p
+    assert {"min_gap_m": 0.05, "walk_model": "free"}.items() <= PlanParameters().to_json().items()
