@@ -143,14 +143,15 @@ def test_four_metre_passage_keeps_the_rows_at_the_clearance_and_the_hand_optimum
     params = PARAMS.replace(grid_step_m=2.0)
     c = build_candidates(site, params)
     d = shapely.distance(site.blocked(), shapely.points(c.xy))
-    # every candidate lies exactly at the clearance (rows y = 2 and y = 4, x = 0, 2, ..., 60)
-    assert len(c) == 62 and np.all(np.abs(d - 1.0) <= CLEARANCE_TOL_M) and c.reachable.all()
+    # every candidate lies exactly at the clearance (rows y = 2 and y = 4, x = 2, 4, ..., 58;
+    # x = 0 and 60 lie on the boundary line, which is not inside)
+    assert len(c) == 58 and np.all(np.abs(d - 1.0) <= CLEARANCE_TOL_M) and c.reachable.all()
     assert sorted(set(np.round(c.xy[:, 1] - Y0, 6))) == [2.0, 4.0]
     # Hand optimum. A standpoint at distance d from the facade scans |t - x| <= d tan 70 deg:
     # 8.2424 m from row y = 4 (d = 3), 2.7475 m from row y = 2 (d = 1). So each standpoint
     # scans at most 16.485 m of the 60 m facade: at least ceil(60 / 16.485) = 4. Four suffice:
     # x = 8, 24, 40, 56 on row y = 4 scan [-0.24, 16.24], [15.76, 32.24], [31.76, 48.24],
-    # [47.76, 64.24] (no grid point x <= 8.24 is further right than 8, and so on).
+    # [47.76, 64.24] (no candidate x <= 8.24 is further right than 8, and so on).
     res = make_plan(site, params, route=False)
     assert res.plan["solver"]["status"] == "optimal"
     assert len(res.plan["standpoints"]) == 4

@@ -168,7 +168,8 @@ def test_square_is_infeasible_at_25_m(square_problem: CoverProblem) -> None:
 
 
 def test_flow_and_cuts_agree_on_campus() -> None:
-    problem = _sample_problem("campus", grid_step_m=3.0, min_overlap_m=30.0)
+    # min_gap_m=0: every piece a target (with the 0.05 m default the flow model needs ~100 s)
+    problem = _sample_problem("campus", grid_step_m=3.0, min_overlap_m=30.0, min_gap_m=0.0)
     got = {
         m: solve_network(problem, NetworkOptions(connectivity_model=m, time_limit_s=60))
         for m in CONNECTIVITY_MODELS

@@ -129,18 +129,18 @@ def free_parts(free: BaseGeometry) -> NDArray[np.object_]:
 
 
 def keeps_clearance(site: Site, xy: NDArray[np.float64], clearance_m: float) -> NDArray[np.bool_]:
-    """Points (shape (k, 2), site CRS) that may be standpoints: inside the boundary, outside
-    restricted areas, not inside a building/obstacle and at distance ``>= clearance_m -``
-    :data:`CLEARANCE_TOL_M` from every one (the closed clearance constraint), shape (k,).
+    """Points (shape (k, 2), site CRS) that may be standpoints, shape (k,): strictly inside the
+    boundary, not in or on a restricted area, not inside a building/obstacle and at distance
+    ``>= clearance_m - CLEARANCE_TOL_M`` from every one (the closed clearance constraint).
 
     The distance test runs against every ring edge of the buildings and obstacles (an STRtree
     of segments: small envelopes, so each point meets only the few edges near it)."""
     xy = np.asarray(xy, dtype=float).reshape(-1, 2)
     pts = shapely.points(xy)
     shapely.prepare(site.boundary)
-    ok = shapely.covers(site.boundary, pts)
+    ok = shapely.contains(site.boundary, pts)  # strictly inside, as before: not on its line
     if len(site.restricted):
-        ok &= ~shapely.contains(shapely.union_all(site.restricted), pts)
+        ok &= ~shapely.intersects(shapely.union_all(site.restricted), pts)
     blocked = site.blocked()
     if blocked.is_empty:
         return ok
