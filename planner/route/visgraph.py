@@ -14,11 +14,11 @@ graph on the reflex vertices plus the query points whose edges are the mutually 
 1.2 mm closer than ``clearance_m`` at a corner, plus the :data:`PART_SNAP_M` tolerance).
 
 Why this and not a fine grid with smoothing: old-town free spaces have few vertices (Helsinki
-300 m x 300 m at 1 m clearance: 1,801 reflex vertices), a numba pass tests the tangency of all
+300 m x 300 m at 1 m clearance: 1,776 reflex vertices), a numba pass tests the tangency of all
 vertex pairs in milliseconds, and the few survivors are tested for visibility in one vectorised
-GEOS call against one prepared polygon; the graph (1,987 edges there) takes about 0.2 s and the
+GEOS call against one prepared polygon; the graph (1,964 edges there) takes 0.12-0.16 s and the
 result is exact, where a grid is neither exact nor cheaper (``bench/bench_route.py`` prints the
-timings: 0.3-0.6 s for the whole 60-standpoint distance matrix).
+timings: 0.07-0.4 s for a whole 60-standpoint distance matrix).
 
 Edges only join vertices/points of the same free-space part (parts touching in a single point
 are separate, as in reachability). Visibility is tested against ``F`` grown by
