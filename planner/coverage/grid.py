@@ -234,10 +234,11 @@ def build_candidates(
     ii, jj = np.meshgrid(i.astype(np.int64), j.astype(np.int64), indexing="ij")
     ij = np.stack([ii.ravel(), jj.ravel()], axis=1)
     xy = ij.astype(float) * g
-    if params.clearance_m > 2 * PART_SNAP_M:  # prefilter: points surely too close
-        inner = shapely.buffer(
-            site.blocked(), params.clearance_m - 2 * PART_SNAP_M, quad_segs=BUFFER_QUAD_SEGS
-        )
+    # Prefilter: points surely too close. The margin exceeds GEOS's buffer input simplification
+    # (up to 1 % of the distance) and the circle chords, so no point at the clearance is lost.
+    inner_m = 0.97 * params.clearance_m - 2 * PART_SNAP_M
+    if inner_m > 0:
+        inner = shapely.buffer(site.blocked(), inner_m, quad_segs=BUFFER_QUAD_SEGS)
         keep = ~shapely.contains_xy(inner, xy[:, 0], xy[:, 1])
         ij, xy = ij[keep], xy[keep]
     ok = keeps_clearance(site, xy, params.clearance_m)
