@@ -19,6 +19,8 @@ OBJECTIVES = ("count", "survey-time")
 
 #: Largest candidate grid built without ``force=True`` (documented in the README).
 MAX_CANDIDATES = 200_000
+#: Walk models (``walk_model``): continuous free space (default) or the octilinear grid.
+WALK_MODELS = ("free", "grid")
 
 
 @dataclass(frozen=True, slots=True)
@@ -58,6 +60,12 @@ class PlanParameters:
         Time per station (setup + a 360° scan), seconds (> 0; default 120).
     walk_speed_mps : float
         Walking speed between stations, metres per second (> 0; default 1.0, a walking robot).
+    min_gap_m : float
+        The plan may leave observable wall uncovered only in maximal contiguous stretches each
+        shorter than this, metres (listed as ``coverage.ignored_slivers``); 0 = cover exactly.
+    walk_model : str
+        ``"free"``: walking distances and route polylines are shortest paths in the continuous
+        walkable space (any angle); ``"grid"``: the paper's octilinear moves on the grid.
     """
 
     grid_step_m: float = 1.5
@@ -73,9 +81,11 @@ class PlanParameters:
     objective: str = "count"
     scan_time_s: float = 120.0
     walk_speed_mps: float = 1.0
+    min_gap_m: float = 0.05
+    walk_model: str = "free"
 
     def __post_init__(self) -> None:
-        finite_fields(self)  # bools are bools, every number finite (planner._validate)
+        finite_fields(self)  # bools are bools, strings strings, numbers finite (_validate)
         if self.grid_step_m <= 0:
             raise ParameterError(
                 f"grid_step_m must be > 0 m, got {self.grid_step_m}; the paper uses 1.5 m."
@@ -118,6 +128,12 @@ class PlanParameters:
             )
         if self.min_constraint_m < 0:
             raise ParameterError(f"min_constraint_m must be >= 0 m, got {self.min_constraint_m}.")
+        if self.min_gap_m < 0:
+            raise ParameterError(f"min_gap_m must be >= 0 m (0 = exact), got {self.min_gap_m}.")
+        if self.walk_model not in WALK_MODELS:
+            raise ParameterError(
+                f"walk_model must be one of {', '.join(WALK_MODELS)}, got {self.walk_model!r}."
+            )
 
     @property
     def tan_incidence(self) -> float:

@@ -198,8 +198,9 @@ def make_plan(
     pinned_rows = np.arange(n_grid, n_grid + prep.n_extra, dtype=np.int64)
     t = time.perf_counter()
     problem = cover_problem(
-        prep.coverage, params, n_walls=len(site.walls), pinned=pinned_rows, forbid=forbid
-    )
+        prep.coverage, params, n_walls=len(site.walls), pinned=pinned_rows, forbid=forbid,
+        walls=site.walls,
+    )  # fmt: skip
     problem = _with_registrability(problem, prep, params)
     timings["problem"] = time.perf_counter() - t
     if len(problem.targets) == 0:
@@ -307,6 +308,7 @@ def make_plan(
             end=_standpoint_index(end, xy),
             time_limit_s=route_time_limit_s,
             split_unreachable=split_unreachable,
+            walk_model=params.walk_model,
         )
         timings["route"] = time.perf_counter() - t
         if isinstance(route_obj, list):
@@ -401,7 +403,7 @@ def _survey_time_plan(
         sprob = _with_registrability(
             cover_problem(
                 prep.coverage, params, n_walls=len(prep.site.walls), pinned=pinned_rows,
-                forbid=forbid, reduce=False,
+                forbid=forbid, reduce=False, walls=prep.site.walls,
             ),
             prep,
             params,
