@@ -218,7 +218,7 @@ def walking_graph(
     adj = candidates.adjacency()
     if n:
         dist0, near = cKDTree(candidates.xy).query(p)
-        on_grid = dist0 <= ON_GRID_TOL_M
+        on_grid = np.asarray(dist0 <= ON_GRID_TOL_M, dtype=bool)
     else:
         near, on_grid = np.zeros(len(p), np.int64), np.zeros(len(p), bool)
     node = np.where(on_grid, near, -1).astype(np.int64)
@@ -249,7 +249,8 @@ def walking_graph(
     for steps in CONNECT_RADII_STEPS:  # grow the radius only for points still not joined
         if len(todo) == 0:
             break
-        hits = tree.query_ball_point(off_xy[todo], r=steps * g)
+        # one list of graph nodes per point (SciPy returns an object array of lists)
+        hits = np.asarray(tree.query_ball_point(off_xy[todo], r=steps * g), dtype=object)
         src = np.repeat(todo + n, [len(h) for h in hits]).astype(np.int64)
         dst = np.concatenate([np.asarray(h, dtype=np.int64) for h in hits])
         src, dst = src[dst != src], dst[dst != src]
@@ -290,7 +291,7 @@ def _free_walking_graph(
             + ". Move them into free space or lower clearance_m."
         )
     if len(candidates):
-        off_grid = cKDTree(candidates.xy).query(p)[0] > ON_GRID_TOL_M
+        off_grid = np.asarray(cKDTree(candidates.xy).query(p)[0] > ON_GRID_TOL_M, dtype=bool)
     else:
         off_grid = np.ones(len(p), dtype=bool)
     return graph, graph_xy, node, off_grid

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 import shapely
 from numpy.typing import NDArray
-from shapely.geometry import Polygon, box
+from shapely.geometry import MultiPolygon, Polygon, box
 from shapely.geometry.base import BaseGeometry
 
 from planner._validate import check_metric, finite_number
@@ -300,9 +300,9 @@ def build_site(
         for f in by_kind[kind]:
             g = project(f.geometry)
             if simplify_m > 0:
-                n_before += shapely.get_num_coordinates(g)
+                n_before += int(shapely.get_num_coordinates(g))
                 g = shapely.simplify(g, simplify_m, preserve_topology=True)
-                n_after += shapely.get_num_coordinates(g)
+                n_after += int(shapely.get_num_coordinates(g))
             parts = _clean_polygons([g], [f.label], kind, notes)
             out.extend(parts)
             hs.extend([f.height_m] * len(parts))
@@ -357,7 +357,7 @@ def site_from_metric(
     obstacles: Sequence[Polygon] = (),
     obstacle_heights_m: Sequence[float | None] | None = None,
     restricted: Sequence[Polygon] = (),
-    boundary: Polygon | None = None,
+    boundary: BaseGeometry | None = None,
     crs: str = "EPSG:32632",
     max_range_m: float = 50.0,
     name: str = "site",
@@ -406,10 +406,10 @@ def site_from_metric(
         minx, miny, maxx, maxy = shapely.total_bounds(buildings)
         m = max_range_m / 2
         boundary = box(minx - m, miny - m, maxx + m, maxy + m)
-    if boundary.geom_type == "MultiPolygon":
+    if isinstance(boundary, MultiPolygon):
         boundary = max(boundary.geoms, key=lambda p: p.area)
         notes.append("The boundary had several parts; kept the largest.")
-    if boundary.geom_type != "Polygon" or boundary.area <= 0:
+    if not isinstance(boundary, Polygon) or boundary.area <= 0:
         raise SiteGeometryError("The boundary is not a polygon with area.")
     # Keep buildings/obstacles that can matter: within max_range of the boundary.
     reach = boundary.buffer(max_range_m)

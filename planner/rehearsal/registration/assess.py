@@ -125,9 +125,10 @@ def network_conditioning(
             for cj, jj in blocks:
                 h[ci : ci + 6, cj : cj + 6] += ji.T @ lam @ jj
     h += 1e-9 * np.eye(len(h))  # a direction nothing fixes: huge (not infinite) variance
-    cov = np.linalg.inv(h)
+    cov = np.asarray(np.linalg.inv(h), dtype=np.float64)
     for i in free:
-        c = cov[col[i] : col[i] + 6, col[i] : col[i] + 6]
+        k = col[int(i)]
+        c = cov[k : k + 6, k : k + 6]
         rot = net.poses[i][:3, :3]
         wt, vt = np.linalg.eigh(c[3:, 3:])
         wr, vr = np.linalg.eigh(c[:3, :3])

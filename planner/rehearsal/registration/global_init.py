@@ -129,7 +129,8 @@ def _levelled_search(
         cell: float, yaws: NDArray[np.float64]
     ) -> list[tuple[float, float, NDArray[np.float64]]]:
         t_min = t_wall.min(axis=0) - radius
-        t_shape = tuple(int(v) for v in np.ceil((t_wall.max(axis=0) + radius - t_min) / cell) + 1)
+        t_hi = np.ceil((t_wall.max(axis=0) + radius - t_min) / cell) + 1
+        t_shape = (int(t_hi[0]), int(t_hi[1]))
         s_n = int(np.ceil(2 * radius / cell)) + 1
         pad = (t_shape[0] + s_n, t_shape[1] + s_n)  # linear (not circular) correlation
         target = gaussian_filter(np.minimum(_occupancy(t_wall, t_min, t_shape, cell), 1.0), 1.0)

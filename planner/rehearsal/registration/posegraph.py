@@ -66,11 +66,11 @@ def _optimise_component(
     lb = np.array([local[int(i)] for i in ib])
     tree = minimum_spanning_tree(coo_matrix((w, (la, lb)), shape=(m, m))).tocoo()
     nbrs: dict[int, list[tuple[int, int, bool]]] = {n: [] for n in range(m)}
-    lookup = {}
+    lookup: dict[tuple[int, int], int] = {}
     for j, (x, y) in enumerate(zip(la, lb, strict=True)):
         lookup.setdefault((int(x), int(y)), j)
     for x, y in zip(tree.row, tree.col, strict=True):
-        j = lookup.get((int(x), int(y)), lookup.get((int(y), int(x))))
+        j = lookup.get((int(x), int(y)), lookup.get((int(y), int(x)), -1))
         forward = (int(la[j]), int(lb[j])) == (int(x), int(y))
         nbrs[int(x)].append((int(y), j, forward))
         nbrs[int(y)].append((int(x), j, not forward))
@@ -207,7 +207,7 @@ def optimise_pose_graph(
         improved = False
         for _ in range(12):
             a_mat = h + mu * np.diag(np.maximum(diag, floor)) + floor * np.eye(nvar)
-            delta = -np.linalg.solve(a_mat, g)
+            delta = np.asarray(-np.linalg.solve(a_mat, g), dtype=np.float64)
             trial = p.copy()
             for n in free:
                 trial[n] = p[n] @ _exp(delta[col[n] : col[n] + 6])

@@ -63,12 +63,12 @@ class ScanSet:
     @property
     def has_initial(self) -> NDArray[np.bool_]:
         """Which stations have an initial pose, shape (k,)."""
-        return np.isfinite(self.initial_poses).all(axis=(1, 2))
+        return np.asarray(np.isfinite(self.initial_poses).all(axis=(1, 2)), dtype=bool)
 
     @property
     def has_true(self) -> NDArray[np.bool_]:
         """Which stations have a true pose, shape (k,)."""
-        return np.isfinite(self.true_poses).all(axis=(1, 2))
+        return np.asarray(np.isfinite(self.true_poses).all(axis=(1, 2)), dtype=bool)
 
     def index_of(self, station_id: int) -> int:
         """Position of a station id in this set."""
@@ -165,11 +165,11 @@ def load_scan_dir(path: str | Path, *, use_initial_poses: bool = True) -> ScanSe
         ids.append(int(nums[-1]) if nums else i)
     if len(set(ids)) != len(ids):
         ids = list(range(len(files)))
-    clouds = [read_cloud(p) for p in files]
-    crs = next((c.crs for c in clouds if c.crs), None)
+    read = [read_cloud(p) for p in files]
+    crs = next((c.crs for c in read if c.crs), None)
     nan = np.full((len(files), 4, 4), np.nan)
     return ScanSet(
-        np.array(ids), tuple(c.xyz for c in clouds), nan, nan.copy(), np.zeros(3), crs, str(folder)
+        np.array(ids), tuple(c.xyz for c in read), nan, nan.copy(), np.zeros(3), crs, str(folder)
     )
 
 
