@@ -174,8 +174,21 @@ def test_metrics_markdown():
         n_edges=3,
         connected=False,
     )
-    for part in ("4", "1 pinned", "3 / 25.0 %", "2.0 m", "120.4 m", "NOT connected", "Edited"):
+    for part in ("4", "1 pinned", "2.0 m", "50 cm", "120.4 m", "NOT one connected", "Edited by"):
         assert part in text
+    assert "best found" not in text  # an edited plan does not claim the solver's status
+    planned = metrics_markdown(
+        n=3,
+        n_pinned=0,
+        colouring=None,
+        plan={"solver": {"bound": 3.0, "gap": 0.0, "seconds": 1.5, "status": "optimal"}},
+        route_length_m=None,
+        route_note="",
+        edited=False,
+        n_edges=2,
+        connected=True,
+    )
+    assert "proven fewest" in planned and "At least needed:** 3 standpoints" in planned
 
 
 # --------------------------------------------------------------------------------------------
@@ -230,7 +243,7 @@ def test_invalid_parameters_are_reported_not_planned(app):
     app.gui.params["min_range_m"].value = 20.0
     app.gui.params["max_range_m"].value = 10.0  # below min range
     assert app.runner.generation == gen + 1  # only the first change was valid
-    assert "max_range_m" in app.last_error
+    assert "Max range" in app.last_error and "_m" not in app.last_error
 
 
 def test_drag_updates_coverage_overlap_and_viewshed_live(app):
@@ -251,9 +264,9 @@ def test_drag_updates_coverage_overlap_and_viewshed_live(app):
     assert app._viewsheds[0][0] == tuple(far)
     marker = app._markers[0].position
     np.testing.assert_allclose(app.frame.to_site(np.asarray(marker))[0], far, atol=1e-6)
-    assert "stale" in app.route_note
+    assert "out of date" in app.route_note
     app.finish_move()
-    assert "stale" not in app.route_note and app.route_length_m > 0
+    assert "out of date" not in app.route_note and app.route_length_m > 0
     # "check my plan" gives the same evaluation as planner check
     report = app.check_plan()
     _, ref_report = check(app.site, app.live_params, app.standpoints.xy, prepared=app.prepared)
@@ -354,13 +367,18 @@ def test_bad_uploads_keep_the_site(app):
     assert "limit" in app.last_error
     assert app.site is site and len(app.standpoints) == 3
     assert sum(t == "Upload rejected" for t, _ in app.messages) == 4
-    # the upload button's callback takes the same path
-    app._on_upload(
+    # the upload button's callback takes the same path (read in the background)
+    app.on_upload(
         SimpleNamespace(
-            target=SimpleNamespace(value=SimpleNamespace(name="x.osm", content=b"<osm><broken"))
+            client=None,
+            target=SimpleNamespace(
+                value=SimpleNamespace(name="x.osm", content=b"<osm><broken"), _impl=None
+            ),
         )
     )
+    assert app.wait_idle(60)
     assert app.site is site and "Upload rejected" in app.last_error
+    assert all("/tmp" not in b for _, b in app.messages)  # no temporary paths
 
 
 def test_good_upload_replaces_the_site(app, samples):
@@ -369,24 +387,37 @@ def test_good_upload_replaces_the_site(app, samples):
     assert app.site.name == "my square"
     assert app.plan is None and len(app.standpoints) == 0  # planned afresh for the new site
     assert app.wait_idle(120)
+    # an uploaded site opens with the paper's defaults (50 m overlap): infeasible on one 20 m
+    # building, said in words, and the controls are marked as not planned
+    assert app.params == PlanParameters() and app.plan is None
+    assert "largest min overlap that can be connected is 20.0 m" in app.last_error
+    assert "Not planned" in app.gui.pending.content
+    app.gui.params["min_overlap_m"].value = 10.0
+    assert app.wait_idle(120)
     assert app.plan is not None and app.plan["site"]["name"] == "my square"
-    assert app.gui.site_picker.value == "my square"
+    assert app.gui.site_picker.value == "my square" and not app.pending
     assert ("Site loaded", "my square: 1 buildings.") in app.messages
 
 
-def test_pick_sample_site(square, samples, tmp_path):
+def test_pick_sample_site_opens_with_its_defaults(square, samples, tmp_path):
     (tmp_path / "square.geojson").write_bytes((samples / "square.geojson").read_bytes())
     (tmp_path / "other.geojson").write_bytes((samples / "square.geojson").read_bytes())
     opts = AppOptions(backend="thread", debounce_s=0.0, samples_dir=tmp_path)
-    with running_app(square, params=SQUARE, options=opts) as a:
+    other = load_site(tmp_path / "other.geojson")
+    with running_app(
+        other, params=PlanParameters(min_overlap_m=12.0, max_range_m=30.0), options=opts
+    ) as a:
         assert a.wait_idle(120)
         assert set(a.gui.site_picker.options) == {"square", "other"}
-        a.gui.site_picker.value = "other"
-        assert a.site.name == "other"
+        a.gui.site_picker.value = "square"
+        assert a.site.name == "square"
+        # nothing carries over from the other site: the square's documented 10 m overlap
+        assert a.params == PlanParameters(min_overlap_m=10.0)
+        assert a.gui.params["max_range_m"].value == 50.0
         assert a.wait_idle(120)
-        assert a.plan["site"]["name"] == "other"
+        assert a.plan["site"]["name"] == "square" and len(a.standpoints) == 3
         a.load_sample("missing")
-        assert a.site.name == "other" and "does not exist" in a.last_error
+        assert a.site.name == "square" and "does not exist" in a.last_error
 
 
 def test_exports(app):
@@ -411,7 +442,7 @@ def test_exports(app):
     with pytest.raises(ValueError, match="Unknown export"):
         app.export_bytes("pdf")
     sent = []
-    app._on_export(
+    app.on_export(
         SimpleNamespace(
             client=SimpleNamespace(send_file_download=lambda n, d, **kw: sent.append((n, d)))
         ),

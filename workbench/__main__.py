@@ -1,20 +1,25 @@
-"""``python -m workbench [SITE] [--bbox ...] [--port 8080] [--host 127.0.0.1]``.
+"""``python -m workbench [SITE] [--bbox ...] [--port 8080] [--host 127.0.0.1] [--shared]``.
 
-Serves the workbench for SITE (default: the campus sample) and prints its URL. It binds to
-127.0.0.1 unless ``--host`` says otherwise, and then warns that anyone who can reach that
-address can use it.
+Serves the workbench for SITE (default: the campus sample) and prints its URL. Every browser
+tab gets its own session unless ``--shared`` (one state for everyone). It binds to 127.0.0.1
+unless ``--host`` says otherwise, and then warns that anyone who can reach that address can use
+it. Bad options, an unusable address or port, and an unreadable site are one ``error:`` line
+and exit code 2, never a traceback or a hang.
 """
 
 from __future__ import annotations
 
 import argparse
 import ipaddress
+import math
 import signal
+import socket
 import sys
 import time
 from pathlib import Path
+from typing import NoReturn
 
-from workbench.app import SAMPLES_DIR
+from workbench.sites import SAMPLES_DIR
 
 DEFAULT_SITE = SAMPLES_DIR / "campus.geojson"
 
@@ -34,8 +39,39 @@ def parse_bbox(text: str) -> tuple[float, float, float, float]:
     return vals  # type: ignore[return-value]
 
 
+def parse_port(text: str) -> int:
+    """A TCP port 1..65535 (argparse type)."""
+    try:
+        port = int(text)
+    except ValueError:
+        port = -1
+    if not 1 <= port <= 65535:
+        raise argparse.ArgumentTypeError(f"--port must be a number from 1 to 65535, got {text!r}")
+    return port
+
+
+def parse_seconds(text: str) -> float:
+    """A positive, finite number of seconds (argparse type)."""
+    try:
+        v = float(text)
+    except ValueError:
+        v = math.nan
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(
+            f"--time-limit-s must be a number of seconds > 0, got {text!r}"
+        )
+    return v
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"error: {message} (see python -m workbench --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = _Parser(
         prog="python -m workbench",
         description="Interactive scan-planning workbench (opens in the browser).",
     )
@@ -54,7 +90,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--boundary", default=None, help="GeoJSON file with the boundary polygon")
     p.add_argument("--crs", default=None, help="metric CRS (default: the UTM zone of the site)")
-    p.add_argument("--port", type=int, default=8080, help="HTTP port (default 8080)")
+    p.add_argument("--port", type=parse_port, default=8080, help="HTTP port (default 8080)")
     p.add_argument(
         "--host",
         default="127.0.0.1",
@@ -62,9 +98,21 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--time-limit-s",
-        type=float,
+        type=parse_seconds,
         default=20.0,
         help="initial network solver time limit, seconds (default 20)",
+    )
+    p.add_argument(
+        "--shared",
+        action="store_true",
+        help="one state for everyone (e.g. a teacher projecting); default: every browser tab "
+        "has its own site, parameters and plan",
+    )
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="planner processes shared by all tabs (default 2)",
     )
     return p
 
@@ -78,10 +126,36 @@ def _is_loopback(host: str) -> bool:
         return False
 
 
+def check_address(host: str, port: int) -> str | None:
+    """Why ``host:port`` cannot be served (``None`` when it can be bound)."""
+    try:
+        infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)
+    except (socket.gaierror, UnicodeError, ValueError):
+        return f"--host {host!r} is not an address of this machine (try 127.0.0.1 or 0.0.0.0)."
+    family, _, _, _, addr = infos[0]
+    with socket.socket(family, socket.SOCK_STREAM) as s:
+        try:
+            s.bind(addr)
+        except OSError as exc:
+            if exc.errno in (98, 48):  # in use: viser moves on to the next free port
+                return None
+            return f"cannot listen on {host}:{port} ({exc.strerror or exc})."
+    return None
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    from planner._stderr import filter_native_stderr
     from planner.errors import PlannerError
     from planner.site.model import load_site
+
+    problem = check_address(args.host, args.port)
+    if problem is not None:
+        print(f"error: {problem}", file=sys.stderr)
+        return 2
+    if args.workers is not None and args.workers < 1:
+        print(f"error: --workers must be at least 1, got {args.workers}.", file=sys.stderr)
+        return 2
 
     if not _is_loopback(args.host):
         print(
@@ -96,19 +170,41 @@ def main(argv: list[str] | None = None) -> int:
     except PlannerError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except (ValueError, TypeError, KeyError, IndexError, RecursionError) as exc:
+        print(f"error: cannot read {args.site}: {exc}", file=sys.stderr)
+        return 2
+    filter_native_stderr()  # SCIP's harmless event-handler lines (workers inherit the filter)
     import viser
 
     from workbench.app import AppOptions, build_app
+    from workbench.runner import DEFAULT_WORKERS
 
-    server = viser.ViserServer(host=args.host, port=args.port, verbose=False)
+    try:
+        server = viser.ViserServer(host=args.host, port=args.port, verbose=False)
+    except (OSError, OverflowError, ValueError) as exc:
+        print(
+            f"error: cannot start the server on {args.host}:{args.port} ({exc}).", file=sys.stderr
+        )
+        return 2
     port = server.get_port()
     if port != args.port:
         print(f"note: port {args.port} is busy; using {port}.", file=sys.stderr)
-    app = build_app(server, site, options=AppOptions(time_limit_s=args.time_limit_s))
+    opts = AppOptions(
+        time_limit_s=args.time_limit_s,
+        shared=args.shared,
+        workers=args.workers or DEFAULT_WORKERS,
+    )
+    try:
+        app = build_app(server, site, options=opts)
+    except PlannerError as exc:
+        server.stop()
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     shown = "127.0.0.1" if args.host in ("0.0.0.0", "::") else args.host
+    mode = "one shared session" if args.shared else "one session per browser tab"
     print(
         f"workbench: {site.name} ({len(site.buildings)} buildings, {site.crs}) ready in "
-        f"{time.perf_counter() - t0:.1f} s",
+        f"{time.perf_counter() - t0:.1f} s; {mode}, {opts.workers} planner workers",
         flush=True,
     )
     print(f"open http://{shown}:{port}  (Ctrl+C to stop)", flush=True)

@@ -27,7 +27,7 @@ import tempfile
 import threading
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -39,7 +39,6 @@ from planner.site.model import Site
 if TYPE_CHECKING:
     from planner.rehearsal.clouds import PointCloud
     from planner.rehearsal.registration import RegistrationResult
-    from workbench.app import App
 
 #: Largest number of points sent to the browser.
 MAX_DISPLAY_POINTS = 200_000
@@ -69,6 +68,49 @@ PALETTE = np.array(
     dtype=np.uint8,
 )
 COLOUR_MODES = ("station", "distance to reference")
+#: Colour of a stale cloud (simulated from standpoints that have changed since).
+STALE_RGB = (175, 175, 175)
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class InspectInput:
+    """What a simulation starts from: a snapshot of the host's plan.
+
+    Attributes
+    ----------
+    site : Site
+    standpoints_xy : ndarray, shape (k, 2)
+        Site CRS, metres.
+    edges : ndarray, shape (e, 2), int64
+        Overlap edges (standpoint index pairs) to register along.
+    params : PlanParameters
+        The scanner's range and incidence limits.
+    version : int
+        The host's standpoint version (a cloud simulated from an older one is stale).
+    """
+
+    site: Site
+    standpoints_xy: NDArray[np.float64]
+    edges: NDArray[np.int64]
+    params: PlanParameters
+    version: int
+
+
+class InspectHost(Protocol):
+    """What the panel needs from its host (a workbench session).
+
+    ``server`` is where the panel draws (a viser server or one client: anything with ``gui``,
+    ``scene`` and ``atomic()``); ``frame`` maps the site CRS to scene coordinates.
+    """
+
+    server: Any
+    frame: Any
+
+    def notify(
+        self, title: str, body: str, *, color: str | None = None, seconds: float = 8.0
+    ) -> None: ...
+
+    def inspect_input(self) -> InspectInput: ...
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -339,16 +381,18 @@ def edge_table(result: RegistrationResult | None) -> str:
 class InspectPanel:
     """GUI folder and scene layer ``/inspect`` of the app (see the module docstring)."""
 
-    def __init__(self, app: App) -> None:
-        self.app = app
-        gui = app.server.gui
+    def __init__(self, host: InspectHost) -> None:
+        self.host = host
+        gui = host.server.gui
+        self.version: int | None = None  # host version the simulated cloud was made from
+        self.stale = False
         self.data: InspectData | None = None
         self._lock = threading.Lock()
         self._busy = False
         self.hidden: set[int] = set()
         self._station_boxes: dict[int, Any] = {}
         self.last_error: str | None = None
-        self.layer = app.server.scene.add_frame("/inspect", show_axes=False)
+        self.layer = host.server.scene.add_frame("/inspect", show_axes=False)
         with gui.add_folder("Inspect clouds", expand_by_default=False):
             self.step = gui.add_slider(
                 "Scanner step (°)", min=0.2, max=2.0, step=0.1, initial_value=0.5
@@ -370,29 +414,28 @@ class InspectPanel:
 
     def simulate(self) -> InspectData:
         """Simulate and register the app's current standpoints (blocking)."""
-        app = self.app
-        with app._lock:
-            xy = app.standpoints.xy.copy()
-            edges = app.edges.copy()
-            params = app.live_params
-            site = app.site
+        inp = self.host.inspect_input()
         data = simulate_and_register(
-            site, xy, edges, params, angular_step_deg=float(self.step.value)
+            inp.site,
+            inp.standpoints_xy,
+            inp.edges,
+            inp.params,
+            angular_step_deg=float(self.step.value),
         )
-        self.set_data(data)
+        self.set_data(data, version=inp.version)
         return data
 
     def simulate_async(self) -> threading.Thread | None:
         """Run :meth:`simulate` in a background thread (one at a time)."""
         with self._lock:
             if self._busy:
-                self.app.notify("Inspect", "A simulation is already running.")
+                self.host.notify("Inspect", "A simulation is already running.")
                 return None
             self._busy = True
 
         def work() -> None:
             try:
-                self.app.notify("Inspect", "Simulating and registering scans…", seconds=4)
+                self.host.notify("Inspect", "Simulating and registering scans…", seconds=4)
                 self.simulate()
             except PlannerError as exc:
                 self._fail(str(exc))
@@ -408,10 +451,8 @@ class InspectPanel:
         """Inspect an uploaded cloud; on a problem keep the current one and say why."""
         try:
             cloud = read_uploaded_cloud(name, content)
-            with self.app._lock:
-                xy = self.app.standpoints.xy.copy()
-                site = self.app.site
-            self.set_data(inspect_cloud(site, cloud, standpoints_xy=xy))
+            inp = self.host.inspect_input()
+            self.set_data(inspect_cloud(inp.site, cloud, standpoints_xy=inp.standpoints_xy))
         except PlannerError as exc:
             self._fail(f"{name}: {exc}")
             return False
@@ -423,13 +464,16 @@ class InspectPanel:
 
     def _fail(self, message: str) -> None:
         self.last_error = message
-        self.app.notify("Inspect failed", message, color="red", seconds=15)
+        self.host.notify("Inspect failed", message, color="red", seconds=15)
 
     # ---- display ------------------------------------------------------------------------
 
-    def set_data(self, data: InspectData) -> None:
-        """Show a new cloud (replaces the previous one as a whole)."""
+    def set_data(self, data: InspectData, *, version: int | None = None) -> None:
+        """Show a new cloud (replaces the previous one as a whole); ``version`` is the host's
+        standpoint version a simulated cloud was made from (``None``: an uploaded cloud)."""
         self.data = data
+        self.version = version
+        self.stale = False
         self.hidden = set()
         for box in self._station_boxes.values():
             with contextlib.suppress(Exception):
@@ -437,7 +481,7 @@ class InspectPanel:
         self._station_boxes = {}
         with self.stations_folder:
             for sid in data.station_ids.tolist():
-                box = self.app.server.gui.add_checkbox(f"Station {sid}", True)
+                box = self.host.server.gui.add_checkbox(f"Station {sid}", True)
                 box.on_update(lambda e, s=sid: self.toggle_station(s, bool(e.target.value)))
                 self._station_boxes[sid] = box
         s = data.stats
@@ -464,8 +508,26 @@ class InspectPanel:
         self.summary.content = "No cloud yet."
         self.histogram.visible = False
         self.edges_md.content = ""
-        self.app.server.scene.remove_by_name("/inspect/cloud")
-        self.app.server.scene.remove_by_name("/inspect/edges")
+        self.version = None
+        self.stale = False
+        self.host.server.scene.remove_by_name("/inspect/cloud")
+        self.host.server.scene.remove_by_name("/inspect/edges")
+
+    def plan_changed(self, version: int) -> None:
+        """The host's standpoints changed: a cloud simulated from older ones is greyed and
+        marked stale."""
+        if self.data is None or self.version is None or self.stale or version == self.version:
+            return
+        self.stale = True
+        self.summary.content = (
+            "**Stale** — the plan changed after this simulation: the grey cloud shows the old "
+            "standpoints. Press “Simulate + register scans” again.  \n" + self.summary.content
+        )
+        self.redraw()
+
+    def close(self) -> None:
+        """Forget the cloud (the host is closing)."""
+        self.data = None
 
     def toggle_station(self, station_id: int, visible: bool) -> None:
         """Show or hide the points of one station."""
@@ -484,19 +546,21 @@ class InspectPanel:
         data = self.data
         if data is None:
             return
-        app = self.app
-        scene = app.server.scene
+        host = self.host
+        scene = host.server.scene
         keep = self.visible_mask()
         idx = data.display[keep]
         rgb = point_colours(data, str(self.colour_by.value))[keep]
-        origin = np.array([*app.frame.origin, 0.0])
+        if self.stale:
+            rgb = np.broadcast_to(np.array(STALE_RGB, np.uint8), rgb.shape).copy()
+        origin = np.array([*host.frame.origin, 0.0])
         pts = (data.cloud.xyz[idx] - origin).astype(np.float32)
-        with app.server.atomic():
+        with host.server.atomic():
             scene.add_point_cloud("/inspect/cloud", pts, rgb, point_size=0.06, precision="float32")
             self._draw_edges()
 
     def _draw_edges(self) -> None:
-        data, scene = self.data, self.app.server.scene
+        data, scene = self.data, self.host.server.scene
         res = data.registration if data is not None else None
         if res is None or len(res.edges) == 0:
             scene.remove_by_name("/inspect/edges")
@@ -507,7 +571,7 @@ class InspectPanel:
             a, b = int(res.edges.a[i]), int(res.edges.b[i])
             if a not in pos or b not in pos or not np.isfinite([*pos[a], *pos[b]]).all():
                 continue
-            p = self.app.frame.to_local(np.array([pos[a], pos[b]]), 3.0)
+            p = self.host.frame.to_local(np.array([pos[a], pos[b]]), 3.0)
             segs.append(p)
             cols.append(STATUS_RGB.get(res.edges.status[i], (0, 0, 0)))
         if not segs:

@@ -6,7 +6,14 @@ A finished job is delivered to ``on_done`` only if its generation is still the n
 the app never shows a result that a later request has superseded, and results are applied by
 the app in one atomic scene update.
 
-Two backends run the job (:func:`run_job`: ``prepare`` + ``make_plan``):
+Workers come from a :class:`WorkerPool` shared by every session of the app: at most
+``size`` jobs run at once (default :data:`DEFAULT_WORKERS`); a session whose job is due while
+every worker is busy waits for one (its newer requests still replace the waiting one). A
+runner keeps its worker while it has work and gives it back when idle or closed.
+
+Jobs are :class:`PlanJob` (``prepare`` + ``make_plan``, :func:`run_job`) or :class:`SiteJob`
+(reading an uploaded site file, so that a slow or hostile file never blocks the server;
+bounded by its own time limit). Two backends run them:
 
 * ``"process"`` (the app's default): one warm worker process (``spawn`` context, so nothing of
   the server's threads is forked). Cancelling **terminates** the worker, whatever it is doing
@@ -45,6 +52,9 @@ from planner.site.model import Site
 #: Parameters that change the geometry (candidates, visibility); the others only the solve.
 GEOMETRY_FIELDS = ("grid_step_m", "min_range_m", "max_range_m", "max_incidence_deg", "clearance_m")
 BACKENDS = ("process", "thread")
+#: Planner workers shared by all sessions of one app (the machine's cores, at most 2 by default:
+#: each worker process holds a site's geometry, a few hundred MB on a town block).
+DEFAULT_WORKERS = 2
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -104,6 +114,49 @@ class PlanOutcome:
         )
 
 
+@dataclass(frozen=True, slots=True, eq=False)
+class SiteJob:
+    """Reading an uploaded site file in the worker (see :func:`workbench.sites.read_site`).
+
+    Attributes
+    ----------
+    name : str
+        The file name as uploaded (its suffix picks the reader).
+    content : bytes
+        The file.
+    bbox : tuple of 4 float or None
+        Area to keep, WGS84 ``minlon, minlat, maxlon, maxlat``.
+    boundary : bytes or None
+        A boundary GeoJSON (its first polygon bounds the site).
+    max_range_m : float
+        Scanner range (the site's margin around the buildings), metres.
+    limit_bytes : int
+        Largest accepted file, bytes.
+    time_limit_s : float
+        Wall-clock limit of the reading, seconds (the worker is stopped beyond it).
+    purpose : str
+        What the app does with the result (``"preview"`` or ``"site"``).
+    """
+
+    name: str
+    content: bytes
+    bbox: tuple[float, float, float, float] | None = None
+    boundary: bytes | None = None
+    max_range_m: float = 50.0
+    limit_bytes: int = 50 * 2**20
+    time_limit_s: float = 60.0
+    purpose: str = "site"
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class SiteOutcome:
+    """The site read by a :class:`SiteJob`, or the reason it could not be read."""
+
+    site: Site | None
+    error: str | None = None
+    seconds: float = 0.0
+
+
 class Cancelled(Exception):
     """Raised inside a thread-backend job whose generation is no longer the newest."""
 
@@ -132,14 +185,48 @@ def _geometry_key(job: PlanJob) -> tuple[Any, ...]:
     )
 
 
+def run_site_job(job: SiteJob) -> SiteOutcome:
+    """Read the uploaded site; never raises for a bad file (the message says what is wrong)."""
+    from workbench.sites import read_site
+
+    t0 = time.perf_counter()
+    try:
+        site = read_site(
+            job.name,
+            job.content,
+            bbox=job.bbox,
+            boundary=job.boundary,
+            max_range_m=job.max_range_m,
+            limit_bytes=job.limit_bytes,
+        )
+        return SiteOutcome(site, seconds=time.perf_counter() - t0)
+    except PlannerError as exc:
+        return SiteOutcome(None, str(exc), time.perf_counter() - t0)
+    except RecursionError:
+        return SiteOutcome(None, "The file is nested too deeply to be a site file.")
+    except (ValueError, TypeError, KeyError, IndexError, AttributeError) as exc:
+        return SiteOutcome(None, f"The file could not be read as a site ({exc}).")
+
+
+def job_timeout_s(job: PlanJob | SiteJob) -> float:
+    """Default wall-clock limit of a job, seconds: a site file's own limit; for a plan
+    ``10 * time_limit_s + 120`` (the solver's limit bounds the MILP, not the geometry)."""
+    if isinstance(job, SiteJob):
+        return float(job.time_limit_s)
+    return 10.0 * job.time_limit_s + 120.0
+
+
 def run_job(
-    job: PlanJob,
+    job: PlanJob | SiteJob,
     cache: dict[tuple[Any, ...], Prepared],
     progress: Callable[[str, float | None], None],
-) -> PlanOutcome:
-    """Prepare (cached per site/geometry/pins) and solve; never raises for planner errors."""
+) -> PlanOutcome | SiteOutcome:
+    """Prepare (cached per site/geometry/pins) and solve, or read a site file; never raises for
+    planner errors."""
     from planner.pipeline import make_plan, prepare
 
+    if isinstance(job, SiteJob):
+        return run_site_job(job)
     t0 = time.perf_counter()
     pins = np.asarray(job.pins_xy, float).reshape(-1, 2)
     try:
@@ -188,6 +275,9 @@ def _worker_main(conn: Any) -> None:
     """Worker process loop: receive ``(generation, job)``, send progress and the outcome."""
     import numba
 
+    from planner._stderr import filter_native_stderr
+
+    filter_native_stderr()  # SCIP's harmless event-handler lines
     numba.set_num_threads(max(1, numba.config.NUMBA_NUM_THREADS))
     cache: dict[tuple[Any, ...], Prepared] = {}
     while True:
@@ -273,8 +363,8 @@ class _ProcessBackend:
 class _ThreadBackend:
     """Jobs in daemon threads; a stale job is abandoned at its next progress report."""
 
-    def __init__(self, latest: Callable[[], int]) -> None:
-        self._latest = latest
+    def __init__(self, latest: Callable[[], int] | None = None) -> None:
+        self._latest: Callable[[], int] = latest or (lambda: -1)
         self._queue: queue.Queue[tuple[Any, ...]] = queue.Queue()
         self._cache: dict[tuple[Any, ...], Prepared] = {}
         self._cache_lock = threading.Lock()
@@ -311,12 +401,89 @@ class _ThreadBackend:
     pid = None
 
 
+class WorkerPool:
+    """At most ``size`` planner workers, lent to the runners of an app's sessions.
+
+    Workers are created on first use and kept warm (a process worker keeps its geometry cache)
+    until :meth:`close`. :meth:`try_acquire` never blocks: a runner that gets nothing retries
+    (its job waits, shown as "waiting for a free planner").
+
+    Parameters
+    ----------
+    size : int
+        Largest number of jobs running at once (>= 1).
+    backend : {"process", "thread"}
+    """
+
+    def __init__(self, size: int = DEFAULT_WORKERS, *, backend: str = "process") -> None:
+        if backend not in BACKENDS:
+            raise ParameterError(f"backend must be one of {BACKENDS}, got {backend!r}.")
+        if not (isinstance(size, int) and size >= 1):
+            raise ParameterError(f"The worker pool needs at least one worker, got {size!r}.")
+        self.size = size
+        self.backend = backend
+        self._lock = threading.Lock()
+        self._idle: list[_ProcessBackend | _ThreadBackend] = []
+        self._created = 0
+        self._in_use = 0
+        self._closed = False
+        #: Most workers lent at the same time (diagnostics, tests).
+        self.peak_in_use = 0
+
+    @property
+    def in_use(self) -> int:
+        """Workers lent out now."""
+        with self._lock:
+            return self._in_use
+
+    def try_acquire(self) -> _ProcessBackend | _ThreadBackend | None:
+        """A worker, or ``None`` when all ``size`` are lent out (or the pool is closed)."""
+        with self._lock:
+            if self._closed:
+                return None
+            if self._idle:
+                worker = self._idle.pop()
+            elif self._created < self.size:
+                self._created += 1
+                worker = None
+            else:
+                return None
+            self._in_use += 1
+            self.peak_in_use = max(self.peak_in_use, self._in_use)
+        if worker is None:
+            try:
+                worker = _ProcessBackend() if self.backend == "process" else _ThreadBackend()
+            except Exception:
+                with self._lock:
+                    self._created -= 1
+                    self._in_use -= 1
+                raise
+        return worker
+
+    def release(self, worker: _ProcessBackend | _ThreadBackend) -> None:
+        """Give a worker back (it must not be running a job)."""
+        with self._lock:
+            self._in_use -= 1
+            if not self._closed:
+                self._idle.append(worker)
+                return
+        worker.close()
+
+    def close(self) -> None:
+        """Stop the idle workers; lent ones stop when released."""
+        with self._lock:
+            self._closed = True
+            idle, self._idle = self._idle, []
+        for w in idle:
+            w.close()
+
+
 # --------------------------------------------------------------------------------------------
 # The runner
 # --------------------------------------------------------------------------------------------
 
 
-DoneFn = Callable[[int, PlanJob, PlanOutcome], None]
+DoneFn = Callable[[int, Any, Any], None]
 ProgressFn = Callable[[int, str, "float | None"], None]
 
 
@@ -332,10 +499,12 @@ class PlanRunner:
     debounce_s : float
         Quiet time after the last :meth:`submit` before the job starts, seconds.
     backend : {"process", "thread"}
+        Backend of the runner's own one-worker pool (when ``pool`` is not given).
     hard_timeout_s : callable(job) -> float, optional
-        Wall-clock limit of a job (process backend), seconds; default
-        ``10 * time_limit_s + 120`` (the solver's time limit bounds the MILP, not the geometry
-        and presolve around it).
+        Wall-clock limit of a job (process backend), seconds; default :func:`job_timeout_s`.
+    pool : WorkerPool, optional
+        Workers shared with other runners (the app's sessions); the runner borrows one while
+        it has work. Default: a private pool of one worker, closed with the runner.
     """
 
     def __init__(
@@ -345,7 +514,8 @@ class PlanRunner:
         on_progress: ProgressFn | None = None,
         debounce_s: float = 0.35,
         backend: str = "process",
-        hard_timeout_s: Callable[[PlanJob], float] | None = None,
+        hard_timeout_s: Callable[[Any], float] | None = None,
+        pool: WorkerPool | None = None,
     ) -> None:
         if backend not in BACKENDS:
             raise ParameterError(f"backend must be one of {BACKENDS}, got {backend!r}.")
@@ -354,18 +524,21 @@ class PlanRunner:
         self._on_done = on_done
         self._on_progress = on_progress
         self._debounce_s = float(debounce_s)
-        self._timeout = hard_timeout_s or (lambda job: 10.0 * job.time_limit_s + 120.0)
+        self._timeout = hard_timeout_s or job_timeout_s
         self._lock = threading.Condition()
         self._generation = 0
-        self._pending: tuple[int, PlanJob, float] | None = None
-        self._running: tuple[int, PlanJob, float] | None = None
+        self._pending: tuple[int, Any, float] | None = None
+        self._running: tuple[int, Any, float] | None = None
         self._delivered = 0
         self._closed = False
+        self._waiting_note = 0
         self.cancelled_runs = 0
         self.started_runs = 0
-        self._backend: _ProcessBackend | _ThreadBackend = (
-            _ProcessBackend() if backend == "process" else _ThreadBackend(lambda: self.generation)
-        )
+        self._own_pool = pool is None
+        self.pool = pool or WorkerPool(1, backend=backend)
+        self._worker: _ProcessBackend | _ThreadBackend | None = None
+        if self._own_pool:  # keep the old behaviour: the worker is warm before the first job
+            self._borrow()
         self._thread = threading.Thread(target=self._loop, daemon=True, name="workbench-runner")
         self._thread.start()
 
@@ -383,10 +556,11 @@ class PlanRunner:
 
     @property
     def worker_pid(self) -> int | None:
-        """PID of the worker process (process backend), for diagnostics."""
-        return self._backend.pid
+        """PID of the borrowed worker process (process backend), for diagnostics."""
+        w = self._worker
+        return None if w is None else w.pid
 
-    def submit(self, job: PlanJob, *, debounce_s: float | None = None) -> int:
+    def submit(self, job: PlanJob | SiteJob, *, debounce_s: float | None = None) -> int:
         """Queue ``job`` (replacing any pending one); returns its generation."""
         wait = self._debounce_s if debounce_s is None else max(0.0, debounce_s)
         with self._lock:
@@ -409,25 +583,56 @@ class PlanRunner:
             return True
 
     def close(self) -> None:
-        """Stop the dispatcher and the worker."""
+        """Stop the dispatcher; a running job is stopped and the worker given back."""
         with self._lock:
             self._closed = True
+            running = self._running is not None
             self._generation += 1  # a thread-backend job stops at its next progress report
             self._lock.notify_all()
         self._thread.join(5.0)
-        self._backend.close()
+        w, self._worker = self._worker, None
+        if w is not None:
+            if running:
+                w.cancel()
+            self.pool.release(w)
+        if self._own_pool:
+            self.pool.close()
 
     # ---- dispatcher ----------------------------------------------------------------------
 
+    def _borrow(self) -> bool:
+        if self._worker is None:
+            w = self.pool.try_acquire()
+            if w is None:
+                return False
+            if isinstance(w, _ThreadBackend):
+                w._latest = lambda: self.generation
+            self._worker = w
+        return True
+
+    def _give_back(self) -> None:
+        """Return the worker when there is nothing more to do (lock not held)."""
+        with self._lock:
+            idle = self._pending is None and self._running is None
+        if idle and not self._own_pool and self._worker is not None:
+            w, self._worker = self._worker, None
+            self.pool.release(w)
+
     def _loop(self) -> None:
         while True:
-            start: tuple[int, PlanJob, float] | None = None
+            start: tuple[int, Any, float] | None = None
             cancel = False
             with self._lock:
                 if self._closed:
                     return
                 now = time.monotonic()
-                if self._pending is not None and now >= self._pending[2]:
+                due = self._pending is not None and now >= self._pending[2]
+                if due and self._worker is None and not self._borrow():
+                    self._lock.wait(0.1)  # every worker is busy: wait for one
+                    self._note_waiting()
+                    continue
+                if due:
+                    assert self._pending is not None  # for the type checker (branch above)
                     gen, job, _ = self._pending
                     self._pending = None
                     cancel = self._running is not None
@@ -438,61 +643,82 @@ class PlanRunner:
                     self._lock.wait(wait)
                     continue
                 running = self._running
+                worker = self._worker
+            assert worker is not None  # a job runs or starts only with a borrowed worker
             if start is not None:
                 if cancel:
                     self.cancelled_runs += 1
-                    self._backend.cancel()
+                    worker.cancel()
                 self.started_runs += 1
-                self._backend.send(start[0], start[1])
+                worker.send(start[0], start[1])
                 continue
             assert running is not None  # for the type checker; guaranteed by the branch above
-            msg = self._backend.poll(0.05)
-            if msg is None:
-                gen, job, t_start = running
-                if time.monotonic() - t_start > self._timeout(job):
-                    self._backend.cancel()
-                    limit = self._timeout(job)
-                    self._finish(
-                        gen,
-                        job,
-                        PlanOutcome(
-                            None,
-                            None,
-                            f"The planner did not finish within {limit:.0f} s and was stopped. "
-                            "Use a larger grid step or a shorter time limit.",
-                            "Timeout",
-                            limit,
-                        ),
-                    )
-                continue
-            kind = msg[0]
-            if kind == "progress":
-                _, gen, text, frac = msg
-                if gen == self.generation and self._on_progress is not None:
-                    self._on_progress(gen, text, frac)
-            elif kind == "done":
-                _, gen, outcome = msg
-                if gen == running[0]:
-                    self._finish(gen, running[1], outcome)
-            elif kind == "cancelled":
-                if msg[1] == running[0]:
-                    with self._lock:
-                        self._running = None
-                        self._lock.notify_all()
-            elif kind == "died":
-                self._backend.cancel()
-                self._finish(
-                    running[0],
-                    running[1],
-                    PlanOutcome(
-                        None,
-                        None,
-                        "The planner process stopped unexpectedly (out of memory?).",
-                        "WorkerDied",
-                    ),
-                )
+            self._poll_once(worker, running)
 
-    def _finish(self, gen: int, job: PlanJob, outcome: PlanOutcome) -> None:
+    def _note_waiting(self) -> None:
+        """Tell the session once per job that it waits for a worker (lock held)."""
+        if self._on_progress is None or self._waiting_note == self._generation:
+            return
+        self._waiting_note = self._generation
+        gen = self._generation
+        n = self.pool.size
+        threading.Thread(
+            target=self._on_progress,
+            args=(gen, f"waiting for a free planner (all {n} are busy)", None),
+            daemon=True,
+        ).start()
+
+    def _poll_once(self, worker: Any, running: tuple[int, Any, float]) -> None:
+        msg = worker.poll(0.05)
+        if msg is None:
+            gen, job, t_start = running
+            limit = self._timeout(job)
+            if time.monotonic() - t_start > limit:
+                worker.cancel()
+                what = (
+                    f"Reading the file took longer than {limit:.0f} s and was stopped. Cut the "
+                    "area down and upload again."
+                    if isinstance(job, SiteJob)
+                    else f"The planner did not finish within {limit:.0f} s and was stopped. "
+                    "Use a larger grid step or a shorter time limit."
+                )
+                self._finish(gen, job, self._failed(job, what, "Timeout", limit))
+            return
+        kind = msg[0]
+        if kind == "progress":
+            _, gen, text, frac = msg
+            if gen == self.generation and self._on_progress is not None:
+                self._on_progress(gen, text, frac)
+        elif kind == "done":
+            _, gen, outcome = msg
+            if gen == running[0]:
+                self._finish(gen, running[1], outcome)
+        elif kind == "cancelled":
+            if msg[1] == running[0]:
+                with self._lock:
+                    self._running = None
+                    self._lock.notify_all()
+                self._give_back()
+        elif kind == "died":
+            worker.cancel()
+            self._finish(
+                running[0],
+                running[1],
+                self._failed(
+                    running[1],
+                    "The planner process stopped unexpectedly (out of memory?).",
+                    "WorkerDied",
+                    0.0,
+                ),
+            )
+
+    @staticmethod
+    def _failed(job: Any, message: str, kind: str, seconds: float) -> PlanOutcome | SiteOutcome:
+        if isinstance(job, SiteJob):
+            return SiteOutcome(None, message, seconds)
+        return PlanOutcome(None, None, message, kind, seconds)
+
+    def _finish(self, gen: int, job: Any, outcome: Any) -> None:
         with self._lock:
             newest = gen == self._generation and self._pending is None
         if newest:
@@ -506,3 +732,4 @@ class PlanRunner:
             if newest:
                 self._delivered = gen
             self._lock.notify_all()
+        self._give_back()

@@ -407,8 +407,9 @@ def draw_standpoint(
     *,
     text: str,
     colour: tuple[int, int, int],
+    label_height_m: float = 1.3,
 ) -> tuple[viser.IcosphereHandle, viser.LabelHandle]:
-    """Marker ``/standpoints/{i}`` at scanner height and its label."""
+    """Marker ``/standpoints/{i}`` at scanner height and its label ``label_height_m`` above."""
     pos = frame.to_local(xy, SCANNER_Z_M)[0]
     marker = scene.add_icosphere(
         f"/standpoints/{i}", radius=0.8, color=colour, position=pos, subdivisions=2
@@ -416,7 +417,7 @@ def draw_standpoint(
     label = scene.add_label(
         f"/standpoints/{i}/label",
         text,
-        position=(0.0, 0.0, 1.3),
+        position=(0.0, 0.0, float(label_height_m)),
         anchor="bottom-center",
         font_screen_scale=0.9,
     )
@@ -483,10 +484,67 @@ def draw_route(
     out["start"] = scene.add_cylinder(
         "/route/start", radius=1.0, height=0.25, color=START_RGB, position=start
     )
-    out["start_label"] = scene.add_label(
+    out["start_label"] = scene.add_label(  # below the disc: the drag gizmo stays free
         "/route/start_label",
         "start",
-        position=start + np.array([0.0, 0.0, 0.4]),
+        position=start + np.array([0.0, -1.4, 0.0]),
+        anchor="top-center",
+    )
+    return out
+
+
+def nice_length_m(extent_m: float) -> float:
+    """A round scale-bar length, about a fifth of ``extent_m`` (1, 2 or 5 times a power of 10)."""
+    target = max(extent_m / 5.0, 1.0)
+    p = 10.0 ** math.floor(math.log10(target))
+    return float(max(m * p for m in (1.0, 2.0, 5.0) if m * p <= target))
+
+
+def draw_compass(scene: viser.SceneApi, site: Site, frame: Frame) -> dict[str, Any]:
+    """A scale bar and a north arrow at the site's south-west corner (layer ``/site``).
+
+    North is the site CRS's grid north (+y; in UTM within a degree or two of true north).
+    """
+    minx, miny, maxx, maxy = site.boundary.bounds
+    extent = max(maxx - minx, maxy - miny, 20.0)
+    length = nice_length_m(extent)
+    x0, y0 = minx + 0.03 * extent, miny + 0.03 * extent
+    z = 0.12
+    bar = frame.to_local([[x0, y0], [x0 + length, y0]], z).astype(np.float32)
+    ticks = frame.to_local(
+        [
+            [x0, y0 - 0.01 * extent],
+            [x0, y0 + 0.01 * extent],
+            [x0 + length, y0 - 0.01 * extent],
+            [x0 + length, y0 + 0.01 * extent],
+        ],
+        z,
+    ).astype(np.float32)
+    segs = np.stack([bar, ticks[:2], ticks[2:]])
+    out: dict[str, Any] = {
+        "scale": scene.add_line_segments("/site/compass/scale", segs, (20, 20, 20), thickness=0.4),
+        "scale_label": scene.add_label(
+            "/site/compass/scale_label",
+            f"{length:g} m",
+            position=frame.to_local([[x0 + length / 2, y0 + 0.015 * extent]], z)[0],
+            anchor="bottom-center",
+        ),
+    }
+    arrow_len = 0.08 * extent
+    ax, ay = x0, y0 + 0.06 * extent
+    a = frame.to_local([[ax, ay], [ax, ay + arrow_len]], z).astype(np.float32)
+    out["north"] = scene.add_arrows(
+        "/site/compass/north",
+        a[None, :, :],
+        (20, 20, 20),
+        shaft_radius=0.04 * arrow_len,
+        head_radius=0.12 * arrow_len,
+        head_length=0.3 * arrow_len,
+    )
+    out["north_label"] = scene.add_label(
+        "/site/compass/north_label",
+        "N",
+        position=frame.to_local([[ax, ay + 1.08 * arrow_len]], z)[0],
         anchor="bottom-center",
     )
     return out

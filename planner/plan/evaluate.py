@@ -86,6 +86,34 @@ class Evaluation:
     def connected(self) -> bool:
         return len(self.components) <= 1
 
+    def summary(self, crs: str, *, max_stretches: int = 10) -> str:
+        """A short human summary (lines of text; coordinates in ``crs``, lengths in metres).
+
+        At most ``max_stretches`` uncovered stretches are listed (the rest are counted).
+        """
+        lines = [
+            f"{len(self.xy)} standpoints ({crs})",
+            f"coverage of observable walls: {self.coverage_pct:.1f} % "
+            f"({self.covered_length_m:.1f} of {self.observable_length_m:.1f} m; "
+            f"unobservable {self.unobservable_length_m:.1f} m, unreachable "
+            f"{self.unreachable_length_m:.1f} m)",
+            f"uncovered stretches: {len(self.uncovered)} ({self.uncovered_length_m:.1f} m)",
+        ]
+        for x0, y0, x1, y1 in self.uncovered[:max_stretches]:
+            lines.append(f"  ({x0:.2f}, {y0:.2f}) -> ({x1:.2f}, {y1:.2f})")
+        if len(self.uncovered) > max_stretches:
+            lines.append(f"  ... {len(self.uncovered) - max_stretches} more")
+        lines.append(
+            f"overlap graph: {len(self.edges)} edges, {len(self.components)} component(s)"
+            + ("" if self.connected else " — NOT registrable as one network")
+        )
+        if not self.connected:
+            for c in self.components:
+                lines.append(f"  component: standpoints {c.tolist()}")
+        for i, why in self.clearance_violations:
+            lines.append(f"standpoint {i} {why}")
+        return "\n".join(lines)
+
 
 def clearance_violations(
     site: Site, xy: NDArray[np.float64], params: PlanParameters

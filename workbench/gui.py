@@ -1,0 +1,281 @@
+"""The workbench's control panel: widget layout, the legend and the metrics text.
+
+:func:`build_gui` lays the widgets out on one viser GUI (a tab's own ``client.gui``, or the
+server's in shared mode) and wires them to a :class:`workbench.session.Session`. Widget handles
+are collected in :class:`Gui` (attribute names are stable; tests drive them).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+import viser
+
+from planner.params import NUMERIC_PARAMETERS
+from workbench import scene as sc
+from workbench.live import WallColouring
+from workbench.messages import metres
+
+if TYPE_CHECKING:
+    from workbench.session import Session
+
+EXPORT_KINDS = ("plan.json", "geojson", "csv", "gpx")
+
+#: GUI range of each numeric parameter: (min, max, step).
+SLIDER_RANGES: dict[str, tuple[float, float, float]] = {
+    "grid_step_m": (0.5, 5.0, 0.25),
+    "min_range_m": (0.0, 20.0, 0.5),
+    "max_range_m": (5.0, 150.0, 1.0),
+    "max_incidence_deg": (10.0, 89.0, 1.0),
+    "min_overlap_m": (0.0, 200.0, 1.0),
+    "clearance_m": (0.0, 5.0, 0.1),
+}
+LABELS = {
+    "grid_step_m": "Grid step (m)",
+    "min_range_m": "Min range (m)",
+    "max_range_m": "Max range (m)",
+    "max_incidence_deg": "Max incidence (°)",
+    "min_overlap_m": "Min overlap (m)",
+    "clearance_m": "Clearance (m)",
+}
+#: The same names in running text.
+WORDS = {
+    "grid_step_m": "grid step",
+    "min_range_m": "min range",
+    "max_range_m": "max range",
+    "max_incidence_deg": "max incidence",
+    "min_overlap_m": "min overlap",
+    "clearance_m": "clearance",
+}
+
+
+def _swatch(rgb: tuple[int, int, int], glyph: str = "●") -> str:
+    return f"<span style='color:rgb{tuple(rgb)}'>{glyph}</span>"
+
+
+LEGEND_MARKDOWN = (
+    f"{_swatch(sc.STANDPOINT_RGB)} standpoint · {_swatch(sc.PINNED_RGB)} pinned (kept by "
+    f"re-optimise) · {_swatch(sc.SELECTED_RGB)} selected (drag its arrows) · "
+    f"{_swatch(sc.FLAGGED_RGB)} problem (in or near a building)  \n"
+    "Numbers = visit order on the route (ids in “Selected standpoint”).  \n"
+    f"Walls: {_swatch((220, 38, 38), '■')} not scanned · {_swatch((0, 105, 26), '■')} scanned "
+    f"(darker = more standpoints) · {_swatch((128, 128, 128), '■')} cannot be seen · "
+    f"{_swatch((125, 105, 160), '■')} only from an enclosed yard  \n"
+    f"{_swatch(sc.OVERLAP_RGB, '━')} overlap (scans that can be registered) · "
+    f"{_swatch(sc.ROUTE_RGB, '━')} route with arrows, {_swatch(sc.START_RGB)} start · "
+    "N arrow and scale bar at the south-west corner"
+)
+
+
+@dataclass
+class Gui:
+    """Every GUI handle of a session (attribute names are stable; tests drive them)."""
+
+    site_picker: Any = None
+    upload: Any = None
+    site_info: Any = None
+    area: Any = None
+    area_info: Any = None
+    area_bbox: Any = None
+    area_draw: Any = None
+    area_boundary: Any = None
+    area_plan: Any = None
+    params: dict[str, Any] = field(default_factory=dict)
+    pending: Any = None
+    reset: Any = None
+    connectivity: Any = None
+    closed_route: Any = None
+    time_limit: Any = None
+    progress: Any = None
+    status: Any = None
+    legend: Any = None
+    metrics: Any = None
+    details: Any = None
+    add_mode: Any = None
+    selected: Any = None
+    pin: Any = None
+    remove: Any = None
+    upload_standpoints: Any = None
+    check: Any = None
+    reoptimise: Any = None
+    discard: Any = None
+    check_report: Any = None
+    layers: dict[str, Any] = field(default_factory=dict)
+    all_viewsheds: Any = None
+    export: dict[str, Any] = field(default_factory=dict)
+
+
+def build_gui(s: Session) -> Gui:
+    """Lay out the panel on ``s.target.gui`` and wire it to the session ``s``."""
+    gui = s.target.gui
+    g = Gui()
+    gui.configure_theme(
+        control_width="large", dark_mode=False, show_logo=False, show_share_button=False
+    )
+    gui.add_markdown("**Scan-planning workbench** — stop-and-go TLS")
+    g.progress = gui.add_progress_bar(0.0, visible=False, animated=True)
+    g.status = gui.add_markdown("Ready.")
+    with gui.add_folder("Legend", expand_by_default=True):
+        g.legend = gui.add_markdown(LEGEND_MARKDOWN)
+    with gui.add_folder("Metrics"):
+        g.metrics = gui.add_markdown("")
+    with gui.add_folder("Details", expand_by_default=False):
+        g.details = gui.add_markdown("No messages.")
+    _site_folder(s, g)
+    _parameter_folder(s, g)
+    _edit_folder(s, g)
+    with gui.add_folder("Layers", expand_by_default=False):
+        defaults = {"candidates": False}
+        for name in sc.LAYERS:
+            h = gui.add_checkbox(name.capitalize(), defaults.get(name, True))
+            h.on_update(lambda e, n=name: s.set_layer(n, bool(e.target.value)))
+            g.layers[name] = h
+            s.layers[name].visible = defaults.get(name, True)
+        g.all_viewsheds = gui.add_checkbox("Viewsheds of all standpoints", False)
+        g.all_viewsheds.on_update(lambda _e: s.redraw_viewsheds())
+    with gui.add_folder("Export", expand_by_default=False):
+        for kind in EXPORT_KINDS:
+            h = gui.add_button(f"Download {kind}", icon=viser.Icon.DOWNLOAD)
+            h.on_click(lambda e, k=kind: s.on_export(e, k))
+            g.export[kind] = h
+    return g
+
+
+def _site_folder(s: Session, g: Gui) -> None:
+    gui = s.target.gui
+    with gui.add_folder("Site", expand_by_default=False):
+        options = s.app.samples() or ["(none)"]
+        name = s.site.name
+        if name not in options:
+            options = [name, *options]
+        g.site_picker = gui.add_dropdown("Sample site", tuple(options), initial_value=name)
+        g.site_picker.on_update(s.on_pick_site)
+        limit_mb = s.app.options.upload_limit_bytes // 2**20
+        g.upload = gui.add_upload_button(
+            "Upload GeoJSON / OSM",
+            icon=viser.Icon.UPLOAD,
+            hint=f"A site file (.geojson, .osm, .osm.gz, .osm.bz2) up to {limit_mb} MB",
+        )
+        g.upload.on_upload(s.on_upload)
+        s.app.guard.limit(g.upload, s.app.options.upload_limit_bytes)
+        g.site_info = gui.add_markdown("")
+    g.area = gui.add_folder("Choose the area to plan", visible=False)
+    with g.area:
+        g.area_info = gui.add_markdown("")
+        g.area_bbox = gui.add_text(
+            "Area (W, S, E, N)", "", hint="west lon, south lat, east lon, north lat"
+        )
+        g.area_draw = gui.add_button("Draw a box: click two corners", icon=viser.Icon.SQUARE)
+        g.area_draw.on_click(lambda _e: s.area.start_drawing())
+        g.area_boundary = gui.add_upload_button(
+            "Or upload a boundary (GeoJSON)", icon=viser.Icon.FILE_UPLOAD
+        )
+        g.area_boundary.on_upload(s.area.on_boundary_upload)
+        s.app.guard.limit(g.area_boundary, s.app.options.upload_limit_bytes)
+        g.area_bbox.on_update(lambda _e: s.area.on_bbox_typed())
+        g.area_plan = gui.add_button("Plan this area", icon=viser.Icon.PLAYER_PLAY, color="green")
+        g.area_plan.on_click(lambda _e: s.area.confirm())
+
+
+def _parameter_folder(s: Session, g: Gui) -> None:
+    gui = s.target.gui
+    with gui.add_folder("Parameters"):
+        g.pending = gui.add_markdown("")
+        for name in NUMERIC_PARAMETERS:
+            lo, hi, step = SLIDER_RANGES[name]
+            v = float(getattr(s.params, name))
+            h = gui.add_slider(
+                LABELS[name], min=min(lo, v), max=max(hi, v), step=step, initial_value=v
+            )
+            h.on_update(s.on_param_widget)
+            g.params[name] = h
+        g.connectivity = gui.add_checkbox("Connected overlap graph", s.params.connectivity)
+        g.connectivity.on_update(s.on_param_widget)
+        g.closed_route = gui.add_checkbox("Closed route", s.params.closed_route)
+        g.closed_route.on_update(s.on_param_widget)
+        g.time_limit = gui.add_number(
+            "Time limit (s)", float(s.app.options.time_limit_s), min=1.0, max=3600.0, step=1.0
+        )
+        g.time_limit.on_update(s.on_param_widget)
+        g.reset = gui.add_button("Reset to defaults", icon=viser.Icon.RESTORE)
+        g.reset.on_click(lambda _e: s.reset_parameters())
+
+
+def _edit_folder(s: Session, g: Gui) -> None:
+    gui = s.target.gui
+    with gui.add_folder("Edit"):
+        g.add_mode = gui.add_checkbox("Add by clicking the ground", False)
+        g.add_mode.on_update(s.on_add_mode)
+        g.selected = gui.add_number("Selected standpoint", -1, min=-1, step=1)
+        g.selected.on_update(s.on_selected_widget)
+        g.pin = gui.add_button("Pin / unpin selected", icon=viser.Icon.PIN)
+        g.pin.on_click(lambda _e: s.toggle_pin())
+        g.remove = gui.add_button("Remove selected", icon=viser.Icon.TRASH, color="red")
+        g.remove.on_click(lambda _e: s.remove_selected())
+        g.upload_standpoints = gui.add_upload_button(
+            "Load standpoints (CSV / GeoJSON / plan.json)",
+            icon=viser.Icon.FILE_UPLOAD,
+            hint="An expert's or an earlier plan: x,y (site CRS) or lon,lat columns",
+        )
+        g.upload_standpoints.on_upload(s.on_upload_standpoints)
+        s.app.guard.limit(g.upload_standpoints, s.app.options.upload_limit_bytes)
+        g.check = gui.add_button("Check my plan", icon=viser.Icon.CHECKLIST)
+        g.check.on_click(s.on_check)
+        g.reoptimise = gui.add_button("Re-optimise (keep pinned)", icon=viser.Icon.REFRESH)
+        g.reoptimise.on_click(lambda _e: s.reoptimise())
+        g.discard = gui.add_button("Discard edits", icon=viser.Icon.ARROW_BACK_UP)
+        g.discard.on_click(lambda _e: s.discard_edits())
+        g.check_report = gui.add_markdown("")
+
+
+def metrics_markdown(
+    *,
+    n: int,
+    n_pinned: int,
+    colouring: WallColouring | None,
+    plan: dict[str, Any] | None,
+    route_length_m: float | None,
+    route_note: str,
+    edited: bool,
+    n_edges: int,
+    connected: bool,
+) -> str:
+    """The metrics panel text (Markdown; plain words, lengths in metres)."""
+    lines = [f"**Standpoints:** {n}" + (f" ({n_pinned} pinned)" if n_pinned else "")]
+    solver = (plan or {}).get("solver") or {}
+    if solver and not edited:
+        bound, gap = solver.get("bound"), solver.get("gap")
+        if bound is not None:
+            g = "" if gap is None else f" (within {100 * gap:.0f} % of the best possible)"
+            lines.append(f"**At least needed:** {bound:g} standpoints{g}")
+    cov = (plan or {}).get("coverage") or {}
+    if colouring is not None:
+        obs = colouring.observable_length_m
+        uns = colouring.unscanned_length_m
+        pct = 100.0 if obs <= 0 else 100.0 * (obs - uns) / obs
+        lines.append(f"**Walls scanned:** {pct:.1f} % of {metres(obs)}")
+        lines.append(f"**Not scanned:** {metres(uns)}")
+    if cov:
+        lines.append(
+            f"**Cannot be seen:** {metres(cov.get('unobservable_length_m', 0))}; only from an "
+            f"enclosed yard: {metres(cov.get('unreachable_length_m', 0))}"
+        )
+    lines.append(
+        f"**Overlap:** {n_edges} pairs of scans, "
+        + ("all registrable as one network" if connected else "NOT one connected network")
+    )
+    if route_length_m is None:
+        lines.append(f"**Route:** — {route_note}".rstrip())
+    else:
+        lines.append(f"**Route length:** {metres(route_length_m)} {route_note}".rstrip())
+    if solver and not edited:
+        secs = solver.get("seconds")
+        status = {"optimal": "proven fewest", "feasible": "best found in the time limit"}.get(
+            solver.get("status", ""), solver.get("status", "?")
+        )
+        t = f"{secs:.1f} s" if isinstance(secs, (int, float)) else "—"
+        lines.append(f"**Solve:** {t}, {status}")
+    if edited:
+        lines.append("*Edited by hand — check or re-optimise.*")
+    return "  \n".join(lines)

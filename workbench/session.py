@@ -1,0 +1,614 @@
+"""One user's workbench: site, parameters, plan, edits and inspect state of one browser tab.
+
+A :class:`Session` draws on a *target*: a tab's own ``client`` (the default: every tab has its
+own session) or the whole server (``--shared``: one session everyone sees). All its state lives
+on the instance, guarded by one re-entrant lock; every change is applied to the scene inside
+``target.atomic()`` while the lock is held, so a tab never sees a mix of two plans.
+
+State flow:
+
+* parameter widgets -> :meth:`Session.request_plan` -> the session's
+  :class:`~workbench.runner.PlanRunner` (debounced; a newer request cancels the session's own
+  older one; workers from the app's shared :class:`~workbench.runner.WorkerPool`) ->
+  :meth:`Session._apply_outcome` (newest result only);
+* **one source of truth**: the controls show the parameters of the plan drawn, or say
+  "pending" while a re-plan runs; an infeasible or failed run puts the controls back to the
+  plan drawn and says why (with the largest feasible overlap in words); a hand-edited plan
+  says "edited by hand — check or re-optimise"; a simulated cloud is marked stale as soon as
+  the standpoints it was simulated from change;
+* edits: :mod:`workbench.editing`; drawing: :mod:`workbench.draw`; the OSM area picker:
+  :mod:`workbench.area`; sites and their default parameters: :mod:`workbench.sites`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import threading
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import viser
+
+from planner.coverage.viewshed import OccluderIndex, occluder_index
+from planner.errors import ParameterError, PlannerError
+from planner.params import NUMERIC_PARAMETERS, PlanParameters
+from planner.pipeline import Prepared
+from planner.site.model import Site
+from workbench import scene as sc
+from workbench.area import AreaPicker
+from workbench.drag import DragCoalescer, gizmo_scale_m
+from workbench.draw import PlanDrawing
+from workbench.editing import Editing
+from workbench.edits import Standpoints, empty_standpoints, keep_numbering
+from workbench.gui import EXPORT_KINDS, build_gui
+from workbench.inspect import InspectInput, InspectPanel
+from workbench.live import WallClasses, WallColouring, wall_classes
+from workbench.messages import plain
+from workbench.runner import PlanJob, PlanOutcome, PlanRunner, SiteJob
+from workbench.sites import defaults_for, is_osm
+
+if TYPE_CHECKING:
+    from workbench.app import App
+
+
+class Session(Editing, PlanDrawing):
+    """The state and controls of one tab (or of everyone, in shared mode).
+
+    Public state (read it; change it through the methods): ``site``, ``params`` (the values the
+    controls show), ``plan`` (the planner's last valid plan dict), ``plan_params`` (its
+    parameters), ``pending`` (the controls differ from the plan drawn), ``standpoints`` (the
+    edited set), ``selected``, ``edited``, ``colouring``, ``edges``, ``route_polyline``,
+    ``flags`` (index -> reason), ``messages`` (every notification), ``last_error``,
+    ``check_report``, ``plan_generation``.
+    """
+
+    def __init__(
+        self,
+        app: App,
+        target: viser.ViserServer | viser.ClientHandle,
+        site: Site,
+        *,
+        params: PlanParameters | None = None,
+        plan_on_start: bool = True,
+    ) -> None:
+        self.app = app
+        self.target = target
+        self.options = app.options
+        self._lock = threading.RLock()
+        self.site = site
+        self.site_token = app.token_for(site)
+        self.frame = sc.Frame.for_site(site)
+        self._occ: OccluderIndex = occluder_index(site)
+        self.params = params or defaults_for(site.name)
+        self.plan: dict[str, Any] | None = None
+        self.plan_params: PlanParameters | None = None
+        self.pending = False
+        self.plan_generation = 0
+        self.prepared: Prepared | None = None
+        self._classes: WallClasses = wall_classes(site, None)
+        self.standpoints: Standpoints = empty_standpoints()
+        self.selected: int | None = None
+        self.edited = False
+        self.colouring: WallColouring | None = None
+        self.edges = np.zeros((0, 2), np.int64)
+        self.edge_overlap_m = np.zeros(0)
+        self.route_polyline: np.ndarray | None = None
+        self.route_length_m: float | None = None
+        self.route_note = ""
+        self.route_json: dict[str, Any] | None = None
+        self.flags: dict[int, str] = {}
+        self.messages: list[tuple[str, str]] = []
+        self.last_error: str | None = None
+        self.check_report: dict[str, Any] | None = None
+        self._edit_version = 0
+        self._syncing = False
+        self._reading = False
+        self._viewsheds: dict[int, tuple[tuple[float, float], Any]] = {}
+        self._markers: dict[int, Any] = {}
+        self._labels: dict[int, Any] = {}
+        self._busy_notes: dict[int, Any] = {}
+        self._click_cb: Any = None
+        self.drag_seconds: list[float] = []
+        self._closed = False
+        self.site_handles: dict[str, Any] = {}
+        self.walls_handle: Any = None
+
+        scene = target.scene
+        self.layers = sc.add_layer_frames(scene)
+        self._gizmo = scene.add_transform_controls(
+            "/drag",
+            scale=gizmo_scale_m(self._extent_m()),
+            line_width=4.0,
+            disable_rotations=True,
+            active_axes=(True, True, False),
+            depth_test=False,
+            visible=False,
+        )
+        self._gizmo.on_update(self.on_gizmo_event)
+        self.drag = DragCoalescer(self.move_standpoint, self.finish_move)
+        self.area = AreaPicker(self)
+        self.gui = build_gui(self)
+        self.inspect = InspectPanel(self)
+        self.gui.site_info.content = self._site_text()
+        self.set_camera()
+        with self._lock, target.atomic():
+            self._draw_site()
+            self._recolour()
+            self._draw_all_plan_layers()
+        self.runner = PlanRunner(
+            on_done=self._on_done,
+            on_progress=self._on_progress,
+            debounce_s=self.options.debounce_s,
+            pool=app.pool,
+        )
+        if plan_on_start:
+            self.request_plan(debounce_s=0.0)
+
+    # ---- InspectHost ------------------------------------------------------------------------
+
+    @property
+    def server(self) -> Any:
+        """Where the inspect panel draws (the tab, or the server in shared mode)."""
+        return self.target
+
+    def inspect_input(self) -> InspectInput:
+        """A frozen snapshot of what the inspect panel simulates from."""
+        with self._lock:
+            return InspectInput(
+                site=self.site,
+                standpoints_xy=self.standpoints.xy.copy(),
+                edges=self.edges.copy(),
+                params=self.live_params,
+                version=self._edit_version,
+            )
+
+    def _bump(self) -> None:
+        """The standpoints changed: a new version; a simulated cloud is now stale."""
+        self._edit_version += 1
+        self.inspect.plan_changed(self._edit_version)
+
+    # ---- site and camera --------------------------------------------------------------------
+
+    def _extent_m(self) -> float:
+        minx, miny, maxx, maxy = self.site.boundary.bounds
+        return float(max(maxx - minx, maxy - miny, 20.0))
+
+    def _draw_site(self) -> None:
+        self.site_handles = sc.draw_site(self.target.scene, self.site, self.frame)
+        self.site_handles.update(sc.draw_compass(self.target.scene, self.site, self.frame))
+
+    def _site_text(self) -> str:
+        s = self.site
+        notes = "".join(f"  \n· {plain(n)}" for n in s.notes[:5])
+        wall = float(s.walls.length[s.walls.target].sum())
+        return (
+            f"**{s.name}** — {len(s.buildings)} buildings, {len(s.obstacles)} obstacles, "
+            f"{len(s.restricted)} restricted areas, {wall:.0f} m of wall to scan "
+            f"(coordinates in {s.crs})." + notes
+        )
+
+    def set_camera(self) -> None:
+        """Look at the whole site from the south-east."""
+        eye, target = sc.camera_pose(self.site, self.frame)
+        if isinstance(self.target, viser.ViserServer):
+            self.target.initial_camera.position = tuple(eye)
+            self.target.initial_camera.look_at = tuple(target)
+            clients = list(self.target.get_clients().values())
+        else:
+            clients = [self.target]
+        for c in clients:
+            with contextlib.suppress(Exception):
+                c.camera.position = tuple(eye)
+                c.camera.look_at = tuple(target)
+
+    def _clients(self) -> list[Any]:
+        if isinstance(self.target, viser.ViserServer):
+            return list(self.target.get_clients().values())
+        return [self.target]
+
+    # ---- messages ---------------------------------------------------------------------------
+
+    def notify(
+        self, title: str, body: str, *, color: str | None = None, seconds: float = 8.0
+    ) -> None:
+        """Show a notification in this session's tab(s) (and record it in ``messages``)."""
+        body = plain(body)
+        self.messages.append((title, body))
+        for client in self._clients():
+            with contextlib.suppress(Exception):
+                client.add_notification(title, body, color=color, auto_close_seconds=seconds)
+
+    def _error(self, title: str, body: str) -> None:
+        body = plain(body)
+        self.last_error = f"{title}: {body}"
+        self.gui.status.content = f"**{title}.** {body}"
+        self.notify(title, body, color="red", seconds=15.0)
+
+    def _on_progress(self, gen: int, message: str, fraction: float | None) -> None:
+        text = plain(message)
+        self.gui.status.content = f"Working… {text}"
+        if fraction is not None:
+            self.gui.progress.value = float(100 * fraction)
+        for note in list(self._busy_notes.values()):
+            with contextlib.suppress(Exception):
+                note.body = text
+
+    def _show_busy(self, text: str) -> None:
+        self.gui.progress.visible = True
+        self.gui.progress.value = 100.0
+        self.gui.status.content = text
+        for client in self._clients():
+            if client.client_id in self._busy_notes:
+                continue
+            with contextlib.suppress(Exception):
+                self._busy_notes[client.client_id] = client.add_notification(
+                    "Working", text, loading=True, with_close_button=False
+                )
+
+    def _hide_busy(self) -> None:
+        self.gui.progress.visible = False
+        for note in list(self._busy_notes.values()):
+            with contextlib.suppress(Exception):
+                note.remove()
+        self._busy_notes.clear()
+
+    def _show_plan_status(self) -> None:
+        if self.plan is None:
+            self.gui.status.content = "No plan yet."
+            return
+        status = (self.plan.get("solver") or {}).get("status", "")
+        how = {"optimal": "fewest possible", "feasible": "best found in the time limit"}.get(
+            status, status
+        )
+        self.gui.status.content = f"Plan ready: {len(self.standpoints)} standpoints ({how})."
+
+    # ---- parameters -------------------------------------------------------------------------
+
+    def params_from_gui(self) -> PlanParameters:
+        """The parameters the widgets show (raises ParameterError when they are invalid)."""
+        g = self.gui
+        values = {n: float(g.params[n].value) for n in NUMERIC_PARAMETERS}
+        return PlanParameters(
+            **values,
+            connectivity=bool(g.connectivity.value),
+            closed_route=bool(g.closed_route.value),
+        )
+
+    def sync_controls(self, params: PlanParameters) -> None:
+        """Set the widgets to ``params`` without planning (their callbacks are ignored)."""
+        with self._lock:
+            self._syncing = True
+            try:
+                for n in NUMERIC_PARAMETERS:
+                    h, v = self.gui.params[n], float(getattr(params, n))
+                    h.min, h.max = min(float(h.min), v), max(float(h.max), v)
+                    if float(h.value) != v:
+                        h.value = v
+                for h, v in (
+                    (self.gui.connectivity, params.connectivity),
+                    (self.gui.closed_route, params.closed_route),
+                ):
+                    if bool(h.value) != bool(v):
+                        h.value = bool(v)
+            finally:
+                self._syncing = False
+            self.params = params
+            self._set_pending(self.plan_params is not None and params != self.plan_params)
+
+    def _set_pending(self, pending: bool, text: str | None = None) -> None:
+        self.pending = pending
+        if text is not None:
+            self.gui.pending.content = text
+        elif pending:
+            self.gui.pending.content = (
+                "⏳ **Pending** — the plan drawn uses other values; planning…"
+            )
+        else:
+            self.gui.pending.content = ""
+
+    def on_param_widget(self, _event: Any) -> None:
+        if self._syncing:
+            return
+        try:
+            params = self.params_from_gui()
+            limit = float(self.gui.time_limit.value)
+            if not limit > 0:
+                raise ParameterError(f"The time limit must be more than 0 s, got {limit:g} s.")
+        except ParameterError as exc:
+            self._error("Invalid parameters", str(exc))
+            return
+        with self._lock:
+            self.params = params
+        self.request_plan()
+
+    def reset_parameters(self) -> int:
+        """Put the controls back to the site's documented defaults and plan again."""
+        with self._lock:
+            self.sync_controls(defaults_for(self.site.name))
+            self._syncing = True
+            try:
+                self.gui.time_limit.value = float(self.options.time_limit_s)
+            finally:
+                self._syncing = False
+        return self.request_plan(debounce_s=0.0)
+
+    # ---- planning ---------------------------------------------------------------------------
+
+    def request_plan(self, *, pins_xy: Any = None, debounce_s: float | None = None) -> int:
+        """Plan the current site with the current parameters in the background."""
+        with self._lock:
+            if self._reading:
+                self._set_pending(True, "⏳ **Pending** — the new site is still being read.")
+                return self.runner.generation
+            pins = np.zeros((0, 2)) if pins_xy is None else np.asarray(pins_xy, float)
+            job = PlanJob(
+                self.site,
+                self.site_token,
+                self.params,
+                pins.reshape(-1, 2),
+                float(self.gui.time_limit.value),
+            )
+            gen = self.runner.submit(job, debounce_s=debounce_s)
+            self._set_pending(self.plan_params is None or self.params != self.plan_params)
+            self._show_busy(f"Planning {self.site.name}…")
+        return gen
+
+    def wait_idle(self, timeout: float = 120.0) -> bool:
+        """Block until the newest request has been applied (tests, benchmarks)."""
+        return self.runner.wait_idle(timeout)
+
+    def _on_done(self, gen: int, job: Any, outcome: Any) -> None:
+        if isinstance(job, SiteJob):
+            self.area.site_read(job, outcome)
+        else:
+            self._apply_outcome(gen, job, outcome)
+
+    def _revert_controls(self) -> str:
+        """After a failed run: controls back to the plan drawn; the sentence saying so."""
+        if self.plan_params is None:
+            self._set_pending(True, "**Not planned** — no plan exists for these values yet.")
+            return " There is no plan yet."
+        self.sync_controls(self.plan_params)
+        return " The controls are back at the values of the plan drawn."
+
+    def _apply_outcome(self, gen: int, job: PlanJob, outcome: PlanOutcome) -> None:
+        with self._lock:
+            if self._closed or job.site_token != self.site_token:
+                return  # closed, or planned for a site that has been replaced meanwhile
+            self._hide_busy()
+            if outcome.error is not None:
+                self.gui.details.content = f"**Planner message**  \n{plain(outcome.error)}"
+                back = self._revert_controls()
+                self._error("Planning failed", plain(outcome.error) + back)
+                return
+            plan = outcome.plan or {}
+            solver = plan.get("solver", {})
+            if solver.get("status") == "infeasible":
+                self._infeasible(job, solver)
+                return
+            self._adopt_plan(gen, job, outcome, plan)
+
+    def _infeasible(self, job: PlanJob, solver: dict[str, Any]) -> None:
+        message = plain(str(solver.get("message", "The plan is infeasible.")))
+        best = solver.get("max_connectable_overlap_m")
+        asked = job.params.min_overlap_m
+        why = (
+            f"No plan: with min overlap {asked:g} m the scans cannot all be linked into one "
+            "network."
+            if job.params.connectivity
+            else "No plan: these values cannot be met."
+        )
+        if best is not None:
+            why += f" The largest min overlap that can be connected is {best:.1f} m."
+        elif solver.get("single_standpoint_suffices"):
+            why += " One standpoint would be enough here."
+        self.gui.details.content = f"**Planner message**  \n{message}"
+        back = self._revert_controls()
+        self._error("No plan", why + back + " (More in “Details”.)")
+
+    def _adopt_plan(self, gen: int, job: PlanJob, outcome: PlanOutcome, plan: dict) -> None:
+        self.last_error = None
+        old_xy = self.standpoints.xy
+        xy = np.array([[s["x"], s["y"]] for s in plan.get("standpoints", [])], float).reshape(-1, 2)
+        route = plan.get("route")
+        pins = np.asarray(job.pins_xy, float).reshape(-1, 2)
+        if len(pins):  # re-optimise: standpoints that stayed keep their index
+            perm = keep_numbering(old_xy, xy)
+            plan = _renumbered(plan, perm)
+            xy, route = xy[perm], plan.get("route")
+        pinned = np.zeros(len(xy), bool)
+        if len(pins) and len(xy):
+            d = np.hypot(*(xy[:, None, :] - pins[None, :, :]).transpose(2, 0, 1))
+            pinned = d.min(axis=1) < 1e-2
+        self.plan, self.plan_params, self.plan_generation = plan, job.params, gen
+        self.prepared = outcome.prepared
+        self._classes = wall_classes(
+            self.site, outcome.prepared.coverage if outcome.prepared else None
+        )
+        self.standpoints = Standpoints(xy, pinned, self._split_vis(xy, job.params))
+        self.route_json = route
+        self._set_route_from_json(route)
+        self.edited = False
+        self.check_report = None
+        self.selected = 0 if len(xy) else None
+        self._viewsheds.clear()
+        self._bump()
+        with self.target.atomic():
+            self._recolour()
+            self._draw_all_plan_layers()
+        self.sync_controls(job.params)
+        self._show_plan_status()
+        self.gui.status.content += f" ({outcome.seconds:.1f} s)"
+        self.gui.check_report.content = ""
+
+    def _set_route_from_json(self, route: Any) -> None:
+        if isinstance(route, dict) and route.get("polyline"):
+            self.route_polyline = np.asarray(route["polyline"], float).reshape(-1, 2)
+            self.route_length_m = float(route.get("length_m", 0.0))
+            self.route_note = "(closed)" if route.get("closed") else "(open)"
+        else:
+            self.route_polyline = None
+            self.route_length_m = None
+            self.route_note = ""
+
+    @property
+    def live_params(self) -> PlanParameters:
+        """Parameters the shown plan (and its live evaluation) use."""
+        return self.plan_params or self.params
+
+    # ---- sites ------------------------------------------------------------------------------
+
+    def set_site(
+        self, site: Site, *, plan: bool = True, params: PlanParameters | None = None
+    ) -> None:
+        """Replace the site: redraw everything, open it with its default parameters, plan it."""
+        with self._lock:
+            self.site = site
+            self.site_token = self.app.token_for(site)
+            self.frame = sc.Frame.for_site(site)
+            self._occ = occluder_index(site)
+            self.plan = self.plan_params = self.prepared = None
+            self._classes = wall_classes(site, None)
+            self.standpoints = empty_standpoints()
+            self.selected = None
+            self.edited = False
+            self.route_polyline = self.route_length_m = self.route_json = None
+            self.route_note = ""
+            self.check_report = None
+            self._viewsheds.clear()
+            self._bump()
+            self.inspect.clear()
+            self._gizmo.scale = gizmo_scale_m(self._extent_m())
+            scene = self.target.scene
+            with self.target.atomic():
+                scene.remove_by_name("/site")
+                self.layers["site"] = scene.add_frame("/site", show_axes=False)
+                self.layers["site"].visible = bool(self.gui.layers["site"].value)
+                self._draw_site()
+                self._recolour()
+                self._draw_all_plan_layers()
+            self.gui.site_info.content = self._site_text()
+            self.sync_controls(params or defaults_for(site.name))
+            self.set_camera()
+            self._show_plan_status()
+        if plan:
+            self.request_plan(debounce_s=0.0)
+
+    def load_sample(self, name: str) -> None:
+        """Load ``samples_dir/NAME.geojson`` with its documented parameters."""
+        try:
+            site = self.app.sample(name)
+        except PlannerError as exc:
+            self._error("Cannot load the site", str(exc))
+            return
+        self.area.hide()
+        self.set_site(site)
+
+    def on_pick_site(self, event: Any) -> None:
+        name = str(event.target.value)
+        if name != self.site.name and not self._syncing:
+            self.load_sample(name)
+
+    def load_upload(self, name: str, content: bytes, *, wait: bool = True) -> bool:
+        """Read an uploaded site file in a worker (bounded time); on any problem keep the current
+        site and say why. An OSM extract is shown first and its area chosen before planning.
+
+        With ``wait`` (tests, notebooks) it blocks until the file is read and returns whether
+        it was accepted; from the GUI it returns at once (``True``).
+        """
+        job = SiteJob(
+            Path(name).name,
+            bytes(content),
+            max_range_m=self.params.max_range_m,
+            limit_bytes=self.options.upload_limit_bytes,
+            time_limit_s=self.options.read_time_limit_s,
+            purpose="preview" if is_osm(name) else "site",
+        )
+        return self.area.read(job, wait=wait)
+
+    def on_upload(self, event: Any) -> None:
+        f = event.target.value
+        self.app.guard.hide_upload_toast(getattr(event, "client", None), event.target)
+        self.load_upload(f.name, f.content, wait=False)
+
+    def adopt_uploaded(self, site: Site) -> None:
+        """Show an uploaded site (named after the file) and plan it."""
+        self.set_site(site, params=PlanParameters())
+        picker = self.gui.site_picker
+        self._syncing = True
+        try:
+            if site.name not in picker.options:
+                picker.options = (*picker.options, site.name)
+            picker.value = site.name
+        finally:
+            self._syncing = False
+        self.notify("Site loaded", f"{site.name}: {len(site.buildings)} buildings.")
+
+    # ---- export -----------------------------------------------------------------------------
+
+    def current_plan(self) -> dict[str, Any]:
+        """The plan as shown: the planner's plan, or the checked edited set with its route."""
+        with self._lock:
+            if self.plan is not None and not self.edited:
+                return self.plan
+        if len(self.standpoints) == 0:
+            raise ParameterError("There is no plan to export yet.")
+        report = dict(self.check_plan(announce=False))
+        with self._lock:
+            report["route"] = self.route_json
+        return report
+
+    def export_bytes(self, kind: str) -> tuple[str, bytes]:
+        """``(filename, content)`` of an export: ``plan.json``, ``geojson``, ``csv``, ``gpx``."""
+        from planner.plan.export import plan_to_csv, plan_to_geojson, plan_to_gpx, plan_view
+
+        if kind not in EXPORT_KINDS:
+            raise ParameterError(f"Unknown export {kind!r}; use one of {', '.join(EXPORT_KINDS)}.")
+        plan = self.current_plan()
+        stem = f"{self.site.name}_plan"
+        if kind == "plan.json":
+            text = json.dumps(plan, indent=1, allow_nan=False)
+            return f"{stem}.json", (text + "\n").encode()
+        view = plan_view(plan, name=stem)
+        if kind == "geojson":
+            text = json.dumps(plan_to_geojson(view), indent=1, allow_nan=False)
+            return f"{stem}.geojson", (text + "\n").encode()
+        if kind == "csv":
+            return f"{stem}.csv", plan_to_csv(view).encode()
+        return f"{stem}.gpx", plan_to_gpx(view).encode()
+
+    def on_export(self, event: Any, kind: str) -> None:
+        try:
+            name, data = self.export_bytes(kind)
+        except (PlannerError, ValueError) as exc:
+            self._error("Cannot export", str(exc))
+            return
+        if getattr(event, "client", None) is not None:
+            event.client.send_file_download(name, data, save_immediately=True)
+
+    def close(self) -> None:
+        """Stop this session's background work and give its worker back."""
+        with self._lock:
+            self._closed = True
+        self.runner.close()
+        self.inspect.close()
+
+
+def _renumbered(plan: dict[str, Any], perm: np.ndarray) -> dict[str, Any]:
+    """``plan`` with its standpoints in the order ``perm`` (new index i = old ``perm[i]``); ids
+    and the route's order follow."""
+    old_to_new = {int(o): i for i, o in enumerate(perm.tolist())}
+    sps = plan.get("standpoints", [])
+    new_sps = [dict(sps[int(o)], id=i) for i, o in enumerate(perm.tolist())]
+    out = dict(plan, standpoints=new_sps)
+    route = plan.get("route")
+    if isinstance(route, dict) and route.get("order") is not None:
+        out["route"] = dict(route, order=[old_to_new.get(int(i), int(i)) for i in route["order"]])
+    if plan.get("overlap_edges"):
+        out["overlap_edges"] = [
+            dict(e, a=old_to_new.get(int(e["a"]), e["a"]), b=old_to_new.get(int(e["b"]), e["b"]))
+            for e in plan["overlap_edges"]
+        ]
+    return out
