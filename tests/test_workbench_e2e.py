@@ -20,7 +20,7 @@ import pytest
 
 from planner.params import PlanParameters
 from planner.site.model import load_site
-from workbench.app import GIZMO_SCALE_M, App, AppOptions, running_app
+from workbench.app import App, AppOptions, running_app
 from workbench.screenshot import CHROMIUM, FLAGS
 
 pytestmark = pytest.mark.e2e
@@ -205,7 +205,7 @@ def test_dragging_a_standpoint_changes_its_coverage(page: Any, app: App) -> None
     look_at(app, gizmo, height=30.0, back=6.0)
     page.evaluate("() => 1")
     page.wait_for_timeout(1000)
-    scale = GIZMO_SCALE_M
+    scale = float(app._gizmo.scale)
     grab = gizmo + np.r_[np.abs(axis), 0.0] * 0.8 * scale  # on the arrow of that axis
     start = project(app, grab)
     end = project(app, grab + np.r_[axis, 0.0] * 10.0)
@@ -225,7 +225,7 @@ def test_dragging_a_standpoint_changes_its_coverage(page: Any, app: App) -> None
     # its coverage changed: it scans a different wall length, and the walls were recoloured
     assert abs(float(app.standpoints.vis[0].scanned_length()[0]) - seen0) > 0.5
     assert app.colouring is not before
-    wait_for(lambda: "stale" not in app.route_note, 30, "the route recomputed on release")
+    wait_for(lambda: "out of date" not in app.route_note, 30, "the route recomputed on release")
     page.wait_for_timeout(1000)
     screenshot(page, "drag_standpoint")
 

@@ -170,8 +170,8 @@ def main(argv: list[str] | None = None) -> int:
     except PlannerError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    except (ValueError, TypeError, KeyError, IndexError, RecursionError) as exc:
-        print(f"error: cannot read {args.site}: {exc}", file=sys.stderr)
+    except Exception as exc:  # a malformed file the readers do not catch yet: still one line
+        print(f"error: cannot read {args.site} as a site: {exc}", file=sys.stderr)
         return 2
     filter_native_stderr()  # SCIP's harmless event-handler lines (workers inherit the filter)
     import viser

@@ -26,7 +26,7 @@ FLAG_NAMES = {
     "--time-limit-s": "Time limit",
     "--no-connectivity": "untick “Connected overlap graph”",
     "--open-route": "untick “Closed route”",
-    "--crs": "a site file in another coordinate system",
+    "--crs": "a matching coordinate system",
     "--bbox": "a smaller area",
     "--boundary": "a boundary file",
 }
