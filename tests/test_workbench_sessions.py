@@ -130,9 +130,9 @@ def test_no_command_line_flags_in_gui_strings():
             and isinstance(n.body[0].value, ast.Constant)
         }
         for node in ast.walk(tree):
-            if isinstance(node, ast.Constant) and isinstance(node.value, str):
-                if id(node) not in docs and "--" in node.value and " --" in f" {node.value}":
-                    offenders.append(f"{path.name}:{node.lineno}: {node.value[:60]!r}")
+            literal = isinstance(node, ast.Constant) and isinstance(node.value, str)
+            if literal and id(node) not in docs and " --" in f" {node.value}":
+                offenders.append(f"{path.name}:{node.lineno}: {node.value[:60]!r}")
     assert not offenders, offenders
 
 
@@ -151,7 +151,7 @@ def test_check_summary_in_words(app):
 def test_sites_helpers(square):
     assert parse_bbox_text("7.1, 50.7 7.2,50.8") == (7.1, 50.7, 7.2, 50.8)
     for bad in ("1,2,3", "7.2,50.7,7.1,50.8", "a,b,c,d", "nan,1,2,3"):
-        with pytest.raises(ValueError, match="(four numbers|west < east)"):
+        with pytest.raises(ValueError, match=r"(four numbers|west < east)"):
             parse_bbox_text(bad)
     assert defaults_for("square") == PlanParameters(min_overlap_m=10.0)
     assert defaults_for("campus") == PlanParameters() == defaults_for("someone's upload")
