@@ -55,16 +55,17 @@ def _swatch(rgb: tuple[int, int, int], glyph: str = "●") -> str:
 
 
 LEGEND_MARKDOWN = (
+    "<small>"
     f"{_swatch(sc.STANDPOINT_RGB)} standpoint · {_swatch(sc.PINNED_RGB)} pinned (kept by "
     f"re-optimise) · {_swatch(sc.SELECTED_RGB)} selected (drag its arrows) · "
-    f"{_swatch(sc.FLAGGED_RGB)} problem (in or near a building)  \n"
-    "Numbers = visit order on the route (ids in “Selected standpoint”).  \n"
-    f"Walls: {_swatch((220, 38, 38), '■')} not scanned · {_swatch((0, 105, 26), '■')} scanned "
-    f"(darker = more standpoints) · {_swatch((128, 128, 128), '■')} cannot be seen · "
-    f"{_swatch((125, 105, 160), '■')} only from an enclosed yard  \n"
-    f"{_swatch(sc.OVERLAP_RGB, '━')} overlap (scans that can be registered) · "
-    f"{_swatch(sc.ROUTE_RGB, '━')} route with arrows, {_swatch(sc.START_RGB)} start · "
-    "N arrow and scale bar at the south-west corner"
+    f"{_swatch(sc.FLAGGED_RGB)} problem (too close to a building)<br>"
+    "Numbers: visit order on the route. "
+    f"Walls: {_swatch((220, 38, 38), '■')} not scanned {_swatch((0, 105, 26), '■')} scanned "
+    f"(darker: more scans) {_swatch((128, 128, 128), '■')} not visible "
+    f"{_swatch((125, 105, 160), '■')} enclosed yard<br>"
+    f"{_swatch(sc.OVERLAP_RGB, '━')} overlap (scans that register) · "
+    f"{_swatch(sc.ROUTE_RGB, '━')} route · {_swatch(sc.START_RGB)} start · N arrow, scale bar"
+    "</small>"
 )
 
 
@@ -247,7 +248,7 @@ def metrics_markdown(
     if solver and not edited:
         bound, gap = solver.get("bound"), solver.get("gap")
         if bound is not None:
-            g = "" if gap is None else f" (within {100 * gap:.0f} % of the best possible)"
+            g = "" if not gap else f" (this plan is within {100 * gap:.0f} % of that)"
             lines.append(f"**At least needed:** {bound:g} standpoints{g}")
     cov = (plan or {}).get("coverage") or {}
     if colouring is not None:

@@ -61,6 +61,8 @@ def plain(text: str) -> str:
 
 def metres(x: float) -> str:
     """A length for people: ``4 cm``, ``2.3 m``, ``140.2 m``."""
+    if x <= 0.0:
+        return "0 m"
     if x < 1.0:
         return f"{100 * x:.0f} cm"
     return f"{x:.1f} m"

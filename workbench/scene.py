@@ -501,14 +501,14 @@ def nice_length_m(extent_m: float) -> float:
 
 
 def draw_compass(scene: viser.SceneApi, site: Site, frame: Frame) -> dict[str, Any]:
-    """A scale bar and a north arrow at the site's south-west corner (layer ``/site``).
+    """A scale bar and a north arrow below the site's south-west corner (layer ``/site``).
 
     North is the site CRS's grid north (+y; in UTM within a degree or two of true north).
     """
     minx, miny, maxx, maxy = site.boundary.bounds
     extent = max(maxx - minx, maxy - miny, 20.0)
     length = nice_length_m(extent)
-    x0, y0 = minx + 0.03 * extent, miny + 0.03 * extent
+    x0, y0 = minx, miny - 0.06 * extent  # just outside the boundary: clear of standpoints
     z = 0.12
     bar = frame.to_local([[x0, y0], [x0 + length, y0]], z).astype(np.float32)
     ticks = frame.to_local(
@@ -531,7 +531,7 @@ def draw_compass(scene: viser.SceneApi, site: Site, frame: Frame) -> dict[str, A
         ),
     }
     arrow_len = 0.08 * extent
-    ax, ay = x0, y0 + 0.06 * extent
+    ax, ay = x0 - 0.05 * extent, y0 - 0.03 * extent
     a = frame.to_local([[ax, ay], [ax, ay + arrow_len]], z).astype(np.float32)
     out["north"] = scene.add_arrows(
         "/site/compass/north",

@@ -258,11 +258,14 @@ class Session(Editing, PlanDrawing):
         if self.plan is None:
             self.gui.status.content = "No plan yet."
             return
+        if self.edited:
+            self.gui.status.content = "**Edited by hand — check or re-optimise.**"
+            return
         status = (self.plan.get("solver") or {}).get("status", "")
         how = {"optimal": "fewest possible", "feasible": "best found in the time limit"}.get(
             status, status
         )
-        self.gui.status.content = f"Plan ready: {len(self.standpoints)} standpoints ({how})."
+        self.gui.status.content = f"Plan ready: {len(self.standpoints)} standpoints ({how})"
 
     # ---- parameters -------------------------------------------------------------------------
 
@@ -440,7 +443,7 @@ class Session(Editing, PlanDrawing):
             self._draw_all_plan_layers()
         self.sync_controls(job.params)
         self._show_plan_status()
-        self.gui.status.content += f" ({outcome.seconds:.1f} s)"
+        self.gui.status.content += f", {outcome.seconds:.1f} s."
         self.gui.check_report.content = ""
 
     def _set_route_from_json(self, route: Any) -> None:
