@@ -5,11 +5,13 @@ the moved standpoint's exact intervals are recomputed
 (:func:`planner.coverage.visibility.compute_visibility`), the walls re-coloured, the overlap
 edges and the viewshed redrawn at once; the route is recomputed on release
 (:func:`planner.route.route.plan_route`). "Check my plan" runs :func:`planner.pipeline.check`
-on the edited set; "re-optimise" plans again with the pinned standpoints kept.
+on the edited set; "re-optimise" plans again with the pinned standpoints kept. Exports (plan.json,
+GeoJSON, CSV, GPX) are of the plan as shown: the planner's, or the checked edited set.
 """
 
 from __future__ import annotations
 
+import json
 import tempfile
 import time
 from pathlib import Path
@@ -22,6 +24,7 @@ from planner.errors import ParameterError, PlannerError, SiteFileError
 from planner.params import PlanParameters
 from workbench import scene as sc
 from workbench.edits import Standpoints
+from workbench.gui import EXPORT_KINDS
 from workbench.live import standpoint_visibility
 from workbench.messages import check_summary, plain
 from workbench.sites import lonlat_of
@@ -355,3 +358,45 @@ class Editing:
         with self._lock:
             pins = self.standpoints.xy[self.standpoints.pinned]
         return self.request_plan(pins_xy=pins, debounce_s=0.0)
+
+    # ---- export -----------------------------------------------------------------------------
+
+    def current_plan(self: Any) -> dict[str, Any]:
+        """The plan as shown: the planner's plan, or the checked edited set with its route."""
+        with self._lock:
+            if self.plan is not None and not self.edited:
+                return self.plan
+        if len(self.standpoints) == 0:
+            raise ParameterError("There is no plan to export yet.")
+        report = dict(self.check_plan(announce=False))
+        with self._lock:
+            report["route"] = self.route_json
+        return report
+
+    def export_bytes(self: Any, kind: str) -> tuple[str, bytes]:
+        """``(filename, content)`` of an export: ``plan.json``, ``geojson``, ``csv``, ``gpx``."""
+        from planner.plan.export import plan_to_csv, plan_to_geojson, plan_to_gpx, plan_view
+
+        if kind not in EXPORT_KINDS:
+            raise ParameterError(f"Unknown export {kind!r}; use one of {', '.join(EXPORT_KINDS)}.")
+        plan = self.current_plan()
+        stem = f"{self.site.name}_plan"
+        if kind == "plan.json":
+            text = json.dumps(plan, indent=1, allow_nan=False)
+            return f"{stem}.json", (text + "\n").encode()
+        view = plan_view(plan, name=stem)
+        if kind == "geojson":
+            text = json.dumps(plan_to_geojson(view), indent=1, allow_nan=False)
+            return f"{stem}.geojson", (text + "\n").encode()
+        if kind == "csv":
+            return f"{stem}.csv", plan_to_csv(view).encode()
+        return f"{stem}.gpx", plan_to_gpx(view).encode()
+
+    def on_export(self: Any, event: Any, kind: str) -> None:
+        try:
+            name, data = self.export_bytes(kind)
+        except (PlannerError, ValueError) as exc:
+            self._error("Cannot export", str(exc))
+            return
+        if getattr(event, "client", None) is not None:
+            event.client.send_file_download(name, data, save_immediately=True)

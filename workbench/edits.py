@@ -106,3 +106,21 @@ def label_heights(
         while level[i] in taken:
             level[i] += 1
     return base_m + step_m * level
+
+
+def renumber_plan(plan: dict[str, Any], perm: np.ndarray) -> dict[str, Any]:
+    """``plan`` with its standpoints in the order ``perm`` (new index i = old ``perm[i]``); ids
+    and the route's order follow."""
+    old_to_new = {int(o): i for i, o in enumerate(perm.tolist())}
+    sps = plan.get("standpoints", [])
+    new_sps = [dict(sps[int(o)], id=i) for i, o in enumerate(perm.tolist())]
+    out = dict(plan, standpoints=new_sps)
+    route = plan.get("route")
+    if isinstance(route, dict) and route.get("order") is not None:
+        out["route"] = dict(route, order=[old_to_new.get(int(i), int(i)) for i in route["order"]])
+    if plan.get("overlap_edges"):
+        out["overlap_edges"] = [
+            dict(e, a=old_to_new.get(int(e["a"]), e["a"]), b=old_to_new.get(int(e["b"]), e["b"]))
+            for e in plan["overlap_edges"]
+        ]
+    return out

@@ -23,7 +23,6 @@ State flow:
 from __future__ import annotations
 
 import contextlib
-import json
 import threading
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -41,8 +40,8 @@ from workbench.area import AreaPicker
 from workbench.drag import DragCoalescer, gizmo_scale_m
 from workbench.draw import PlanDrawing
 from workbench.editing import Editing
-from workbench.edits import Standpoints, empty_standpoints, keep_numbering
-from workbench.gui import EXPORT_KINDS, build_gui
+from workbench.edits import Standpoints, empty_standpoints, keep_numbering, renumber_plan
+from workbench.gui import build_gui
 from workbench.inspect import InspectInput, InspectPanel
 from workbench.live import WallClasses, WallColouring, wall_classes
 from workbench.messages import plain
@@ -419,7 +418,7 @@ class Session(Editing, PlanDrawing):
         pins = np.asarray(job.pins_xy, float).reshape(-1, 2)
         if len(pins):  # re-optimise: standpoints that stayed keep their index
             perm = keep_numbering(old_xy, xy)
-            plan = _renumbered(plan, perm)
+            plan = renumber_plan(plan, perm)
             xy, route = xy[perm], plan.get("route")
         pinned = np.zeros(len(xy), bool)
         if len(pins) and len(xy):
@@ -549,69 +548,9 @@ class Session(Editing, PlanDrawing):
             self._syncing = False
         self.notify("Site loaded", f"{site.name}: {len(site.buildings)} buildings.")
 
-    # ---- export -----------------------------------------------------------------------------
-
-    def current_plan(self) -> dict[str, Any]:
-        """The plan as shown: the planner's plan, or the checked edited set with its route."""
-        with self._lock:
-            if self.plan is not None and not self.edited:
-                return self.plan
-        if len(self.standpoints) == 0:
-            raise ParameterError("There is no plan to export yet.")
-        report = dict(self.check_plan(announce=False))
-        with self._lock:
-            report["route"] = self.route_json
-        return report
-
-    def export_bytes(self, kind: str) -> tuple[str, bytes]:
-        """``(filename, content)`` of an export: ``plan.json``, ``geojson``, ``csv``, ``gpx``."""
-        from planner.plan.export import plan_to_csv, plan_to_geojson, plan_to_gpx, plan_view
-
-        if kind not in EXPORT_KINDS:
-            raise ParameterError(f"Unknown export {kind!r}; use one of {', '.join(EXPORT_KINDS)}.")
-        plan = self.current_plan()
-        stem = f"{self.site.name}_plan"
-        if kind == "plan.json":
-            text = json.dumps(plan, indent=1, allow_nan=False)
-            return f"{stem}.json", (text + "\n").encode()
-        view = plan_view(plan, name=stem)
-        if kind == "geojson":
-            text = json.dumps(plan_to_geojson(view), indent=1, allow_nan=False)
-            return f"{stem}.geojson", (text + "\n").encode()
-        if kind == "csv":
-            return f"{stem}.csv", plan_to_csv(view).encode()
-        return f"{stem}.gpx", plan_to_gpx(view).encode()
-
-    def on_export(self, event: Any, kind: str) -> None:
-        try:
-            name, data = self.export_bytes(kind)
-        except (PlannerError, ValueError) as exc:
-            self._error("Cannot export", str(exc))
-            return
-        if getattr(event, "client", None) is not None:
-            event.client.send_file_download(name, data, save_immediately=True)
-
     def close(self) -> None:
         """Stop this session's background work and give its worker back."""
         with self._lock:
             self._closed = True
         self.runner.close()
         self.inspect.close()
-
-
-def _renumbered(plan: dict[str, Any], perm: np.ndarray) -> dict[str, Any]:
-    """``plan`` with its standpoints in the order ``perm`` (new index i = old ``perm[i]``); ids
-    and the route's order follow."""
-    old_to_new = {int(o): i for i, o in enumerate(perm.tolist())}
-    sps = plan.get("standpoints", [])
-    new_sps = [dict(sps[int(o)], id=i) for i, o in enumerate(perm.tolist())]
-    out = dict(plan, standpoints=new_sps)
-    route = plan.get("route")
-    if isinstance(route, dict) and route.get("order") is not None:
-        out["route"] = dict(route, order=[old_to_new.get(int(i), int(i)) for i in route["order"]])
-    if plan.get("overlap_edges"):
-        out["overlap_edges"] = [
-            dict(e, a=old_to_new.get(int(e["a"]), e["a"]), b=old_to_new.get(int(e["b"]), e["b"]))
-            for e in plan["overlap_edges"]
-        ]
-    return out
