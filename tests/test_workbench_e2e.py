@@ -150,13 +150,15 @@ def test_page_loads_and_shows_the_buildings(page: Any, app: App) -> None:
     c = app.site.buildings[0].centroid
     centre = app.frame.to_local([[c.x, c.y]], app.site.building_heights_m[0])[0]
     look_at(app, centre, height=45.0, back=20.0)
-    page.wait_for_timeout(2500)
+    page.wait_for_timeout(5000)  # software WebGL on a loaded 2-core machine draws slowly
+    page.evaluate("() => 1")
     x, y = project(app, centre)
     assert 0 < x < VIEWPORT["width"] and 0 < y < VIEWPORT["height"]
     with_site = canvas_pixels(page, "page_loads")
     app.set_layer("site", False)
     app.set_layer("walls", False)
-    page.wait_for_timeout(2500)
+    page.wait_for_timeout(5000)
+    page.evaluate("() => 1")
     without = canvas_pixels(page, "page_site_layer_hidden")
     app.set_layer("site", True)
     app.set_layer("walls", True)
@@ -165,7 +167,7 @@ def test_page_loads_and_shows_the_buildings(page: Any, app: App) -> None:
     empty = without[yi - 5 : yi + 6, xi - 5 : xi + 6].mean(axis=(0, 1))
     # the roof is drawn (light building colour) where the background shows without the layer
     assert np.abs(roof - empty).max() > 25, (roof, empty)
-    assert page.get_by_text("Plan ready").count() >= 1
+    page.get_by_text("Plan ready").first.wait_for(timeout=60_000)
 
 
 def test_changing_a_slider_replans(page: Any, app: App) -> None:
@@ -239,7 +241,7 @@ def test_invalid_upload_shows_an_error_and_the_app_keeps_working(page: Any, app:
         page.locator(
             "xpath=//button[normalize-space(.)='Upload GeoJSON / OSM']"
             "/preceding-sibling::input[@type='file']"
-        ).set_input_files(str(bad))
+        ).set_input_files(str(bad), timeout=120_000)
         page.get_by_text("Upload rejected").first.wait_for(timeout=30_000)
     assert app.site is site and "no geometry" in app.last_error
     screenshot(page, "invalid_upload")

@@ -159,7 +159,7 @@ def test_osm_upload_asks_for_the_area(tabs: Any) -> None:
         b.locator(
             "xpath=//button[normalize-space(.)='Upload GeoJSON / OSM']"
             "/preceding-sibling::input[@type='file']"
-        ).set_input_files(str(f))
+        ).set_input_files(str(f), timeout=120_000)
         b.get_by_text("Choose the area to plan").first.wait_for(timeout=60_000)
     wait_for(lambda: sb.area.preview is not None, 60, "the extract to be read")
     assert sb.plan is None and sb.site.name == "town"

@@ -96,6 +96,11 @@ class AreaPicker:
         self._done.wait(job.time_limit_s + 60.0)
         return bool(self._accepted)
 
+    def abandon(self) -> None:
+        """The file being read will not be used (another site was chosen meanwhile)."""
+        self._accepted = False
+        self._done.set()
+
     def site_read(self, job: SiteJob, outcome: SiteOutcome) -> None:
         """The worker's answer (runner thread)."""
         s = self.s

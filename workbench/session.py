@@ -42,7 +42,7 @@ from workbench.draw import PlanDrawing
 from workbench.editing import Editing
 from workbench.edits import Standpoints, empty_standpoints, keep_numbering, renumber_plan
 from workbench.gui import build_gui
-from workbench.inspect import InspectInput, InspectPanel
+from workbench.inspect import CLOUD_UPLOAD_LIMIT_BYTES, InspectInput, InspectPanel
 from workbench.live import WallClasses, WallColouring, wall_classes
 from workbench.messages import plain
 from workbench.runner import PlanJob, PlanOutcome, PlanRunner, SiteJob
@@ -130,6 +130,7 @@ class Session(Editing, PlanDrawing):
         self.area = AreaPicker(self)
         self.gui = build_gui(self)
         self.inspect = InspectPanel(self)
+        app.guard.limit(self.inspect.upload, CLOUD_UPLOAD_LIMIT_BYTES)
         self.gui.site_info.content = self._site_text()
         self.set_camera()
         with self._lock, target.atomic():
@@ -467,6 +468,9 @@ class Session(Editing, PlanDrawing):
     ) -> None:
         """Replace the site: redraw everything, open it with its default parameters, plan it."""
         with self._lock:
+            if self._reading:  # a file being read is superseded by this site
+                self._reading = False
+                self.area.abandon()
             self.site = site
             self.site_token = self.app.token_for(site)
             self.frame = sc.Frame.for_site(site)
@@ -549,8 +553,11 @@ class Session(Editing, PlanDrawing):
         self.notify("Site loaded", f"{site.name}: {len(site.buildings)} buildings.")
 
     def close(self) -> None:
-        """Stop this session's background work and give its worker back."""
+        """Stop this session's background work, give its worker back, forget its buttons."""
         with self._lock:
             self._closed = True
         self.runner.close()
         self.inspect.close()
+        g = self.gui
+        for h in (g.upload, g.upload_standpoints, g.area_boundary, self.inspect.upload):
+            self.app.guard.unlimit(h)

@@ -48,6 +48,11 @@ class UploadGuard:
         with self._lock:
             self._limits[handle._impl.uuid] = int(limit_bytes)
 
+    def unlimit(self, handle: Any) -> None:
+        """Forget the cap of a removed upload button."""
+        with self._lock, contextlib.suppress(AttributeError):
+            self._limits.pop(handle._impl.uuid, None)
+
     def forget(self, client_id: int) -> None:
         """Drop what is remembered about a disconnected client."""
         with self._lock:
