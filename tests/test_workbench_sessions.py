@@ -411,7 +411,8 @@ def test_bad_standpoint_file_is_reported_in_words(app):
     [
         (["--port", "99999"], "--port must be a number from 1 to 65535"),
         (["--time-limit-s=-5"], "--time-limit-s must be a number of seconds > 0"),
-        (["--host", "999.1.1.1"], "not an address of this machine"),
+        (["--host", "999.1.1.1"], "is not an IP address"),
+        (["--host", "no-such-host.invalid"], "not an address of this machine"),
         (["--workers", "0"], "--workers must be at least 1"),
     ],
 )

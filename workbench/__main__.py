@@ -128,6 +128,11 @@ def _is_loopback(host: str) -> bool:
 
 def check_address(host: str, port: int) -> str | None:
     """Why ``host:port`` cannot be served (``None`` when it can be bound)."""
+    if all(part.isdigit() for part in host.split(".")):  # looks numeric: no DNS look-up
+        try:
+            ipaddress.ip_address(host)
+        except ValueError:
+            return f"--host {host!r} is not an IP address (try 127.0.0.1 or 0.0.0.0)."
     try:
         infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)
     except (socket.gaierror, UnicodeError, ValueError):
