@@ -8,6 +8,7 @@ Debian's chromium (headless, software WebGL; flags from ``shared/notes/viser-tes
 from __future__ import annotations
 
 import argparse
+import contextlib
 import tempfile
 import time
 from pathlib import Path
@@ -72,9 +73,16 @@ def take(
             client.camera.position = tuple(eye + shift)
             client.camera.look_at = tuple(target + shift)
             close = page.locator("button.mantine-Notification-closeButton")
-            for i in range(close.count()):
-                close.nth(i).click()
+            for _ in range(10):  # closing one notification re-indexes the rest
+                if close.count() == 0:
+                    break
+                with contextlib.suppress(Exception):
+                    close.first.click(timeout=5_000)
             time.sleep(4.0)
+            page.evaluate(  # notifications shown meanwhile (e.g. the software-WebGL notice)
+                "() => document.querySelectorAll('.mantine-Notification-root')"
+                ".forEach(e => { e.style.display = 'none'; })"
+            )
             page.evaluate("() => 1")
             out.parent.mkdir(parents=True, exist_ok=True)
             page.screenshot(path=str(out))
