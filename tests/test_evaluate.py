@@ -51,6 +51,15 @@ def test_one_corner_leaves_two_walls_uncovered(square):
     assert len(ev.uncovered) == 2
 
 
+def test_summary_is_a_library_function_without_command_line_words(square):
+    site, prep = square
+    ev, _ = check(site, P, corners(site)[:1], prepared=prep)
+    text = ev.summary(site.crs, max_stretches=1)
+    assert text.splitlines()[0] == f"1 standpoints ({site.crs})"
+    assert "uncovered stretches: 2 (40.0 m)" in text and "... 1 more" in text
+    assert "--" not in text
+
+
 def test_adjacent_corners_share_one_wall(square):
     site, prep = square
     ev, _ = check(site, P, corners(site)[[0, 2]], prepared=prep)
