@@ -13,6 +13,7 @@ import math
 import threading
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -394,6 +395,22 @@ def test_upload_guard_refuses_an_oversize_upload_before_buffering(app):
             break
     assert "t2" not in states and k == 0  # over its declared 1000 bytes with the first part
     assert app.site.name == "square"
+
+
+def test_the_upload_toast_is_replaced_by_the_apps_answer(app):
+    """viser's own "File uploaded successfully" toast is hidden when the app answers."""
+    sent = []
+    client = SimpleNamespace(
+        client_id=7, _websock_connection=SimpleNamespace(queue_message=sent.append)
+    )
+    handle = app.gui.upload
+    start = _messages.FileTransferStartUpload(handle._impl.uuid, "t9", "a.geojson", "", 1, 10)
+    app.guard._on_start(7, start)
+    app.guard.hide_upload_toast(client, handle)
+    assert [type(m).__name__ for m in sent] == ["RemoveNotificationMessage"]
+    assert sent[0].uuid == "upload-t9"
+    app.guard.hide_upload_toast(client, handle)  # once only
+    assert len(sent) == 1
 
 
 def test_bad_standpoint_file_is_reported_in_words(app):
