@@ -16,6 +16,7 @@ from workbench import scene as sc
 from workbench.edits import label_heights, visit_order
 from workbench.gui import metrics_markdown
 from workbench.live import colour_walls, join_visibility, overlap_edges
+from workbench.messages import plain
 
 #: Standpoints closer than this (metres) get stacked labels.
 LABEL_SEPARATION_M = 6.0
@@ -32,6 +33,7 @@ class PlanDrawing:
         self.edges, self.edge_overlap_m = overlap_edges(vis, self.live_params.min_overlap_m)
         self.flags = {}
         for i, why in clearance_violations(self.site, self.standpoints.xy, self.live_params):
+            why = plain(why)
             self.flags[i] = why if i not in self.flags else f"{self.flags[i]}; {why}"
 
     def _connected(self: Any) -> bool:
