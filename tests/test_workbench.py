@@ -244,6 +244,7 @@ def test_invalid_parameters_are_reported_not_planned(app):
     app.gui.params["max_range_m"].value = 10.0  # below min range
     assert app.runner.generation == gen + 1  # only the first change was valid
     assert "Max range" in app.last_error and "_m" not in app.last_error
+    assert app.pending and "Not planned" in app.gui.pending.content
 
 
 def test_drag_updates_coverage_overlap_and_viewshed_live(app):

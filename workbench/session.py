@@ -320,6 +320,7 @@ class Session(Editing, PlanDrawing):
             if not limit > 0:
                 raise ParameterError(f"The time limit must be more than 0 s, got {limit:g} s.")
         except ParameterError as exc:
+            self._set_pending(True, "⚠ **Not planned** — these values are not valid (see above).")
             self._error("Invalid parameters", str(exc))
             return
         with self._lock:
