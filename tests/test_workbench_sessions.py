@@ -465,3 +465,30 @@ def test_shared_flag_and_default_per_tab():
 
     assert build_parser().parse_args([]).shared is False
     assert build_parser().parse_args(["--shared"]).shared is True
+
+
+def test_scip_noise_is_filtered_in_the_planner_workers(samples):
+    """A plan solved in a worker process prints none of SCIP's harmless ERROR lines."""
+    import subprocess
+    import sys
+
+    script = f"""
+from planner.params import PlanParameters
+from planner.site.model import load_site
+from workbench.runner import PlanJob, PlanRunner
+
+if __name__ == "__main__":
+    got = []
+    site = load_site({str(samples / "square.geojson")!r})
+    r = PlanRunner(on_done=lambda g, j, o: got.append(o), debounce_s=0.0, backend="process")
+    r.submit(PlanJob(site, 1, PlanParameters(min_overlap_m=10.0)))
+    assert r.wait_idle(180)
+    r.close()
+    print(got[0].plan["solver"]["status"])
+"""
+    proc = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, timeout=300, cwd=ROOT
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert proc.stdout.strip().splitlines()[-1] == "optimal"  # SCIP did run
+    assert "SCIPcatchEvent" not in proc.stderr and "gscip_event_handler" not in proc.stderr
