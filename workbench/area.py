@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import shapely
 from shapely.geometry import shape
+from shapely.geometry.base import BaseGeometry
 
 from planner.errors import ParameterError, SiteFileError
 from workbench.messages import plain
@@ -38,7 +39,7 @@ if TYPE_CHECKING:
 AREA_RGB = (200, 30, 160)
 
 
-def boundary_polygon(content: bytes) -> shapely.Geometry:
+def boundary_polygon(content: bytes) -> BaseGeometry:
     """The (WGS84) polygon of a boundary GeoJSON: a Polygon/MultiPolygon, a Feature or a
     FeatureCollection (the union of its polygons).
 

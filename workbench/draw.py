@@ -126,7 +126,7 @@ class PlanDrawing:
         self._gizmo.visible = True
 
     def _viewshed(self: Any, i: int) -> Any:
-        q = tuple(float(v) for v in self.standpoints.xy[i])
+        q = (float(self.standpoints.xy[i, 0]), float(self.standpoints.xy[i, 1]))
         hit = self._viewsheds.get(i)
         if hit is not None and hit[0] == q:
             return hit[1]

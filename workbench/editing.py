@@ -152,6 +152,8 @@ class Editing:
             return
         try:
             route = plan_route(prep.candidates, xy, closed=closed, time_limit_s=10.0)
+            if isinstance(route, list):  # only with split_unreachable, which is not asked for
+                route = route[0]
             polyline, length, note, rjson = (
                 route.polyline,
                 route.length_m,

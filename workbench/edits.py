@@ -105,7 +105,7 @@ def label_heights(
         taken = set(level[near].tolist())
         while level[i] in taken:
             level[i] += 1
-    return base_m + step_m * level
+    return np.asarray(base_m + step_m * level, dtype=np.float64)
 
 
 def renumber_plan(plan: dict[str, Any], perm: np.ndarray) -> dict[str, Any]:

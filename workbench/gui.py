@@ -137,9 +137,9 @@ def build_gui(s: Session) -> Gui:
         g.all_viewsheds.on_update(lambda _e: s.redraw_viewsheds())
     with gui.add_folder("Export", expand_by_default=False):
         for kind in EXPORT_KINDS:
-            h = gui.add_button(f"Download {kind}", icon=viser.Icon.DOWNLOAD)
-            h.on_click(lambda e, k=kind: s.on_export(e, k))
-            g.export[kind] = h
+            b = gui.add_button(f"Download {kind}", icon=viser.Icon.DOWNLOAD)
+            b.on_click(lambda e, k=kind: s.on_export(e, k))
+            g.export[kind] = b
     return g
 
 

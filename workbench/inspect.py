@@ -103,8 +103,11 @@ class InspectHost(Protocol):
     ``scene`` and ``atomic()``); ``frame`` maps the site CRS to scene coordinates.
     """
 
-    server: Any
-    frame: Any
+    @property
+    def server(self) -> Any: ...
+
+    @property
+    def frame(self) -> Any: ...
 
     def notify(
         self, title: str, body: str, *, color: str | None = None, seconds: float = 8.0

@@ -48,7 +48,7 @@ _PHRASES = (
 _FLAG = re.compile(r"--[a-z][a-z0-9-]*")
 
 
-def plain(text: str) -> str:
+def plain(text: object) -> str:
     """``text`` for the GUI: no command-line flags, temporary paths or internal counts."""
     out = _PATH.sub("the file", str(text))
     for pattern, repl in _PHRASES:
