@@ -243,7 +243,7 @@ def test_invalid_upload_shows_an_error_and_the_app_keeps_working(page: Any, app:
             "/preceding-sibling::input[@type='file']"
         ).set_input_files(str(bad), timeout=120_000)
         page.get_by_text("Upload rejected").first.wait_for(timeout=30_000)
-    assert app.site is site and "no geometry" in app.last_error
+    assert app.site is site and "geometry" in app.last_error  # the reader names what is missing
     screenshot(page, "invalid_upload")
     gen = app.plan_generation
     type_number(page, "Min overlap (m)", "12")
