@@ -10,12 +10,15 @@ and reports the largest connectable overlap), the site is also run at a connecta
 ``min_overlap_m`` (the largest multiple of 5 m below it) and without connectivity.
 
 Columns: candidates and pieces before/after presolve, greedy count, MILP count, proven lower
-bound, gap, and seconds for each connectivity model (``solve``: :func:`solve_network` alone;
+bound, the plain cover's bound on the reduced problem, gap, seconds to the first connected
+plan, and seconds for each connectivity model (``solve``: :func:`solve_network` alone;
 ``e2e``: plus the geometry, i.e. grid, exact visibility and pieces).
 
-Targets: campus solved to proven optimality in <= 10 s end to end; Helsinki proven optimal or
-gap <= 5 % within 120 s; the MILP never uses more standpoints than greedy (checked: the script
-fails otherwise).
+``--overlaps 30,34`` runs the given ``min_overlap_m`` values instead (issue 10's rows).
+
+Targets: campus solved to proven optimality in <= 20 s; block 30 m gap <= 5 % in 120 s;
+Helsinki 300 m gap <= 10 % in 300 s; a first plan in <= 5 s; the MILP never uses more
+standpoints than greedy (checked: the script fails otherwise).
 """
 
 from __future__ import annotations
@@ -37,7 +40,8 @@ from planner.site.model import Site, load_site
 
 HEADERS = (
     "site", "min overlap", "cands before/after", "pieces before/after", "greedy", "model",
-    "status", "MILP", "bound", "gap %", "solve s", "e2e s", "max conn. overlap",
+    "status", "MILP", "bound", "cover LB", "gap %", "first plan s", "solve s", "e2e s",
+    "max conn. overlap",
 )  # fmt: skip
 
 
@@ -84,14 +88,18 @@ def row(name: str, label: str, model: str, res: NetworkResult, geometry_s: float
         res.status,
         "-" if res.objective is None else res.objective,
         "-" if math.isinf(res.bound) else f"{res.bound:.0f}",
+        size.get("cover_bound", "-"),
         gap,
+        size.get("first_plan_s", "-"),
         round(res.seconds, 1),
         round(res.seconds + geometry_s, 1),
         "-" if lstar is None else f"{lstar:.2f}",
     ]
 
 
-def run_site(name: str, models: list[str], time_limit_s: float, seed: int) -> list[list]:
+def run_site(
+    name: str, models: list[str], time_limit_s: float, seed: int, overlaps: list[float]
+) -> list[list]:
     site = load(name)
     if site is None:
         print(f"{name}: ../shared/data not available, skipped", file=sys.stderr)
@@ -103,6 +111,13 @@ def run_site(name: str, models: list[str], time_limit_s: float, seed: int) -> li
     geometry_s = time.perf_counter() - t
     print(f"{name}: geometry {geometry_s:.1f} s", file=sys.stderr, flush=True)
     out = []
+    if overlaps:  # explicit min_overlap_m values instead of the paper's and a connectable one
+        for ov in overlaps:
+            at = dataclasses.replace(problem, min_overlap_m=ov)
+            for model in models:
+                res = solve(at, model, time_limit_s, seed)
+                out.append(row(name, f"{ov:g}", model, res, geometry_s))
+        return out
     first = None
     for model in models:
         res = solve(problem, model, time_limit_s, seed)
@@ -128,10 +143,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--models", default=",".join(CONNECTIVITY_MODELS))
     ap.add_argument("--time-limit-s", type=float, default=120.0)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument(
+        "--overlaps", default="", help="comma-separated min_overlap_m values (default: paper's)"
+    )
     args = ap.parse_args(argv)
     rows: list[list] = []
     for name in args.sites.split(","):
-        rows += run_site(name, args.models.split(","), args.time_limit_s, args.seed)
+        overlaps = [float(v) for v in args.overlaps.split(",") if v]
+        rows += run_site(name, args.models.split(","), args.time_limit_s, args.seed, overlaps)
     print(table(HEADERS, rows))
     worse = [r for r in rows if isinstance(r[7], int) and isinstance(r[4], int) and r[7] > r[4]]
     if worse:

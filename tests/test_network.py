@@ -320,7 +320,7 @@ def test_unscanned_target_is_a_parameter_error() -> None:
 
 
 def test_backend_failure_is_a_solver_error(monkeypatch: pytest.MonkeyPatch) -> None:
-    import planner.network.milp as network
+    import planner.network.scip as network
 
     def broken(*args, **kwargs):
         try:

@@ -1,20 +1,30 @@
 """Optimal standpoint network: fewest standpoints that scan every target wall, registrably.
 
 Input is a :class:`~planner.network.problem.CoverProblem`; :func:`solve_network` returns a
-:class:`NetworkResult`. The pipeline is
+:class:`NetworkResult`. The stages, all inside ``NetworkOptions.time_limit_s``:
 
 1. connectivity analysis (:mod:`planner.network.connectivity`): exact test whether any connected
-cover
-   exists; if not, return status ``infeasible`` with the unlinked wall groups and the largest
-   ``min_overlap_m`` that links them (never a disconnected plan);
-2. the greedy baseline (:func:`planner.network.greedy.greedy_cover`) on the original problem;
-3. presolve (:mod:`planner.network.presolve`, exact: rules P1-P8);
-4. warm start (greedy heuristics on the reduced problem, improved by a drop-and-repair local
-   search), then the MILP below with SCIP
-   through OR-Tools MathOpt (``SolverType.GSCIP``: its lazy-constraint callbacks work; HiGHS
-   ignores them and CP-SAT refuses them);
-5. an independent re-check of the plan (:func:`check_solution`) from the problem's own
-   matrices, never from solver variables.
+   cover exists; if not, return status ``infeasible`` with the unlinked wall groups and the
+   largest ``min_overlap_m`` that links them (never a disconnected plan);
+2. the greedy baseline (:func:`planner.network.greedy.greedy_cover`) on the original problem:
+   the first plan, reported at once through ``on_progress``; a packing lower bound
+   (:func:`planner.network.bounds.packing_bound`);
+3. presolve (:mod:`planner.network.presolve`, exact: rules P1-P8; stops between rounds at the
+   deadline, which is still exact);
+4. warm start (:func:`planner.network.lns.warm_start`) and, with connectivity, the lower bound
+   of the plain cover (:func:`planner.network.bounds.cover_bound`), so ``bound`` is never below
+   the plain-cover optimum (or its dual bound) once that solve has run;
+5. with connectivity, large-neighbourhood search around the incumbent
+   (:func:`planner.network.lns.improve_by_lns`, a share ``LNS_SHARE`` of the remaining time);
+6. the MILP below with SCIP through OR-Tools MathOpt (``SolverType.GSCIP``: its
+   lazy-constraint callbacks work; HiGHS ignores them and CP-SAT refuses them) with what is
+   left of the time limit (:mod:`planner.network.scip`; skipped when nothing is left);
+7. an independent re-check of the plan (:func:`planner.network.check.check_solution`) from the
+   problem's own matrices, never from solver variables.
+
+Stopping: ``options.stop()`` (polled between stages and inside every SCIP callback) ends the
+run with the best plan so far (status ``feasible`` unless proven optimal); Ctrl-C during the
+SCIP solve stops SCIP at once and raises :class:`KeyboardInterrupt`.
 
 Formulation
 -----------
@@ -69,687 +79,185 @@ complete cover too (then (10) is). Separation on every integer solution (event
 ``Q = F``, else missing a target ``t`` (the one with fewest scanners) use ``Q = Scan(t)``, and
 add (9) for every ``u ∈ C`` with the *minimal* separator ``S ⊆ N(C)`` (the nodes of ``N(C)``
 that are in ``Q`` or adjacent to the part of ``G − N(C)`` reachable from ``Q``); between
-complete components add (10) with the same construction. Separating (9) on fractional points
-as well (components of ``{x* > θ}``, and exactly by node-capacitated max-flow from a root) was
-measured on the sample sites: the LP bound hardly moved and SCIP got slower, so fractional
-points only get (2) and (5).
+complete components add (10) with the same construction.
 
-Reported bounds: ``bound`` is SCIP's dual bound rounded up (the objective is an integer),
+(11) ``Σ_{s∈S} x_s >= 1``  for two anchors ``Q1, Q2`` and every ``S`` meeting every
+     ``Q1``–``Q2`` path (``S`` may contain anchor nodes): both anchors hold a chosen node and a
+     path of chosen nodes joins them. Unlike (9), the left side does not shrink with a
+     fractional ``x_u``, so (11) cuts off LP points that spread ``x`` thinly along relay chains.
+
+With ``NetworkOptions.fractional_cuts`` the LP points (event ``MIP_NODE``) also get (11) for the
+pairwise disjoint anchors ``Scan(t)`` of rare targets against a root anchor, and (9), both
+separated exactly by max-flow on the support graph (:mod:`planner.network.separation`;
+measured in the README's method notes).
+
+Reported bounds: ``bound`` is the largest of the forced count, the packing bound, the plain
+cover's bound and SCIP's dual bound rounded up (the objective is an integer),
 ``gap = (objective − bound) / objective``; status ``optimal`` iff ``gap == 0``.
 """
 
 from __future__ import annotations
 
-import datetime
 import math
 import time
-from collections.abc import Callable
-from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
-from ortools.math_opt import model_pb2
-from ortools.math_opt.python import mathopt
-from scipy.sparse.csgraph import breadth_first_order, connected_components
 
 from planner.errors import ParameterError, SolverError
-from planner.network.connectivity import analyse_connectivity
-from planner.network.greedy import (
-    best_connected_heuristic,
-    cover_then_repair,
-    greedy_cover,
-    improve_connected,
+from planner.network.bounds import cover_bound, packing_bound
+from planner.network.check import check_solution, connected_rows
+from planner.network.connectivity import ConnectivityReport, analyse_connectivity
+from planner.network.greedy import greedy_cover
+from planner.network.lns import LnsSettings, improve_by_lns, warm_start
+from planner.network.lp import build_cuts_model, build_flow_model
+from planner.network.options import (
+    CONNECTIVITY_MODELS,
+    DEFAULT_CONNECTIVITY_MODEL,
+    PROGRESS_EVERY_S,
+    NetworkOptions,
+    NetworkProgress,
+    NetworkResult,
 )
 from planner.network.presolve import Presolved, presolve
 from planner.network.problem import CoverProblem
+from planner.network.scip import MilpSettings, deadline_left, solve_milp
 
-#: The connectivity formulations; see the module docstring.
-CONNECTIVITY_MODELS = ("flow", "cuts")
-#: Default formulation (measured faster in ``bench/bench_network.py``).
-DEFAULT_CONNECTIVITY_MODEL = "cuts"
-#: Violation a fractional cut must have to be added.
-MIN_VIOLATION = 0.05
-#: At most this many cuts per callback call.
-MAX_CUTS_PER_CALL = 400
-#: Pair cuts (10) use at most this many nodes of each of the two components.
-PAIR_CUTS_PER_SIDE = 5
-#: At most this many lazy cover rows per callback call.
-MAX_ROWS_PER_CALL = 100
-#: Cover rows (2) in the initial model: this many (or a tenth of the pieces if more).
-INITIAL_PIECES = 300
-#: Repairs the local search of the warm start may try (drop one standpoint, repair, prune).
-LOCAL_SEARCH_TRIES = 200
-#: Largest flow model that gets a complete warm start (every arc); larger ones a partial one.
-MAX_FULL_HINT = 200_000
-#: Shortest time handed to the MILP even when the time limit is (almost) used up, seconds.
-MIN_SOLVER_SECONDS = 0.2
+__all__ = [
+    "CONNECTIVITY_MODELS",
+    "DEFAULT_CONNECTIVITY_MODEL",
+    "NetworkOptions",
+    "NetworkProgress",
+    "NetworkResult",
+    "check_solution",
+    "solve_network",
+]
 
-Progress = Callable[[str, float | None], None]
+#: Share of the remaining time the plain-cover bound may use (it is usually done in far less).
+COVER_BOUND_SHARE = 0.2
+#: Share of the remaining time given to the large-neighbourhood search before the MILP.
+LNS_SHARE = 0.35
+#: Below this many seconds left, a SCIP stage is skipped rather than started.
+MIN_STAGE_S = 0.05
+
+# --------------------------------------------------------------------------------------------
+# State of one call
+# --------------------------------------------------------------------------------------------
 
 
-@dataclass(frozen=True, slots=True, kw_only=True)
-class NetworkOptions:
-    """Options of :func:`solve_network` (keyword-only, validated).
+class _Run:
+    """Incumbent, bound and reporting of one :func:`solve_network` call (private, mutable)."""
 
-    Attributes
-    ----------
-    connectivity : bool
-        Require the standpoints to be connected in the overlap graph (registrable by ICP).
-    connectivity_model : str
-        ``"flow"`` (single-commodity flow) or ``"cuts"`` (lazy node-separator cuts).
-    time_limit_s : float
-        Wall-clock limit for the whole call, seconds (> 0). On expiry the best plan found is
-        returned with status ``feasible`` and the proven bound. The stages before the MILP
-        (analysis, greedy, presolve, warm start) are not interrupted; the MILP gets what is left
-        (at least ``MIN_SOLVER_SECONDS``).
-    seed : int
-        Random seed handed to SCIP (>= 0).
-    presolve : bool
-        Apply the exact reductions of :mod:`planner.network.presolve`.
-    progress : callable, optional
-        ``progress(message, fraction_or_None)`` is called at each stage.
-    """
+    def __init__(self, problem: CoverProblem, options: NetworkOptions, t0: float) -> None:
+        self.problem = problem
+        self.o = options
+        self.t0 = t0
+        self.deadline = t0 + options.time_limit_s
+        self.conn = options.connectivity
+        self.incumbent: NDArray[np.int64] | None = None
+        self.bound = 0.0
+        self.by = "none"
+        self.size: dict = {}
+        self.greedy_count: int | None = None
+        self.stopped = False
+        self.lstar: float | None = None
+        self._last_report = -math.inf
 
-    connectivity: bool = True
-    connectivity_model: str = DEFAULT_CONNECTIVITY_MODEL
-    time_limit_s: float = 60.0
-    seed: int = 0
-    presolve: bool = True
-    progress: Progress | None = None
+    # -- time and stopping
+    def left(self) -> float:
+        return deadline_left(self.deadline)
 
-    def __post_init__(self) -> None:
-        for name in ("connectivity", "presolve"):
-            if not isinstance(getattr(self, name), bool):
-                raise ParameterError(f"{name} must be true or false, got {getattr(self, name)!r}.")
-        if self.connectivity_model not in CONNECTIVITY_MODELS:
-            raise ParameterError(
-                f"connectivity_model must be one of {', '.join(CONNECTIVITY_MODELS)}, "
-                f"got {self.connectivity_model!r}."
+    def should_stop(self) -> bool:
+        if not self.stopped and self.o.stop is not None and self.o.stop():
+            self.stopped = True
+        return self.stopped
+
+    def proven(self) -> bool:
+        return self.incumbent is not None and len(self.incumbent) <= self.bound
+
+    def over(self) -> bool:
+        """Nothing more to do: proven, out of time, or asked to stop."""
+        return self.proven() or self.left() <= MIN_STAGE_S or self.should_stop()
+
+    # -- reporting
+    def say(self, message: str, fraction: float | None = None) -> None:
+        if self.o.progress is not None:
+            self.o.progress(message, fraction)
+
+    def _report(self, stage: str, chosen: NDArray[np.int64] | None) -> None:
+        if self.o.on_progress is None:
+            return
+        obj = None if self.incumbent is None else len(self.incumbent)
+        bound = self.bound if obj is None else min(self.bound, obj)
+        gap = None if not obj else (obj - bound) / obj
+        now = time.perf_counter()
+        self._last_report = now
+        self.o.on_progress(NetworkProgress(stage, now - self.t0, obj, bound, gap, chosen))
+
+    def offer(self, rows: NDArray[np.int64], by: str, stage: str) -> bool:
+        """Take ``rows`` as the incumbent if it is smaller and passes the independent check."""
+        rows = np.sort(np.asarray(rows, np.int64))
+        if self.incumbent is not None and len(rows) >= len(self.incumbent):
+            return False
+        if check_solution(self.problem, rows, connectivity=self.conn):
+            return False
+        self.incumbent, self.by = rows, by
+        self.size.setdefault("first_plan_s", round(time.perf_counter() - self.t0, 3))
+        self._report(stage, rows.copy())
+        return True
+
+    def raise_bound(self, bound: float, stage: str, *, throttle: bool = False) -> None:
+        if not bound > self.bound:
+            return
+        self.bound = float(bound)
+        if not throttle or time.perf_counter() - self._last_report >= PROGRESS_EVERY_S:
+            self._report(stage, None)
+
+    def local(self, pre: Presolved) -> NDArray[np.int64] | None:
+        """The incumbent in the reduced problem's indices (``None`` if it uses dropped rows)."""
+        if self.incumbent is None:
+            return None
+        pos = np.full(self.problem.n_candidates, -1, np.int64)
+        pos[pre.rows] = np.arange(pre.n_candidates)
+        hint = pos[self.incumbent]
+        return None if np.any(hint < 0) else hint
+
+    def finish(self) -> NetworkResult:
+        chosen = self.incumbent if self.incumbent is not None else np.zeros(0, np.int64)
+        errs = check_solution(self.problem, chosen, connectivity=self.conn)
+        if errs or self.incumbent is None:
+            raise SolverError(
+                "internal error: the plan fails the independent check: " + " ".join(errs)
             )
-        t = self.time_limit_s
-        if isinstance(t, bool) or not isinstance(t, (int, float)) or not math.isfinite(t) or t <= 0:
-            raise ParameterError(f"time_limit_s must be a positive number of seconds, got {t!r}.")
-        object.__setattr__(self, "time_limit_s", float(t))
-        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)):
-            raise ParameterError(f"seed must be a non-negative integer, got {self.seed!r}.")
-        if self.seed < 0:
-            raise ParameterError(f"seed must be a non-negative integer, got {self.seed!r}.")
-        object.__setattr__(self, "seed", int(self.seed))
-        if self.progress is not None and not callable(self.progress):
-            raise ParameterError("progress must be a callable(message, fraction) or None.")
-
-
-@dataclass(frozen=True, slots=True, eq=False)
-class NetworkResult:
-    """Outcome of :func:`solve_network`.
-
-    Attributes
-    ----------
-    chosen : ndarray, shape (k,), int64
-        Rows of the :class:`CoverProblem` chosen as standpoints, sorted (empty if infeasible).
-    status : str
-        ``"optimal"``, ``"feasible"`` (time limit: best plan found, see ``bound``/``gap``) or
-        ``"infeasible"`` (connectivity impossible; see ``message`` and ``unlinked``).
-    objective : int or None
-        Number of standpoints (``None`` if infeasible).
-    bound : float
-        Proven lower bound on the number of standpoints (``inf`` if infeasible).
-    gap : float
-        ``(objective − bound) / objective`` (0 when optimal, ``inf`` if infeasible).
-    seconds : float
-        Wall-clock time of the call.
-    greedy_count : int or None
-        Standpoints of the greedy baseline (``None`` if infeasible).
-    model_size : dict
-        ``candidates_before/after``, ``pieces_before/after`` (target pieces),
-        ``edges_before/after`` (overlap-graph edges), ``fixed`` (forced candidates), ``rounds``
-        and ``seconds`` of presolve; when a MILP ran, its initial ``variables`` and
-        ``constraints`` and the rows/cuts the callback added (``lazy_rows``, ``lazy_cuts``,
-        ``user_cuts``, ``callbacks``).
-    max_connectable_overlap_m : float or None
-        Largest ``min_overlap_m`` with a connected cover (``inf``: one standpoint suffices;
-        ``None`` without connectivity or when no positive value links the targets).
-    unlinked : list of ndarray (int64)
-        When infeasible: groups of target pieces (indices into the problem's pieces) that no
-        single registrable network scans together (see :mod:`planner.network.connectivity`).
-    message : str
-        Human explanation of the outcome.
-    connectivity_model : str or None
-        The connectivity formulation used (``None`` without connectivity).
-    solved_by : str
-        What produced the plan: ``"flow"``, ``"cuts"``, ``"cover"`` (MILP without
-        connectivity), ``"heuristic"`` (proven optimal without a MILP) or ``"none"``.
-    """
-
-    chosen: NDArray[np.int64]
-    status: str
-    objective: int | None
-    bound: float
-    gap: float
-    seconds: float
-    greedy_count: int | None
-    model_size: dict
-    max_connectable_overlap_m: float | None
-    unlinked: list[NDArray[np.int64]] = field(default_factory=list)
-    message: str = ""
-    connectivity_model: str | None = None
-    solved_by: str = "none"
-
-
-# --------------------------------------------------------------------------------------------
-# Independent check
-# --------------------------------------------------------------------------------------------
-
-
-def check_solution(
-    problem: CoverProblem, chosen: NDArray[np.int64], *, connectivity: bool = True
-) -> list[str]:
-    """Re-check a plan on the problem's own matrices (not on any solver's variables).
-
-    Parameters
-    ----------
-    problem : CoverProblem
-    chosen : array_like, shape (k,), int
-        Chosen candidate rows.
-    connectivity : bool
-        Also require the chosen set to be connected in the overlap graph
-        (``overlap_m >= min_overlap_m``).
-
-    Returns
-    -------
-    list of str
-        Problems found; empty when the plan is valid.
-    """
-    errors: list[str] = []
-    c = np.asarray(chosen)
-    n = problem.n_candidates
-    if c.ndim != 1 or (len(c) and not np.issubdtype(c.dtype, np.integer)):
-        return [f"chosen must be a 1-D array of row indices, got shape {c.shape} {c.dtype}."]
-    c = c.astype(np.int64)
-    if len(c) and (c.min() < 0 or c.max() >= n):
-        return [f"chosen has rows outside 0..{n - 1}."]
-    if len(np.unique(c)) != len(c):
-        errors.append("chosen lists a standpoint more than once.")
-    c = np.unique(c)
-    missing_pins = np.setdiff1d(problem.pinned, c)
-    if len(missing_pins):
-        errors.append(f"pinned standpoints not chosen: rows {missing_pins.tolist()}.")
-    scanned = np.zeros(problem.scan.shape[1], bool)
-    if len(c):
-        scanned[sp.csr_matrix(problem.scan)[c].indices] = True
-    uncovered = problem.targets[~scanned[problem.targets]]
-    if len(uncovered):
-        length = float(problem.piece_target_length_m[uncovered].sum())
-        errors.append(
-            f"{len(uncovered)} target pieces ({length:.2f} m) are not scanned, e.g. pieces "
-            f"{uncovered[:5].tolist()}."
+        obj = len(chosen)
+        bound = float(min(self.bound, obj))
+        gap = 0.0 if obj == 0 else (obj - bound) / obj
+        status = "optimal" if gap == 0 else "feasible"
+        why = "stopped on request" if self.stopped else "time limit reached"
+        msg = (
+            f"{obj} standpoints, proven optimal."
+            if status == "optimal"
+            else f"{obj} standpoints found; {why}: at least {bound:g} are needed "
+            f"(gap {100 * gap:.1f} %)."
         )
-    if connectivity and len(c) > 1:
-        edges = problem.edges()
-        inside = np.zeros(n, bool)
-        inside[c] = True
-        e = edges[inside[edges[:, 0]] & inside[edges[:, 1]]]
-        pos = np.full(n, -1, np.int64)
-        pos[c] = np.arange(len(c))
-        g = sp.coo_matrix((np.ones(len(e)), (pos[e[:, 0]], pos[e[:, 1]])), shape=(len(c),) * 2)
-        n_comp, _ = connected_components(g, directed=False)
-        if n_comp > 1:
-            errors.append(
-                f"the standpoints are not connected in the overlap graph "
-                f"(min_overlap_m = {problem.min_overlap_m:g} m): {n_comp} separate groups."
-            )
-    return errors
-
-
-# --------------------------------------------------------------------------------------------
-# Separation
-# --------------------------------------------------------------------------------------------
-
-
-def _reach(
-    adj: sp.csr_matrix, start: NDArray[np.bool_], blocked: NDArray[np.bool_]
-) -> NDArray[np.bool_]:
-    """Nodes reachable from ``start`` in ``G`` minus ``blocked`` (start nodes not blocked)."""
-    seen = start & ~blocked
-    frontier = np.flatnonzero(seen)
-    while len(frontier):
-        nbr = adj[frontier].indices
-        nbr = nbr[~seen[nbr] & ~blocked[nbr]]
-        nbr = np.unique(nbr)
-        seen[nbr] = True
-        frontier = nbr
-    return seen
-
-
-@dataclass(frozen=True, slots=True, eq=False)
-class _Graph:
-    """The reduced problem in the form the separation routines use."""
-
-    adj: sp.csr_matrix  # (m, m) bool
-    cover: sp.csr_matrix  # (m, q) bool
-    scanners: sp.csr_matrix  # (q, m) bool, cover.T
-    forced: NDArray[np.bool_]  # (m,)
-
-
-def _minimal_separator(
-    g: _Graph, comp: NDArray[np.bool_], anchor: NDArray[np.bool_]
-) -> NDArray[np.int64]:
-    """Minimal subset of ``N(comp)`` meeting every path from ``comp`` to ``anchor``."""
-    m = g.adj.shape[0]
-    nb = np.zeros(m, bool)
-    nb[g.adj[np.flatnonzero(comp)].indices] = True
-    nb &= ~comp
-    z = _reach(g.adj, anchor & ~nb, nb)
-    near_z = np.zeros(m, bool)
-    zi = np.flatnonzero(z)
-    if len(zi):
-        near_z[g.adj[zi].indices] = True
-    return np.flatnonzero(nb & (anchor | near_z)).astype(np.int64)
-
-
-def _anchor_for(g: _Graph, comp: NDArray[np.bool_]) -> NDArray[np.bool_] | None:
-    """An anchor set disjoint from ``comp`` (forced nodes, or scanners of a missed target)."""
-    if g.forced.any() and not (g.forced & comp).any():
-        return g.forced.copy()
-    hit = np.zeros(g.cover.shape[1], bool)
-    ci = np.flatnonzero(comp)
-    if len(ci):
-        hit[g.cover[ci].indices] = True
-    missed = np.flatnonzero(~hit)
-    if len(missed) == 0:
-        return None
-    sizes = np.diff(g.scanners.indptr)[missed]
-    t = missed[np.argmin(sizes)]
-    anchor = np.zeros(g.adj.shape[0], bool)
-    anchor[g.scanners[t].indices] = True
-    return anchor
-
-
-def _separate(
-    g: _Graph, chosen: NDArray[np.bool_]
-) -> list[tuple[NDArray[np.int64], NDArray[np.int64], int]]:
-    """Cuts (9)/(10) violated by an integer solution ``chosen``.
-
-    Returns ``(plus, S, rhs)`` meaning ``Σ_{a∈plus} x_a − Σ_{s∈S} x_s <= rhs``: rhs 0 for (9)
-    (one node ``u`` in ``plus``), rhs 1 for (10) (``plus = [u, v]``). Empty when the chosen set
-    is connected.
-    """
-    idx = np.flatnonzero(chosen)
-    if len(idx) <= 1:
-        return []
-    n_comp, labels = connected_components(g.adj[idx][:, idx], directed=False)
-    if n_comp == 1:
-        return []
-    m = g.adj.shape[0]
-    cuts: list[tuple[NDArray[np.int64], NDArray[np.int64], int]] = []
-    complete: list[NDArray[np.bool_]] = []
-    for c in range(n_comp):
-        comp = np.zeros(m, bool)
-        comp[idx[labels == c]] = True
-        anchor = _anchor_for(g, comp)
-        if anchor is None:
-            complete.append(comp)
-            continue
-        sep = _minimal_separator(g, comp, anchor)
-        cuts.extend((np.array([u], np.int64), sep, 0) for u in np.flatnonzero(comp))  # (9)
-        if len(cuts) >= MAX_CUTS_PER_CALL:
-            return cuts
-    if len(complete) > 1:
-        # (10) between complete covers: separate each from the first one.
-        first = complete[0]
-        for comp in complete[1:]:
-            sep = _minimal_separator(g, comp, first)
-            for u in np.flatnonzero(comp)[:PAIR_CUTS_PER_SIDE]:
-                for v in np.flatnonzero(first)[:PAIR_CUTS_PER_SIDE]:
-                    cuts.append((np.array([u, v], np.int64), sep, 1))
-    return cuts
-
-
-# --------------------------------------------------------------------------------------------
-# Models
-# --------------------------------------------------------------------------------------------
-
-
-class _Lp:
-    """Accumulates a MILP as numpy arrays and turns it into a MathOpt model via its proto.
-
-    (Building through the proto is about 4x faster than through Python expressions.)
-    """
-
-    def __init__(self) -> None:
-        self.var_lb: list[NDArray[np.float64]] = []
-        self.var_ub: list[NDArray[np.float64]] = []
-        self.var_int: list[NDArray[np.bool_]] = []
-        self.obj: list[NDArray[np.float64]] = []
-        self.row_lb: list[NDArray[np.float64]] = []
-        self.row_ub: list[NDArray[np.float64]] = []
-        self.entries: list[tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64]]] = []
-        self.n_vars = 0
-        self.n_rows = 0
-
-    def add_vars(self, count: int, *, lb, ub, integer: bool, obj: float = 0.0):
-        ids = np.arange(self.n_vars, self.n_vars + count, dtype=np.int64)
-        self.var_lb.append(np.broadcast_to(np.asarray(lb, float), (count,)).copy())
-        self.var_ub.append(np.broadcast_to(np.asarray(ub, float), (count,)).copy())
-        self.var_int.append(np.full(count, integer))
-        self.obj.append(np.full(count, float(obj)))
-        self.n_vars += count
-        return ids
-
-    def add_rows(self, row, col, coef, *, n_rows: int, lb, ub) -> NDArray[np.int64]:
-        """Rows ``lb <= Σ coef·x[col] <= ub``; ``row`` is local (0..n_rows-1)."""
-        ids = np.arange(self.n_rows, self.n_rows + n_rows, dtype=np.int64)
-        self.row_lb.append(np.broadcast_to(np.asarray(lb, float), (n_rows,)).copy())
-        self.row_ub.append(np.broadcast_to(np.asarray(ub, float), (n_rows,)).copy())
-        self.entries.append(
-            (
-                np.asarray(row, np.int64) + self.n_rows,
-                np.asarray(col, np.int64),
-                np.broadcast_to(np.asarray(coef, float), (len(row),)).copy(),
-            )
+        self.bound = bound
+        self._report("done", None)
+        self.say("done", 1.0)
+        return NetworkResult(
+            chosen=chosen,
+            status=status,
+            objective=obj,
+            bound=bound,
+            gap=gap,
+            seconds=time.perf_counter() - self.t0,
+            greedy_count=self.greedy_count,
+            model_size=self.size,
+            max_connectable_overlap_m=self.lstar,
+            message=msg,
+            connectivity_model=self.o.connectivity_model if self.conn else None,
+            solved_by=self.by,
         )
-        self.n_rows += n_rows
-        return ids
-
-    def build(self) -> mathopt.Model:
-        proto = model_pb2.ModelProto(name="standpoint_network")
-        ids = list(range(self.n_vars))
-        proto.variables.ids.extend(ids)
-        proto.variables.lower_bounds.extend(np.concatenate(self.var_lb).tolist())
-        proto.variables.upper_bounds.extend(np.concatenate(self.var_ub).tolist())
-        proto.variables.integers.extend(np.concatenate(self.var_int).tolist())
-        obj = np.concatenate(self.obj)
-        nz = np.flatnonzero(obj)
-        proto.objective.maximize = False
-        proto.objective.linear_coefficients.ids.extend(nz.tolist())
-        proto.objective.linear_coefficients.values.extend(obj[nz].tolist())
-        proto.linear_constraints.ids.extend(range(self.n_rows))
-        proto.linear_constraints.lower_bounds.extend(np.concatenate(self.row_lb).tolist())
-        proto.linear_constraints.upper_bounds.extend(np.concatenate(self.row_ub).tolist())
-        row = np.concatenate([e[0] for e in self.entries])
-        col = np.concatenate([e[1] for e in self.entries])
-        val = np.concatenate([e[2] for e in self.entries])
-        mat = sp.coo_matrix((val, (row, col)), shape=(self.n_rows, self.n_vars)).tocsr()
-        mat.sum_duplicates()
-        mat.eliminate_zeros()
-        mat = mat.tocoo()  # canonical CSR -> row-major, column-sorted
-        proto.linear_constraint_matrix.row_ids.extend(mat.row.tolist())
-        proto.linear_constraint_matrix.column_ids.extend(mat.col.tolist())
-        proto.linear_constraint_matrix.coefficients.extend(mat.data.tolist())
-        return mathopt.Model.from_model_proto(proto)
-
-
-@dataclass(slots=True)
-class _Built:
-    model: mathopt.Model
-    x: list  # MathOpt variables of x, in presolved-candidate order
-    hint: dict
-    n_vars: int
-    n_cons: int
-
-
-def initial_pieces(pre: Presolved) -> NDArray[np.int64]:
-    """Pieces whose cover rows (2) start in the model: the rarest ones (fewest scanners).
-
-    The other rows of (2) are added lazily when violated (geometric covers need only a small
-    fraction of them), which keeps the LP small.
-    """
-    q = pre.cover.shape[1]
-    k = min(q, max(INITIAL_PIECES, q // 10))
-    sizes = np.diff(pre.cover.tocsc().indptr)
-    return np.sort(np.argsort(sizes, kind="stable")[:k]).astype(np.int64)
-
-
-def _base_rows(
-    lp: _Lp, pre: Presolved, x: NDArray[np.int64], ub: int, pieces: NDArray[np.int64]
-) -> None:
-    """The initial rows of (2) (``pieces``) and (4)."""
-    m = pre.n_candidates
-    csc = pre.cover.tocsc()[:, pieces]
-    q = csc.shape[1]
-    piece = np.repeat(np.arange(q), np.diff(csc.indptr))
-    lp.add_rows(piece, x[csc.indices], 1.0, n_rows=q, lb=1.0, ub=math.inf)  # (2)
-    lp.add_rows(np.zeros(m, np.int64), x, 1.0, n_rows=1, lb=-math.inf, ub=float(ub))  # (4)
-
-
-def _x_vars(lp: _Lp, pre: Presolved) -> NDArray[np.int64]:
-    """Binary x (objective 1); forced candidates get lower bound 1, constraint (3)."""
-    return lp.add_vars(
-        pre.n_candidates, lb=pre.forced.astype(float), ub=1.0, integer=True, obj=1.0
-    )  # (1), (3)
-
-
-def _flow_hint(
-    pre: Presolved, chosen: NDArray[np.int64], root: int
-) -> dict[tuple[int, int], float]:
-    """Arc flows of a spanning arborescence of ``G[chosen]`` rooted at ``root`` (subtree sizes)."""
-    sub = pre.adjacency[chosen][:, chosen]
-    pos = int(np.flatnonzero(chosen == root)[0])
-    order, pred = breadth_first_order(sub, pos, directed=False, return_predecessors=True)
-    size = np.ones(len(chosen))
-    flows: dict[tuple[int, int], float] = {}
-    for v in order[::-1]:
-        p = pred[v]
-        if p >= 0:
-            size[p] += size[v]
-            flows[(int(chosen[p]), int(chosen[v]))] = float(size[v])
-    return flows
-
-
-def _build_flow(pre: Presolved, ub: int, hint: NDArray[np.int64]) -> _Built:
-    lp = _Lp()
-    m = pre.n_candidates
-    x = _x_vars(lp, pre)
-    _base_rows(lp, pre, x, ub, initial_pieces(pre))
-    big_m = float(ub)
-    roots, fixed = _root_set(pre)
-    fixed_root = int(roots[0]) if fixed else -1
-    # y: root choice (6); y_of[p] = variable id or -1.
-    y_of = np.full(m, -1, np.int64)
-    if fixed_root < 0:
-        y_of[roots] = _add_root_rows(lp, x, roots)
-    coo = sp.triu(pre.adjacency, k=1).tocoo()
-    tail = np.concatenate([coo.row, coo.col]).astype(np.int64)
-    head = np.concatenate([coo.col, coo.row]).astype(np.int64)
-    if fixed_root >= 0:
-        keep = head != fixed_root  # no flow into a fixed root
-        tail, head = tail[keep], head[keep]
-    f = lp.add_vars(len(tail), lb=0.0, ub=big_m - 1.0, integer=False)
-    # (7): Σ_in f − Σ_out f − x_p + M·y_p >= 0   (root p = fixed_root: y_p = 1 -> rhs 1 − M)
-    rows7 = np.concatenate([head, tail, np.arange(m)])
-    cols7 = np.concatenate([f, f, x])
-    coef7 = np.concatenate([np.ones(len(f)), -np.ones(len(f)), -np.ones(m)])
-    lb7 = np.zeros(m)
-    if fixed_root >= 0:
-        lb7[fixed_root] = -big_m
-    else:
-        rows7 = np.concatenate([rows7, roots])
-        cols7 = np.concatenate([cols7, y_of[roots]])
-        coef7 = np.concatenate([coef7, np.full(len(roots), big_m)])
-    lp.add_rows(rows7, cols7, coef7, n_rows=m, lb=lb7, ub=math.inf)
-    # (8): Σ_in f − (M − 1)·x_p + (M − 1)·y_p <= 0
-    rows8 = np.concatenate([head, np.arange(m)])
-    cols8 = np.concatenate([f, x])
-    coef8 = np.concatenate([np.ones(len(f)), np.full(m, -(big_m - 1.0))])
-    if fixed_root < 0:
-        rows8 = np.concatenate([rows8, roots])
-        cols8 = np.concatenate([cols8, y_of[roots]])
-        coef8 = np.concatenate([coef8, np.full(len(roots), big_m - 1.0)])
-    lp.add_rows(rows8, cols8, coef8, n_rows=m, lb=-math.inf, ub=0.0)
-    model = lp.build()
-    xv = [model.get_variable(int(i)) for i in x]
-    values: dict = {}
-    if len(hint):
-        val = np.zeros(lp.n_vars)
-        val[x[hint]] = 1.0
-        in_hint = np.zeros(m, bool)
-        in_hint[hint] = True
-        root = fixed_root if fixed_root >= 0 else int(roots[in_hint[roots]][0])
-        if fixed_root < 0:
-            val[y_of[root]] = 1.0
-        flows = _flow_hint(pre, hint, root)
-        if flows:
-            keys = tail * m + head
-            order = np.argsort(keys)
-            want = np.array([a * m + b for a, b in flows], np.int64)
-            val[f[order[np.searchsorted(keys[order], want)]]] = list(flows.values())
-        # A complete hint (flows included) unless the graph is huge; SCIP completes a partial
-        # one (x, y and the flows of the arborescence) itself.
-        ids = np.arange(lp.n_vars) if lp.n_vars <= MAX_FULL_HINT else np.flatnonzero(val)
-        if lp.n_vars > MAX_FULL_HINT:
-            ids = np.union1d(ids, np.concatenate([x, y_of[y_of >= 0]]))
-        values = {model.get_variable(int(i)): float(val[i]) for i in ids}
-    return _Built(model, xv, values, lp.n_vars, lp.n_rows)
-
-
-def _root_set(pre: Presolved) -> tuple[NDArray[np.int64], bool]:
-    """``R0`` of (6): one forced candidate (fixed root) or the scanners of the rarest piece."""
-    if pre.forced.any():
-        return np.array([int(np.flatnonzero(pre.forced)[0])]), True
-    csc = pre.cover.tocsc()
-    t = int(np.argmin(np.diff(csc.indptr)))
-    return csc.indices[csc.indptr[t] : csc.indptr[t + 1]].astype(np.int64), False
-
-
-def _add_root_rows(lp: _Lp, x: NDArray[np.int64], roots: NDArray[np.int64]) -> NDArray[np.int64]:
-    """Root variables ``y`` with (6): ``y_p <= x_p`` and ``Σ y = 1``."""
-    k = len(roots)
-    y = lp.add_vars(k, lb=0.0, ub=1.0, integer=True)
-    lp.add_rows(
-        np.repeat(np.arange(k), 2),
-        np.stack([y, x[roots]], 1).ravel(),
-        np.tile([1.0, -1.0], k),
-        n_rows=k,
-        lb=-math.inf,
-        ub=0.0,
-    )  # (6) y_p <= x_p
-    lp.add_rows(np.zeros(k, np.int64), y, 1.0, n_rows=1, lb=1.0, ub=1.0)  # (6) Σ y = 1
-    return y
-
-
-def _build_cuts(pre: Presolved, ub: int, hint: NDArray[np.int64]) -> _Built:
-    lp = _Lp()
-    x = _x_vars(lp, pre)
-    _base_rows(lp, pre, x, ub, initial_pieces(pre))
-    model = lp.build()
-    xv = [model.get_variable(int(i)) for i in x]
-    values: dict = {}
-    if len(hint):
-        chosen = np.zeros(len(xv))
-        chosen[hint] = 1.0
-        values = {v: float(c) for v, c in zip(xv, chosen, strict=True)}
-    return _Built(model, xv, values, lp.n_vars, lp.n_rows)
-
-
-class _Separator:
-    """The callback: lazy cover rows (2), neighbour rows (5) and separator cuts (9)/(10)."""
-
-    def __init__(
-        self, pre: Presolved, built: _Built, *, separator_cuts: bool, neighbour_rows: bool
-    ):
-        self.x = built.x
-        self.scanners = pre.cover.T.tocsr()  # (q, m)
-        self.size = np.diff(self.scanners.indptr)
-        self.separator_cuts = separator_cuts
-        self.neighbour_rows = neighbour_rows
-        use_graph = pre.adjacency is not None and (separator_cuts or neighbour_rows)
-        self.graph = (
-            _Graph(pre.adjacency, pre.cover, self.scanners, pre.forced) if use_graph else None
-        )
-        self.counters = {"lazy_rows": 0, "lazy_cuts": 0, "user_cuts": 0, "callbacks": 0}
-
-    def _expr(self, plus: NDArray[np.int64], minus: NDArray[np.int64]):
-        x = self.x
-        expr = mathopt.fast_sum(x[int(a)] for a in plus)
-        if len(minus):
-            expr = expr - mathopt.fast_sum(x[int(s)] for s in minus)
-        return expr
-
-    def __call__(self, data: mathopt.CallbackData) -> mathopt.CallbackResult:
-        result = mathopt.CallbackResult()
-        self.counters["callbacks"] += 1
-        if data.solution is None:
-            return result
-        x = self.x
-        vals = np.fromiter((data.solution.get(v, 0.0) for v in x), float, len(x))
-        integral = data.event == mathopt.Event.MIP_SOLUTION
-
-        def add(expr, kind: str) -> None:
-            if integral:
-                result.add_lazy_constraint(expr)
-                self.counters["lazy_rows" if kind == "row" else "lazy_cuts"] += 1
-            else:
-                result.add_user_cut(expr)
-                self.counters["user_cuts"] += 1
-
-        # (2) cover rows: uncovered (integral) / violated (fractional), rarest first.
-        lhs = self.scanners @ vals
-        limit = 0.5 if integral else 1.0 - MIN_VIOLATION
-        viol = np.flatnonzero(lhs < limit)
-        viol = viol[np.lexsort((self.size[viol], lhs[viol]))][:MAX_ROWS_PER_CALL]
-        sc = self.scanners
-        for t in viol:
-            add(self._expr(sc.indices[sc.indptr[t] : sc.indptr[t + 1]], _EMPTY) >= 1, "row")
-        g = self.graph
-        if g is None:
-            return result
-        # (5) every standpoint needs a chosen neighbour.
-        if self.neighbour_rows:
-            nb_sum = g.adj @ vals
-            bad = np.flatnonzero(vals - nb_sum > (0.5 if integral else MIN_VIOLATION))
-            bad = bad[np.argsort(nb_sum[bad] - vals[bad], kind="stable")][:MAX_CUTS_PER_CALL]
-            for u in bad:
-                nb = g.adj.indices[g.adj.indptr[u] : g.adj.indptr[u + 1]]
-                add(self._expr(np.array([u]), nb) <= 0, "cut")
-        if not self.separator_cuts or not integral:
-            return result
-        # (9)/(10) separator cuts on the components of the chosen set (integer solutions).
-        for plus, sep, rhs in _separate(g, vals > 0.5):
-            add(self._expr(plus, sep) <= rhs, "cut")
-        return result
-
-
-_EMPTY = np.zeros(0, np.int64)
-
-
-def _solve_milp(
-    pre: Presolved,
-    built: _Built,
-    *,
-    separator_cuts: bool,
-    neighbour_rows: bool,
-    time_limit_s: float,
-    seed: int,
-) -> tuple[mathopt.SolveResult, dict[str, int]]:
-    params = mathopt.SolveParameters(
-        time_limit=datetime.timedelta(seconds=max(time_limit_s, MIN_SOLVER_SECONDS)),
-        random_seed=seed,
-        absolute_gap_tolerance=0.999,  # integer objective: a gap below 1 proves optimality
-        relative_gap_tolerance=0.0,
-    )
-    model_params = mathopt.ModelSolveParameters(
-        solution_hints=[mathopt.SolutionHint(variable_values=built.hint)] if built.hint else []
-    )
-    sep = _Separator(pre, built, separator_cuts=separator_cuts, neighbour_rows=neighbour_rows)
-    registration = mathopt.CallbackRegistration(
-        events={mathopt.Event.MIP_SOLUTION, mathopt.Event.MIP_NODE},
-        add_lazy_constraints=True,
-        add_cuts=True,
-    )
-    try:
-        result = mathopt.solve(
-            built.model,
-            mathopt.SolverType.GSCIP,
-            params=params,
-            model_params=model_params,
-            callback_reg=registration,
-            cb=sep,
-        )
-    except Exception as exc:  # re-raised as SolverError with the real cause
-        cause = exc.__context__ if isinstance(exc, AttributeError) and exc.__context__ else exc
-        raise SolverError(f"SCIP (OR-Tools MathOpt GSCIP) failed: {cause}") from exc
-    return result, sep.counters
 
 
 # --------------------------------------------------------------------------------------------
@@ -786,6 +294,142 @@ def _single_solution(pre: Presolved) -> int | None:
     return int(full[0]) if len(full) else None
 
 
+def _infeasible(
+    problem: CoverProblem, options: NetworkOptions, report: ConnectivityReport, t0: float
+) -> NetworkResult:
+    return NetworkResult(
+        chosen=np.zeros(0, np.int64),
+        status="infeasible",
+        objective=None,
+        bound=math.inf,
+        gap=math.inf,
+        seconds=time.perf_counter() - t0,
+        greedy_count=None,
+        model_size={
+            "candidates_before": problem.n_candidates,
+            "pieces_before": len(problem.targets),
+            "edges_before": len(problem.edges()),
+        },
+        max_connectable_overlap_m=report.max_connectable_overlap_m,
+        unlinked=report.unlinked,
+        message=report.message,
+        connectivity_model=options.connectivity_model,
+        solved_by="none",
+    )
+
+
+def _trivial(run: _Run, pre: Presolved) -> None:
+    """Bounds from forced rows; the plans that need no search (forced only, one row)."""
+    q = pre.cover.shape[1]
+    run.raise_bound(max(int(pre.forced.sum()), 1 if q else 0), "presolve")
+    forced_rows = pre.rows[pre.forced]
+    if q == 0 and (not run.conn or connected_rows(run.problem, forced_rows)):
+        run.offer(forced_rows, "heuristic", "presolve")
+        return
+    single = _single_solution(pre)
+    if single is not None:
+        run.offer(pre.rows[[single]], "heuristic", "presolve")
+
+
+def _cover_bound_stage(run: _Run, pre: Presolved, hint: NDArray[np.int64]) -> None:
+    ub = len(run.incumbent)
+    limit = run.left() * COVER_BOUND_SHARE
+    run.say(f"lower bound from the plain cover (up to {limit:.1f} s)")
+    bound, plain = cover_bound(
+        pre, ub, hint, time_limit_s=limit, seed=run.o.seed, should_stop=run.should_stop
+    )
+    run.size["cover_bound"] = None if math.isinf(bound) else int(bound)
+    run.raise_bound(bound, "cover bound")
+    if plain is not None:  # an optimal plain cover that happens to be connected is optimal
+        run.offer(pre.rows[plain], "cover", "cover bound")
+
+
+def _lns_stage(run: _Run, pre: Presolved, start: NDArray[np.int64], neighbour_rows: bool) -> None:
+    budget = run.left() * LNS_SHARE
+    run.say(f"large-neighbourhood search (up to {budget:.1f} s)")
+
+    def improved(chosen: NDArray[np.int64]) -> None:
+        run.offer(pre.rows[chosen], "lns", "lns")
+
+    res = improve_by_lns(
+        pre,
+        run.problem.xy[pre.rows],
+        start,
+        LnsSettings(
+            deadline=time.perf_counter() + budget,
+            seed=run.o.seed,
+            neighbour_rows=neighbour_rows,
+            should_stop=lambda: run.should_stop() or run.proven(),
+            on_improve=improved,
+        ),
+    )
+    run.size.update(lns_steps=res.steps, lns_improvements=res.improvements)
+
+
+def _milp_stage(run: _Run, pre: Presolved, hint: NDArray[np.int64], neighbour_rows: bool) -> None:
+    model = run.o.connectivity_model if run.conn else "cover"
+    q = pre.cover.shape[1]
+    ub = len(run.incumbent)
+    run.say(f"building the {model} model ({pre.n_candidates} candidates, {q} pieces)")
+    builder = build_flow_model if run.conn and model == "flow" else build_cuts_model
+    built = builder(pre, ub, hint)
+    run.size.update(variables=built.n_vars, constraints=built.n_cons)
+
+    def event(chosen: NDArray[np.int64] | None, _primal: float, dual: float) -> None:
+        if chosen is not None:
+            run.offer(pre.rows[chosen], model, "solve")
+        if math.isfinite(dual):
+            run.raise_bound(math.ceil(dual - 1e-6), "solve", throttle=True)
+
+    limit = run.left()
+    run.say(f"solving with SCIP (time limit {limit:.1f} s)")
+    out = solve_milp(
+        pre,
+        built,
+        MilpSettings(
+            time_limit_s=limit,
+            seed=run.o.seed,
+            separator_cuts=run.conn and model == "cuts",
+            neighbour_rows=neighbour_rows,
+            fractional_cuts=run.o.fractional_cuts,
+            should_stop=run.should_stop,
+            on_event=event,
+        ),
+    )
+    run.size.update(out.counters)
+    if out.chosen is not None:
+        run.offer(pre.rows[out.chosen], model, "solve")
+    if math.isfinite(out.dual_bound):
+        run.raise_bound(math.ceil(out.dual_bound - 1e-6), "solve")
+    if out.optimal:
+        run.raise_bound(len(out.chosen), "solve")
+    if run.by in ("heuristic", "lns") and run.proven():
+        run.by = model  # the MILP proved the heuristic's plan optimal
+
+
+def _solve_reduced(run: _Run, pre: Presolved) -> None:
+    """Stages 4-6 of the module docstring on the reduced problem."""
+    _trivial(run, pre)
+    if run.over():
+        return
+    neighbour_rows = run.conn and _single_solution(pre) is None  # (5) valid: no 1-node plan
+    run.say("warm start")
+    local = warm_start(pre, connectivity=run.conn, deadline=run.deadline)
+    if local is not None:
+        run.offer(pre.rows[local], "heuristic", "warm start")
+    hint = run.local(pre)
+    if hint is None:  # the incumbent uses rows presolve dropped: start from the warm start
+        hint = local if local is not None and len(local) <= len(run.incumbent) else None
+    hint = np.zeros(0, np.int64) if hint is None else hint
+    if run.conn and not run.over():
+        _cover_bound_stage(run, pre, hint)
+    if run.conn and run.o.lns and len(hint) and not run.over():
+        _lns_stage(run, pre, hint, neighbour_rows)
+        hint = run.local(pre) if run.local(pre) is not None else hint
+    if not run.over():
+        _milp_stage(run, pre, hint, neighbour_rows)
+
+
 def solve_network(problem: CoverProblem, options: NetworkOptions) -> NetworkResult:
     """Fewest standpoints that scan every target piece (and are registrable when required).
 
@@ -807,168 +451,52 @@ def solve_network(problem: CoverProblem, options: NetworkOptions) -> NetworkResu
         Invalid options, or a target piece with no scanner (the problem was built wrongly).
     SolverError
         The MILP backend failed, or returned a plan that fails :func:`check_solution`.
+    KeyboardInterrupt
+        Ctrl-C (during the SCIP solve: after SCIP stopped; nothing is returned).
     """
     t0 = time.perf_counter()
     if not isinstance(options, NetworkOptions):
         raise ParameterError("options must be a NetworkOptions.")
     _validate_problem(problem)
-    say = options.progress or (lambda _msg, _frac: None)
-    conn = options.connectivity
-    deadline = t0 + options.time_limit_s
-
-    lstar: float | None = None
+    run = _Run(problem, options, t0)
+    lstar = None
     allowed = None
     report = None
-    if conn:
-        say("checking that a registrable network exists", None)
+    if run.conn:
+        run.say("checking that a registrable network exists")
         report = analyse_connectivity(problem)
         lstar = report.max_connectable_overlap_m
         if not report.feasible:
-            say("done: connectivity is infeasible", 1.0)
-            return NetworkResult(
-                chosen=np.zeros(0, np.int64),
-                status="infeasible",
-                objective=None,
-                bound=math.inf,
-                gap=math.inf,
-                seconds=time.perf_counter() - t0,
-                greedy_count=None,
-                model_size={
-                    "candidates_before": problem.n_candidates,
-                    "pieces_before": len(problem.targets),
-                    "edges_before": len(problem.edges()),
-                },
-                max_connectable_overlap_m=lstar,
-                unlinked=report.unlinked,
-                message=report.message,
-                connectivity_model=options.connectivity_model,
-                solved_by="none",
-            )
+            run.say("done: connectivity is infeasible", 1.0)
+            return _infeasible(problem, options, report, t0)
         allowed = np.isin(report.component, report.feasible_components)
-
-    say("greedy baseline", None)
-    greedy = greedy_cover(problem, connectivity=conn, report=report if conn else None)
-    say(f"presolve (greedy: {len(greedy)} standpoints)", None)
-    pre = presolve(problem, connectivity=conn, enabled=options.presolve, allowed=allowed)
-    size = dict(pre.stats)
-
-    forced_rows = pre.rows[pre.forced]
-    q = pre.cover.shape[1]
-    lb = float(max(int(pre.forced.sum()), 1 if q else 0))
-    single = _single_solution(pre)
-    # Warm start on the reduced problem, weighting pieces by length and by count (the minimal
-    # pieces left by presolve are often slivers, so length alone is a poor guide).
-    # With connectivity each start is then improved by local search (drop one, repair).
-    tries = []
-    for weight in (pre.weight_m, np.ones(q)):
-        if conn:
-            got = best_connected_heuristic(pre.cover, weight, pre.adjacency, pre.forced)
-            if got is not None:
-                got = improve_connected(
-                    pre.cover, weight, pre.adjacency, pre.forced, got, max_tries=LOCAL_SEARCH_TRIES
-                )
-        else:
-            got = cover_then_repair(pre.cover, weight, None, pre.forced)
-        if got is not None:
-            tries.append(got)
-    hint_local = min(tries, key=len) if tries else np.zeros(0, np.int64)
-    incumbent = greedy
-    if len(hint_local) and len(hint_local) < len(incumbent):
-        incumbent = pre.rows[hint_local]
-    if q == 0 and (not conn or _connected_rows(problem, forced_rows)):
-        incumbent = forced_rows
-    elif single is not None:
-        incumbent = pre.rows[[single]]
-        lb = 1.0
-    ub = len(incumbent)
-
-    def finish(chosen, status, bound, model, extra_msg=""):
-        chosen = np.sort(np.asarray(chosen, np.int64))
-        errs = check_solution(problem, chosen, connectivity=conn)
-        if errs:
-            raise SolverError(
-                "internal error: the plan fails the independent check: " + " ".join(errs)
-            )
-        obj = len(chosen)
-        bound = float(min(bound, obj))
-        gap = 0.0 if obj == 0 else (obj - bound) / obj
-        st = "optimal" if gap == 0 else status
-        msg = (
-            f"{obj} standpoints, proven optimal."
-            if st == "optimal"
-            else f"{obj} standpoints found; time limit reached: at least {bound:g} are needed "
-            f"(gap {100 * gap:.1f} %)."
-        )
-        say("done", 1.0)
-        return NetworkResult(
-            chosen=chosen,
-            status=st,
-            objective=obj,
-            bound=bound,
-            gap=gap,
-            seconds=time.perf_counter() - t0,
-            greedy_count=len(greedy),
-            model_size=size,
-            max_connectable_overlap_m=lstar,
-            unlinked=[],
-            message=msg + extra_msg,
-            connectivity_model=options.connectivity_model if conn else None,
-            solved_by=model,
-        )
-
-    if ub <= lb:
-        return finish(incumbent, "optimal", lb, "heuristic")
-
-    # Warm start in local indices (must satisfy (4); the incumbent has exactly ub nodes).
-    pos = np.full(problem.n_candidates, -1, np.int64)
-    pos[pre.rows] = np.arange(pre.n_candidates)
-    hint = pos[incumbent]
-    if np.any(hint < 0):
-        hint = hint_local if len(hint_local) == ub else np.zeros(0, np.int64)
-    model_name = options.connectivity_model if conn else "cover"
-    say(f"building the {model_name} model ({pre.n_candidates} candidates, {q} pieces)", None)
-    neighbour_rows = conn and single is None  # (5) is valid: no one-node solution
-    if conn and model_name == "flow":
-        built = _build_flow(pre, ub, hint)
-    else:
-        built = _build_cuts(pre, ub, hint)
-    size.update(variables=built.n_vars, constraints=built.n_cons)
-    remaining = deadline - time.perf_counter()
-    say(f"solving with SCIP (time limit {remaining:.1f} s)", None)
-    result, counters = _solve_milp(
-        pre,
-        built,
-        separator_cuts=conn and model_name == "cuts",
-        neighbour_rows=neighbour_rows,
-        time_limit_s=remaining,
-        seed=options.seed,
+    run.say("greedy baseline")
+    greedy = greedy_cover(problem, connectivity=run.conn, report=report)
+    run.greedy_count = len(greedy)
+    run.offer(greedy, "heuristic", "greedy")
+    run.size.update(
+        candidates_before=problem.n_candidates,
+        pieces_before=len(problem.targets),
+        packing_bound=_packing(problem),
     )
-    size.update(counters)
-    reason = result.termination.reason
-    if reason == mathopt.TerminationReason.INFEASIBLE:
-        raise SolverError(
-            "internal error: SCIP reports the reduced model infeasible although a plan with "
-            f"{ub} standpoints is known."
+    run.raise_bound(run.size["packing_bound"], "greedy")
+    if not run.over():
+        run.say(f"presolve (greedy: {len(greedy)} standpoints)")
+        pre = presolve(
+            problem,
+            connectivity=run.conn,
+            enabled=options.presolve,
+            allowed=allowed,
+            deadline=run.deadline,
         )
-    dual = result.termination.objective_bounds.dual_bound
-    bound = lb
-    if math.isfinite(dual):
-        bound = max(bound, float(math.ceil(dual - 1e-6)))
-    chosen = incumbent
-    if result.has_primal_feasible_solution():
-        vals = np.array([result.variable_values(v) for v in built.x])
-        milp = pre.rows[vals > 0.5]
-        if len(milp) <= len(chosen):
-            chosen = milp
-    if reason == mathopt.TerminationReason.OPTIMAL:
-        bound = max(bound, float(len(chosen)))
-    elif reason not in (
-        mathopt.TerminationReason.FEASIBLE,
-        mathopt.TerminationReason.NO_SOLUTION_FOUND,
-    ):
-        raise SolverError(f"SCIP stopped with {reason.name}: {result.termination.detail}".strip())
-    return finish(chosen, "feasible", bound, model_name)
+        run.size.update(pre.stats)
+        _solve_reduced(run, pre)
+    run.lstar = lstar
+    return run.finish()
 
 
-def _connected_rows(problem: CoverProblem, rows: NDArray[np.int64]) -> bool:
-    return not check_solution(problem, rows, connectivity=True) or len(rows) <= 1
+def _packing(problem: CoverProblem) -> int:
+    forced = np.zeros(problem.n_candidates, bool)
+    forced[problem.pinned] = True
+    scan = sp.csr_matrix(problem.scan)[:, problem.targets]
+    return packing_bound(scan, forced)

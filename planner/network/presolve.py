@@ -479,6 +479,7 @@ def presolve(
     connectivity: bool,
     enabled: bool = True,
     allowed: NDArray[np.bool_] | None = None,
+    deadline: float | None = None,
 ) -> Presolved:
     """Reduce the problem without losing optimality (rules P1-P8 of the module docstring).
 
@@ -491,6 +492,9 @@ def presolve(
         ``False`` returns the unreduced problem in the same form (for comparisons).
     allowed : ndarray, shape (n,), bool, optional
         Candidates that may be used at all (e.g. the feasible components of the overlap graph).
+    deadline : float, optional
+        A :func:`time.perf_counter` value: no new round starts after it (every round is exact,
+        so stopping early only leaves a larger reduced problem).
 
     Returns
     -------
@@ -529,6 +533,8 @@ def presolve(
             rounds += 1
             changed = _round(tmat, full_adj, alive, forced, tgt_alive, connectivity, state)
             if not changed or state["last_round"]:
+                break
+            if deadline is not None and time.perf_counter() >= deadline:
                 break
     rows = np.flatnonzero(alive).astype(np.int64)
     cols = np.flatnonzero(tgt_alive)

@@ -1,0 +1,181 @@
+"""Options, progress reports and results of :func:`planner.network.milp.solve_network`."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from planner.errors import ParameterError
+
+#: The connectivity formulations; see the module docstring.
+CONNECTIVITY_MODELS = ("flow", "cuts")
+#: Default formulation (measured faster in ``bench/bench_network.py``).
+DEFAULT_CONNECTIVITY_MODEL = "cuts"
+#: Seconds between two bound-only progress reports from inside SCIP.
+PROGRESS_EVERY_S = 0.5
+
+Progress = Callable[[str, float | None], None]
+
+
+@dataclass(frozen=True, slots=True)
+class NetworkProgress:
+    """One progress report of :func:`solve_network` (``NetworkOptions.on_progress``).
+
+    Attributes
+    ----------
+    stage : str
+        ``"greedy"``, ``"presolve"``, ``"warm start"``, ``"cover bound"``, ``"lns"``,
+        ``"solve"`` or ``"done"``.
+    seconds : float
+        Since the call started, seconds.
+    objective : int or None
+        Standpoints of the best plan so far (``None`` before the first).
+    bound : float
+        Proven lower bound so far.
+    gap : float or None
+        ``(objective − bound) / objective``.
+    chosen : ndarray (int64) or None
+        Rows of the problem of a *new* best plan (checked connected and complete); ``None``
+        when only the bound (or the stage) changed.
+    """
+
+    stage: str
+    seconds: float
+    objective: int | None
+    bound: float
+    gap: float | None
+    chosen: NDArray[np.int64] | None = None
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class NetworkOptions:
+    """Options of :func:`solve_network` (keyword-only, validated).
+
+    Attributes
+    ----------
+    connectivity : bool
+        Require the standpoints to be connected in the overlap graph (registrable by ICP).
+    connectivity_model : str
+        ``"flow"`` (single-commodity flow) or ``"cuts"`` (lazy node-separator cuts).
+    time_limit_s : float
+        Wall-clock limit for the whole call, seconds (> 0): connectivity analysis, greedy,
+        presolve, bounds, LNS and MILP. On expiry the best plan found is returned with status
+        ``feasible`` and the proven bound. (Only the analysis and the greedy baseline always
+        run to the end: without them there is no plan; on the samples they take < 3 s.)
+    seed : int
+        Random seed handed to SCIP and the LNS (>= 0).
+    presolve : bool
+        Apply the exact reductions of :mod:`planner.network.presolve`.
+    lns : bool
+        Run the large-neighbourhood search before the MILP (connectivity only).
+    fractional_cuts : bool
+        Separate the cuts (9) on LP points by max-flow (cut model only).
+    progress : callable, optional
+        ``progress(message, fraction_or_None)`` is called at each stage (text for a CLI).
+    on_progress : callable, optional
+        ``on_progress(NetworkProgress)``: the first plan as soon as the greedy baseline is
+        done, then every better plan and every better bound (at most every
+        ``PROGRESS_EVERY_S`` for bounds), from the calling thread.
+    stop : callable, optional
+        ``stop() -> bool``, polled between stages and in every SCIP callback; ``True`` ends the
+        run with the best plan so far ("stop and keep the best"), e.g.
+        ``stop=threading.Event().is_set``.
+    """
+
+    connectivity: bool = True
+    connectivity_model: str = DEFAULT_CONNECTIVITY_MODEL
+    time_limit_s: float = 60.0
+    seed: int = 0
+    presolve: bool = True
+    lns: bool = True
+    fractional_cuts: bool = False
+    progress: Progress | None = None
+    on_progress: Callable[[NetworkProgress], None] | None = None
+    stop: Callable[[], bool] | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("connectivity", "presolve", "lns", "fractional_cuts"):
+            if not isinstance(getattr(self, name), bool):
+                raise ParameterError(f"{name} must be true or false, got {getattr(self, name)!r}.")
+        if self.connectivity_model not in CONNECTIVITY_MODELS:
+            raise ParameterError(
+                f"connectivity_model must be one of {', '.join(CONNECTIVITY_MODELS)}, "
+                f"got {self.connectivity_model!r}."
+            )
+        t = self.time_limit_s
+        if isinstance(t, bool) or not isinstance(t, (int, float)) or not math.isfinite(t) or t <= 0:
+            raise ParameterError(f"time_limit_s must be a positive number of seconds, got {t!r}.")
+        object.__setattr__(self, "time_limit_s", float(t))
+        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)):
+            raise ParameterError(f"seed must be a non-negative integer, got {self.seed!r}.")
+        if self.seed < 0:
+            raise ParameterError(f"seed must be a non-negative integer, got {self.seed!r}.")
+        object.__setattr__(self, "seed", int(self.seed))
+        for name in ("progress", "on_progress", "stop"):
+            value = getattr(self, name)
+            if value is not None and not callable(value):
+                raise ParameterError(f"{name} must be a callable or None, got {value!r}.")
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class NetworkResult:
+    """Outcome of :func:`solve_network`.
+
+    Attributes
+    ----------
+    chosen : ndarray, shape (k,), int64
+        Rows of the :class:`CoverProblem` chosen as standpoints, sorted (empty if infeasible).
+    status : str
+        ``"optimal"``, ``"feasible"`` (time limit or stop: best plan found, see
+        ``bound``/``gap``) or ``"infeasible"`` (connectivity impossible; see ``message`` and
+        ``unlinked``).
+    objective : int or None
+        Number of standpoints (``None`` if infeasible).
+    bound : float
+        Proven lower bound on the number of standpoints (``inf`` if infeasible).
+    gap : float
+        ``(objective − bound) / objective`` (0 when optimal, ``inf`` if infeasible).
+    seconds : float
+        Wall-clock time of the call.
+    greedy_count : int or None
+        Standpoints of the greedy baseline (``None`` if infeasible).
+    model_size : dict
+        ``candidates_before/after``, ``pieces_before/after`` (target pieces),
+        ``edges_before/after`` (overlap-graph edges), ``fixed`` (forced candidates), ``rounds``
+        and ``seconds`` of presolve; ``packing_bound``, ``cover_bound`` (plain cover);
+        ``lns_steps``/``lns_improvements``; ``first_plan_s`` (seconds to the first plan);
+        when a MILP ran, its initial ``variables`` and ``constraints`` and the rows/cuts the
+        callback added (``lazy_rows``, ``lazy_cuts``, ``user_cuts``, ``fractional_cuts``,
+        ``callbacks``).
+    max_connectable_overlap_m : float or None
+        Largest ``min_overlap_m`` with a connected cover (``inf``: one standpoint suffices;
+        ``None`` without connectivity or when no positive value links the targets).
+    unlinked : list of ndarray (int64)
+        When infeasible: groups of target pieces (indices into the problem's pieces) that no
+        single registrable network scans together (see :mod:`planner.network.connectivity`).
+    message : str
+        Human explanation of the outcome.
+    connectivity_model : str or None
+        The connectivity formulation used (``None`` without connectivity).
+    solved_by : str
+        What produced the plan: ``"flow"``, ``"cuts"``, ``"cover"`` (MILP without
+        connectivity), ``"lns"``, ``"heuristic"`` (no MILP improved it) or ``"none"``.
+    """
+
+    chosen: NDArray[np.int64]
+    status: str
+    objective: int | None
+    bound: float
+    gap: float
+    seconds: float
+    greedy_count: int | None
+    model_size: dict
+    max_connectable_overlap_m: float | None
+    unlinked: list[NDArray[np.int64]] = field(default_factory=list)
+    message: str = ""
+    connectivity_model: str | None = None
+    solved_by: str = "none"

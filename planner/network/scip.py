@@ -1,0 +1,311 @@
+"""Solving the models of :mod:`planner.network.lp` with SCIP (OR-Tools MathOpt, GSCIP).
+
+The callback :class:`_Separator` adds the lazy rows and cuts of the formulation (numbers as in
+:mod:`planner.network.milp`): cover rows (2) on integer and LP points, neighbour rows (5),
+separator cuts (9)/(10) on integer points (components of the chosen set) and, optionally, (9)
+on LP points by max-flow (:func:`planner.network.separation.separate_fractional`). It also
+reports accepted incumbents and the dual bound (``on_event``) and stops the solve when
+``should_stop()`` says so.
+
+Ctrl-C: SCIP's own handler is switched off (``misc/catchctrlc``); while SCIP runs in the main
+thread a SIGINT handler requests termination (the next callback, or MathOpt's interrupter,
+stops SCIP) and :func:`solve_milp` then raises :class:`KeyboardInterrupt`, so the first Ctrl-C
+stops at once and nothing after the solve runs.
+"""
+
+from __future__ import annotations
+
+import datetime
+import math
+import signal
+import threading
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from ortools.math_opt.python import mathopt
+from ortools.math_opt.solvers.gscip import gscip_pb2
+from ortools.util.python.solve_interrupter import SolveInterrupter
+
+from planner.errors import SolverError
+from planner.network.lp import BuiltModel
+from planner.network.presolve import Presolved
+from planner.network.separation import (
+    SeparationGraph,
+    separate_fractional,
+    separate_groups,
+    separate_integer,
+    terminal_groups,
+)
+
+#: Violation an LP cover/neighbour row must have to be added.
+MIN_VIOLATION = 0.05
+#: At most this many cuts per callback call.
+MAX_CUTS_PER_CALL = 400
+#: At most this many lazy cover rows per callback call.
+MAX_ROWS_PER_CALL = 100
+#: Fractional separator cuts: at most this many LP rounds per node (the root gets all).
+FRACTIONAL_ROUNDS_PER_NODE = 3
+
+_EMPTY = np.zeros(0, np.int64)
+
+#: ``on_event(chosen_local_or_None, primal_bound, dual_bound)`` from inside the solve.
+EventFn = Callable[[NDArray[np.int64] | None, float, float], None]
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class MilpSettings:
+    """How :func:`solve_milp` runs (all keyword-only).
+
+    Attributes
+    ----------
+    time_limit_s : float
+        SCIP's time limit, seconds (> 0; the caller skips the solve when no time is left).
+    seed : int
+        SCIP's random seed.
+    separator_cuts : bool
+        Separate (9)/(10) on integer points (connectivity with the cut model).
+    neighbour_rows : bool
+        Separate (5).
+    fractional_cuts : bool
+        Also separate (11) and (9) on LP points by max-flow.
+    should_stop : callable, optional
+        Polled in every callback; ``True`` ends the solve (best solution kept).
+    on_event : callable, optional
+        See :data:`EventFn`.
+    """
+
+    time_limit_s: float
+    seed: int = 0
+    separator_cuts: bool = False
+    neighbour_rows: bool = False
+    fractional_cuts: bool = False
+    should_stop: Callable[[], bool] | None = None
+    on_event: EventFn | None = None
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class MilpOutcome:
+    """What a SCIP run gave.
+
+    Attributes
+    ----------
+    chosen : ndarray (int64) or None
+        Best solution found (local candidate indices), ``None`` if none.
+    dual_bound : float
+        SCIP's dual bound (``-inf`` if none).
+    optimal : bool
+        SCIP proved ``chosen`` optimal.
+    stopped : bool
+        Ended by ``should_stop``.
+    counters : dict
+        ``lazy_rows``, ``lazy_cuts``, ``user_cuts``, ``fractional_cuts``, ``callbacks``.
+    """
+
+    chosen: NDArray[np.int64] | None
+    dual_bound: float
+    optimal: bool
+    stopped: bool
+    counters: dict[str, int]
+
+
+class _Separator:
+    """The callback: lazy cover rows (2), neighbour rows (5) and separator cuts (9)/(10)."""
+
+    def __init__(self, pre: Presolved, built: BuiltModel, settings: MilpSettings):
+        self.x = built.x
+        self.scanners = pre.cover.T.tocsr()  # (q, m)
+        self.size = np.diff(self.scanners.indptr)
+        self.s = settings
+        use_graph = pre.adjacency is not None and (
+            settings.separator_cuts or settings.neighbour_rows
+        )
+        self.graph = SeparationGraph.of(pre.adjacency, pre.cover, pre.forced) if use_graph else None
+        self.counters = dict.fromkeys(
+            ("lazy_rows", "lazy_cuts", "user_cuts", "fractional_cuts", "callbacks"), 0
+        )
+        self.groups = (
+            terminal_groups(self.graph)
+            if self.graph is not None and settings.fractional_cuts and settings.separator_cuts
+            else []
+        )
+        self.rounds: dict[int, int] = {}
+        self.stopped = False
+        self.interrupted = False
+
+    def _expr(self, plus: NDArray[np.int64], minus: NDArray[np.int64]):
+        x = self.x
+        if not len(plus):
+            return -mathopt.fast_sum(x[int(s)] for s in minus)
+        expr = mathopt.fast_sum(x[int(a)] for a in plus)
+        if len(minus):
+            expr = expr - mathopt.fast_sum(x[int(s)] for s in minus)
+        return expr
+
+    def _stop_now(self) -> bool:
+        if self.interrupted:
+            return True
+        if self.s.should_stop is not None and self.s.should_stop():
+            self.stopped = True
+        return self.stopped
+
+    def __call__(self, data: mathopt.CallbackData) -> mathopt.CallbackResult:
+        result = mathopt.CallbackResult()
+        self.counters["callbacks"] += 1
+        if self._stop_now():
+            result.terminate = True
+            return result
+        if data.solution is None:
+            return result
+        vals = np.fromiter((data.solution.get(v, 0.0) for v in self.x), float, len(self.x))
+        integral = data.event == mathopt.Event.MIP_SOLUTION
+        added = self._separate(vals, integral, data, result)
+        if self.s.on_event is not None:
+            stats = data.mip_stats
+            chosen = np.flatnonzero(vals > 0.5) if integral and not added else None
+            self.s.on_event(chosen, stats.primal_bound, stats.dual_bound)
+        return result
+
+    def _add(self, result: mathopt.CallbackResult, expr, integral: bool, kind: str) -> None:
+        if integral:
+            result.add_lazy_constraint(expr)
+            self.counters["lazy_rows" if kind == "row" else "lazy_cuts"] += 1
+        else:
+            result.add_user_cut(expr)
+            self.counters["fractional_cuts" if kind == "frac" else "user_cuts"] += 1
+
+    def _separate(self, vals, integral: bool, data, result) -> int:
+        """Add the violated rows/cuts; returns how many."""
+        n0 = sum(self.counters[k] for k in ("lazy_rows", "lazy_cuts", "user_cuts"))
+        # (2) cover rows: uncovered (integral) / violated (fractional), rarest first.
+        lhs = self.scanners @ vals
+        viol = np.flatnonzero(lhs < (0.5 if integral else 1.0 - MIN_VIOLATION))
+        viol = viol[np.lexsort((self.size[viol], lhs[viol]))][:MAX_ROWS_PER_CALL]
+        sc = self.scanners
+        for t in viol:
+            row = self._expr(sc.indices[sc.indptr[t] : sc.indptr[t + 1]], _EMPTY) >= 1
+            self._add(result, row, integral, "row")
+        g = self.graph
+        if g is not None and self.s.neighbour_rows:  # (5) every standpoint needs a neighbour
+            nb_sum = g.adj @ vals
+            bad = np.flatnonzero(vals - nb_sum > (0.5 if integral else MIN_VIOLATION))
+            bad = bad[np.argsort(nb_sum[bad] - vals[bad], kind="stable")][:MAX_CUTS_PER_CALL]
+            for u in bad:
+                nb = g.adj.indices[g.adj.indptr[u] : g.adj.indptr[u + 1]]
+                self._add(result, self._expr(np.array([u]), nb) <= 0, integral, "cut")
+        if g is not None and self.s.separator_cuts:
+            if integral:  # (9)/(10) on the components of the chosen set
+                for cut in separate_integer(g, vals > 0.5):
+                    self._add(result, self._expr(cut.plus, cut.sep) <= cut.rhs, True, "cut")
+            elif self.s.fractional_cuts and self._fractional_round(data):
+                cuts = separate_groups(g, vals, self.groups) + separate_fractional(g, vals)
+                for cut in cuts[:MAX_CUTS_PER_CALL]:
+                    self._add(result, self._expr(cut.plus, cut.sep) <= cut.rhs, False, "frac")
+        n1 = sum(self.counters[k] for k in ("lazy_rows", "lazy_cuts", "user_cuts"))
+        return n1 - n0
+
+    def _fractional_round(self, data: mathopt.CallbackData) -> bool:
+        """Max-flow separation at the root always, elsewhere a few rounds per node."""
+        node = int(data.mip_stats.explored_nodes)
+        if node == 0:
+            return True
+        self.rounds[node] = self.rounds.get(node, 0) + 1
+        return self.rounds[node] <= FRACTIONAL_ROUNDS_PER_NODE
+
+
+@contextmanager
+def _sigint_stops(sep: _Separator, interrupter: SolveInterrupter) -> Iterator[None]:
+    """While SCIP runs in the main thread, Ctrl-C asks it to stop (then re-raised)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(_signum, _frame) -> None:
+        sep.interrupted = True
+        interrupter.interrupt()
+
+    previous = signal.signal(signal.SIGINT, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def solve_milp(pre: Presolved, built: BuiltModel, settings: MilpSettings) -> MilpOutcome:
+    """Run SCIP on ``built`` (a model of ``pre``) with the callback; see the module docstring.
+
+    Raises
+    ------
+    SolverError
+        The backend failed, or stopped for a reason other than optimality or a limit.
+    KeyboardInterrupt
+        Ctrl-C during the solve (after SCIP has stopped).
+    """
+    params = mathopt.SolveParameters(
+        time_limit=datetime.timedelta(seconds=settings.time_limit_s),
+        random_seed=settings.seed,
+        absolute_gap_tolerance=0.999,  # integer objective: a gap below 1 proves optimality
+        relative_gap_tolerance=0.0,
+        gscip=gscip_pb2.GScipParameters(bool_params={"misc/catchctrlc": False}),
+    )
+    model_params = mathopt.ModelSolveParameters(
+        solution_hints=[mathopt.SolutionHint(variable_values=built.hint)] if built.hint else []
+    )
+    sep = _Separator(pre, built, settings)
+    registration = mathopt.CallbackRegistration(
+        events={mathopt.Event.MIP_SOLUTION, mathopt.Event.MIP_NODE},
+        add_lazy_constraints=True,
+        add_cuts=True,
+    )
+    interrupter = SolveInterrupter()
+    try:
+        with _sigint_stops(sep, interrupter):
+            result = mathopt.solve(
+                built.model,
+                mathopt.SolverType.GSCIP,
+                params=params,
+                model_params=model_params,
+                callback_reg=registration,
+                cb=sep,
+                interrupter=interrupter,
+            )
+    except Exception as exc:  # re-raised as SolverError with the real cause
+        cause = exc.__context__ if isinstance(exc, AttributeError) and exc.__context__ else exc
+        raise SolverError(f"SCIP (OR-Tools MathOpt GSCIP) failed: {cause}") from exc
+    if sep.interrupted:
+        raise KeyboardInterrupt
+    return _outcome(result, built, sep)
+
+
+def _outcome(result: mathopt.SolveResult, built: BuiltModel, sep: _Separator) -> MilpOutcome:
+    reason = result.termination.reason
+    if reason == mathopt.TerminationReason.INFEASIBLE:
+        raise SolverError(
+            "internal error: SCIP reports the reduced model infeasible although a plan is known."
+        )
+    if reason not in (
+        mathopt.TerminationReason.OPTIMAL,
+        mathopt.TerminationReason.FEASIBLE,
+        mathopt.TerminationReason.NO_SOLUTION_FOUND,
+    ):
+        raise SolverError(f"SCIP stopped with {reason.name}: {result.termination.detail}".strip())
+    chosen = None
+    if result.has_primal_feasible_solution():
+        vals = np.array([result.variable_values(v) for v in built.x])
+        chosen = np.flatnonzero(vals > 0.5).astype(np.int64)
+    dual = result.termination.objective_bounds.dual_bound
+    return MilpOutcome(
+        chosen=chosen,
+        dual_bound=float(dual) if math.isfinite(dual) else -math.inf,
+        optimal=reason == mathopt.TerminationReason.OPTIMAL and chosen is not None,
+        stopped=sep.stopped,
+        counters=sep.counters,
+    )
+
+
+def deadline_left(deadline: float) -> float:
+    """Seconds until ``deadline`` (a :func:`time.perf_counter` value), never negative."""
+    return max(0.0, deadline - time.perf_counter())
