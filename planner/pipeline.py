@@ -156,6 +156,8 @@ def make_plan(
     force: bool = False,
     prepared: Prepared | None = None,
     progress: ProgressFn = _quiet,
+    on_network_progress: Callable[[Any], None] | None = None,
+    stop: Callable[[], bool] | None = None,
 ) -> PlanResult:
     """Solve the standpoint network (and the route) and return the plan.
 
@@ -170,7 +172,13 @@ def make_plan(
     connectivity_model : {"flow", "cuts"}, optional
         Default: the faster one (see :mod:`planner.network.milp`).
     time_limit_s : float
-        Network solver time limit, seconds.
+        Time limit of the whole network stage (greedy, presolve, bounds, search, MILP), seconds.
+    on_network_progress : callable, optional
+        ``on_network_progress(report)`` with a :class:`planner.network.milp.NetworkProgress`
+        (incumbent, bound, gap; ``report.xy`` holds the standpoints of each new best plan).
+    stop : callable, optional
+        ``stop() -> bool``: ``True`` ends the network search with the best plan so far (status
+        ``feasible``); the route is then solved for that plan.
     start, end : int or (x, y), optional
         Fix the route's first / last standpoint (index into the chosen standpoints, or a point).
     """
@@ -206,6 +214,8 @@ def make_plan(
         "time_limit_s": time_limit_s,
         "seed": seed,
         "progress": progress,
+        "on_progress": on_network_progress,
+        "stop": stop,
     }
     if connectivity_model is not None:
         opts["connectivity_model"] = connectivity_model

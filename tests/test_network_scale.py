@@ -317,3 +317,22 @@ def test_first_sigint_during_the_solve_stops_at_once(tmp_path: Path) -> None:
     assert rc == 130, "".join(lines) + proc.stderr.read()
     assert time.perf_counter() - t < 10
     assert not out.exists()
+
+
+def test_make_plan_passes_progress_and_stop_through() -> None:
+    from planner.params import PlanParameters
+    from planner.pipeline import make_plan
+    from planner.site.model import load_site
+
+    site = load_site(ROOT / "sample_sites" / "square.geojson")
+    seen: list[NetworkProgress] = []
+    res = make_plan(
+        site,
+        PlanParameters(min_overlap_m=10.0),
+        route=False,
+        on_network_progress=seen.append,
+        stop=lambda: False,
+    )
+    first = next(p for p in seen if p.chosen is not None)
+    assert first.xy.shape == (len(first.chosen), 2)
+    assert seen[-1].stage == "done" and seen[-1].objective == len(res.plan["standpoints"])

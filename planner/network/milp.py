@@ -14,8 +14,9 @@ Input is a :class:`~planner.network.problem.CoverProblem`; :func:`solve_network`
 4. warm start (:func:`planner.network.lns.warm_start`) and, with connectivity, the lower bound
    of the plain cover (:func:`planner.network.bounds.cover_bound`), so ``bound`` is never below
    the plain-cover optimum (or its dual bound) once that solve has run;
-5. with connectivity, large-neighbourhood search around the incumbent
-   (:func:`planner.network.lns.improve_by_lns`, a share ``LNS_SHARE`` of the remaining time);
+5. with connectivity on large reduced problems (``LNS_MIN_CANDIDATES``), large-neighbourhood
+   search around the incumbent (:func:`planner.network.lns.improve_by_lns`, a share
+   ``LNS_SHARE`` of the remaining time);
 6. the MILP below with SCIP through OR-Tools MathOpt (``SolverType.GSCIP``: its
    lazy-constraint callbacks work; HiGHS ignores them and CP-SAT refuses them) with what is
    left of the time limit (:mod:`planner.network.scip`; skipped when nothing is left);
@@ -138,6 +139,9 @@ __all__ = [
 COVER_BOUND_SHARE = 0.2
 #: Share of the remaining time given to the large-neighbourhood search before the MILP.
 LNS_SHARE = 0.35
+#: The LNS runs only on reduced problems with at least this many candidates (smaller ones are
+#: solved faster by the MILP directly: campus, 412 candidates, 0.8 s).
+LNS_MIN_CANDIDATES = 1000
 #: Below this many seconds left, a SCIP stage is skipped rather than started.
 MIN_STAGE_S = 0.05
 
@@ -193,7 +197,8 @@ class _Run:
         gap = None if not obj else (obj - bound) / obj
         now = time.perf_counter()
         self._last_report = now
-        self.o.on_progress(NetworkProgress(stage, now - self.t0, obj, bound, gap, chosen))
+        xy = None if chosen is None else self.problem.xy[chosen].copy()
+        self.o.on_progress(NetworkProgress(stage, now - self.t0, obj, bound, gap, chosen, xy))
 
     def offer(self, rows: NDArray[np.int64], by: str, stage: str) -> bool:
         """Take ``rows`` as the incumbent if it is smaller and passes the independent check."""
@@ -423,7 +428,8 @@ def _solve_reduced(run: _Run, pre: Presolved) -> None:
     hint = np.zeros(0, np.int64) if hint is None else hint
     if run.conn and not run.over():
         _cover_bound_stage(run, pre, hint)
-    if run.conn and run.o.lns and len(hint) and not run.over():
+    big = pre.n_candidates >= LNS_MIN_CANDIDATES
+    if run.conn and run.o.lns and big and len(hint) and not run.over():
         _lns_stage(run, pre, hint, neighbour_rows)
         hint = run.local(pre) if run.local(pre) is not None else hint
     if not run.over():

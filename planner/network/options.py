@@ -41,6 +41,8 @@ class NetworkProgress:
     chosen : ndarray (int64) or None
         Rows of the problem of a *new* best plan (checked connected and complete); ``None``
         when only the bound (or the stage) changed.
+    xy : ndarray, shape (k, 2), or None
+        Coordinates of those standpoints (the problem's ``xy``: site CRS, metres).
     """
 
     stage: str
@@ -49,6 +51,7 @@ class NetworkProgress:
     bound: float
     gap: float | None
     chosen: NDArray[np.int64] | None = None
+    xy: NDArray[np.float64] | None = None
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)

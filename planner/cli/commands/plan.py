@@ -59,7 +59,8 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         type=float,
         default=60.0,
         metavar="S",
-        help="solver time limit, seconds (best plan + bound + gap when hit); default 60",
+        help="time limit of the whole network stage (greedy, presolve, bounds, search, "
+        "MILP), seconds (best plan + bound + gap when hit); default 60",
     )
     g.add_argument(
         "--pin",
