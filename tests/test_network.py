@@ -285,6 +285,11 @@ def test_default_model_is_valid() -> None:
         {"seed": 1.5},
         {"connectivity": "yes"},
         {"progress": 3},
+        {"on_progress": "no"},
+        {"stop": 1},
+        {"lns": "yes"},
+        {"fractional_cuts": "some"},
+        {"fractional_cuts": True},
     ],
 )
 def test_options_are_validated(kwargs: dict) -> None:

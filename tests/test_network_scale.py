@@ -128,8 +128,8 @@ def test_there_are_instances_far_above_the_plain_optimum() -> None:
 
 
 @pytest.mark.parametrize("seed", FAR_SEEDS)
-@pytest.mark.parametrize("fractional", [False, True])
-def test_exhaustive_agreement_far_above_plain(seed: int, fractional: bool) -> None:
+@pytest.mark.parametrize("fractional", ["none", "groups", "all"])
+def test_exhaustive_agreement_far_above_plain(seed: int, fractional: str) -> None:
     problem = _far_above(seed)
     expected = exhaustive_optimum(problem, connectivity=True)
     res = solve_network(problem, NetworkOptions(time_limit_s=30, fractional_cuts=fractional))

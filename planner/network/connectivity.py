@@ -236,7 +236,7 @@ def _maximal_groups(comp_cover: sp.csr_matrix, targets: NDArray[np.int64]) -> li
     return [targets[rows[i].indices].astype(np.int64) for i in keep]
 
 
-def analyse_connectivity(problem: CoverProblem) -> ConnectivityReport:
+def analyse_connectivity(problem: CoverProblem, *, with_lstar: bool = True) -> ConnectivityReport:
     """Exact test whether a connected cover exists, with an explanation when it does not.
 
     Parameters
@@ -246,16 +246,19 @@ def analyse_connectivity(problem: CoverProblem) -> ConnectivityReport:
     Returns
     -------
     ConnectivityReport
-        ``max_connectable_overlap_m`` is always computed (cheap: a bisection over the overlap
-        values); ``unlinked`` and ``message`` only when infeasible.
+        ``max_connectable_overlap_m`` is computed when infeasible, and when feasible only with
+        ``with_lstar`` (a bisection over the overlap values; 9 s on Helsinki 300 m, so the
+        solver computes it after its first plan); ``unlinked`` and ``message`` only when
+        infeasible.
     """
     cover = target_matrix(problem)
     pinned = np.unique(problem.pinned)
     adj = overlap_adjacency(problem)
     labels, feasible, comp_cover = _feasible_components(adj, cover, pinned)
-    lstar = max_connectable_overlap(problem)
     if len(feasible):
+        lstar = max_connectable_overlap(problem) if with_lstar else None
         return ConnectivityReport(True, labels, feasible, lstar, [], "")
+    lstar = max_connectable_overlap(problem)
     groups = _maximal_groups(comp_cover, problem.targets)
     length = problem.piece_target_length_m
     groups.sort(key=lambda g: -float(length[g].sum()))

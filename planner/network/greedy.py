@@ -180,14 +180,29 @@ def cover_then_repair(
     """
     chosen = np.flatnonzero(forced).astype(np.int64)
     uncovered = _covered_counts(cover, chosen) == 0
-    cnt = cover.astype(np.float64)
+    # Gains kept exactly and updated incrementally (each piece leaves them once, so the whole
+    # loop costs one pass over the matrix): uncovered length in micrometres, ties broken by the
+    # number of uncovered pieces, then by the lower index.
+    w_um = np.rint(np.asarray(weight, float) * 1e6).astype(np.int64)
+    cnt = cover.astype(np.int64)
+    gain = (cnt @ np.where(uncovered, w_um, 0)) * (cover.shape[1] + 1) + cnt @ uncovered
+    scanners = cover.tocsc()
+    key = w_um * (cover.shape[1] + 1) + 1
     while uncovered.any():
-        gain = _gain(cnt, weight, uncovered) + 1e-9 * (cnt @ uncovered.astype(np.float64))
         best = int(np.argmax(gain))
         if gain[best] <= 0:
             raise ParameterError("A target piece has no candidate that scans it.")
         chosen = np.append(chosen, best)
-        uncovered[cover[best].indices] = False
+        cols = cover.indices[cover.indptr[best] : cover.indptr[best + 1]]
+        new = cols[uncovered[cols]]
+        uncovered[new] = False
+        if len(new):
+            starts = scanners.indptr[new]
+            lens = scanners.indptr[new + 1] - starts
+            offset = np.repeat(starts - np.concatenate([[0], np.cumsum(lens)[:-1]]), lens)
+            who = scanners.indices[offset + np.arange(int(lens.sum()))]
+            drop = np.repeat(key[new], lens).astype(np.float64)
+            gain -= np.rint(np.bincount(who, drop, len(gain))).astype(np.int64)
     if adjacency is not None:
         chosen = repair_connectivity(adjacency, chosen, forced)
     return prune(cover, weight, adjacency, chosen, forced)

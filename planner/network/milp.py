@@ -87,10 +87,11 @@ complete components add (10) with the same construction.
      path of chosen nodes joins them. Unlike (9), the left side does not shrink with a
      fractional ``x_u``, so (11) cuts off LP points that spread ``x`` thinly along relay chains.
 
-With ``NetworkOptions.fractional_cuts`` the LP points (event ``MIP_NODE``) also get (11) for the
-pairwise disjoint anchors ``Scan(t)`` of rare targets against a root anchor, and (9), both
-separated exactly by max-flow on the support graph (:mod:`planner.network.separation`;
-measured in the README's method notes).
+LP points (event ``MIP_NODE``) get (11) at the root, for the pairwise disjoint anchors
+``Scan(t)`` of rare targets against a root anchor (``NetworkOptions.fractional_cuts="groups"``,
+the default); ``"all"`` adds (9) and separates at tree nodes too. Both are separated exactly by
+max-flow on the support graph (:mod:`planner.network.separation`; measured in the README's
+method notes: (11) at the root raised the block's bound, (9) did not).
 
 Reported bounds: ``bound`` is the largest of the forced count, the packing bound, the plain
 cover's bound and SCIP's dual bound rounded up (the objective is an integer),
@@ -109,7 +110,11 @@ from numpy.typing import NDArray
 from planner.errors import ParameterError, SolverError
 from planner.network.bounds import cover_bound, packing_bound
 from planner.network.check import check_solution, connected_rows
-from planner.network.connectivity import ConnectivityReport, analyse_connectivity
+from planner.network.connectivity import (
+    ConnectivityReport,
+    analyse_connectivity,
+    max_connectable_overlap,
+)
 from planner.network.greedy import greedy_cover
 from planner.network.lns import LnsSettings, improve_by_lns, warm_start
 from planner.network.lp import build_cuts_model, build_flow_model
@@ -470,8 +475,7 @@ def solve_network(problem: CoverProblem, options: NetworkOptions) -> NetworkResu
     report = None
     if run.conn:
         run.say("checking that a registrable network exists")
-        report = analyse_connectivity(problem)
-        lstar = report.max_connectable_overlap_m
+        report = analyse_connectivity(problem, with_lstar=False)  # lstar after the first plan
         if not report.feasible:
             run.say("done: connectivity is infeasible", 1.0)
             return _infeasible(problem, options, report, t0)
@@ -486,6 +490,8 @@ def solve_network(problem: CoverProblem, options: NetworkOptions) -> NetworkResu
         packing_bound=_packing(problem),
     )
     run.raise_bound(run.size["packing_bound"], "greedy")
+    if run.conn:
+        lstar = max_connectable_overlap(problem)
     if not run.over():
         run.say(f"presolve (greedy: {len(greedy)} standpoints)")
         pre = presolve(

@@ -13,6 +13,8 @@ from planner.errors import ParameterError
 
 #: The connectivity formulations; see the module docstring.
 CONNECTIVITY_MODELS = ("flow", "cuts")
+#: LP-point separation choices of ``NetworkOptions.fractional_cuts``.
+FRACTIONAL_CUTS = ("none", "groups", "all")
 #: Default formulation (measured faster in ``bench/bench_network.py``).
 DEFAULT_CONNECTIVITY_MODEL = "cuts"
 #: Seconds between two bound-only progress reports from inside SCIP.
@@ -68,15 +70,18 @@ class NetworkOptions:
         Wall-clock limit for the whole call, seconds (> 0): connectivity analysis, greedy,
         presolve, bounds, LNS and MILP. On expiry the best plan found is returned with status
         ``feasible`` and the proven bound. (Only the analysis and the greedy baseline always
-        run to the end: without them there is no plan; on the samples they take < 3 s.)
+        run to the end, and then the largest connectable overlap: without them there is no plan
+        and no ``max_connectable_overlap_m``; on the samples they take < 3 s.)
     seed : int
         Random seed handed to SCIP and the LNS (>= 0).
     presolve : bool
         Apply the exact reductions of :mod:`planner.network.presolve`.
     lns : bool
         Run the large-neighbourhood search before the MILP (connectivity only).
-    fractional_cuts : bool
-        Separate the cuts (9) on LP points by max-flow (cut model only).
+    fractional_cuts : str
+        Separation on LP points by max-flow (cut model only): ``"groups"`` (default: the
+        anchor-to-anchor cuts (11) at the root LP), ``"all"`` ((11) and (9), at the root and
+        a few rounds per tree node) or ``"none"``; see the README's method notes.
     progress : callable, optional
         ``progress(message, fraction_or_None)`` is called at each stage (text for a CLI).
     on_progress : callable, optional
@@ -95,15 +100,20 @@ class NetworkOptions:
     seed: int = 0
     presolve: bool = True
     lns: bool = True
-    fractional_cuts: bool = False
+    fractional_cuts: str = "groups"
     progress: Progress | None = None
     on_progress: Callable[[NetworkProgress], None] | None = None
     stop: Callable[[], bool] | None = None
 
     def __post_init__(self) -> None:
-        for name in ("connectivity", "presolve", "lns", "fractional_cuts"):
+        for name in ("connectivity", "presolve", "lns"):
             if not isinstance(getattr(self, name), bool):
                 raise ParameterError(f"{name} must be true or false, got {getattr(self, name)!r}.")
+        if self.fractional_cuts not in FRACTIONAL_CUTS:
+            raise ParameterError(
+                f"fractional_cuts must be one of {', '.join(FRACTIONAL_CUTS)}, "
+                f"got {self.fractional_cuts!r}."
+            )
         if self.connectivity_model not in CONNECTIVITY_MODELS:
             raise ParameterError(
                 f"connectivity_model must be one of {', '.join(CONNECTIVITY_MODELS)}, "

@@ -2,8 +2,9 @@
 
 The callback :class:`_Separator` adds the lazy rows and cuts of the formulation (numbers as in
 :mod:`planner.network.milp`): cover rows (2) on integer and LP points, neighbour rows (5),
-separator cuts (9)/(10) on integer points (components of the chosen set) and, optionally, (9)
-on LP points by max-flow (:func:`planner.network.separation.separate_fractional`). It also
+separator cuts (9)/(10) on integer points (components of the chosen set) and, on LP points by
+max-flow, (11) (:func:`planner.network.separation.separate_groups`, at the root) and optionally (9)
+(:func:`planner.network.separation.separate_fractional`, also at tree nodes). It also
 reports accepted incumbents and the dual bound (``on_event``) and stops the solve when
 ``should_stop()`` says so.
 
@@ -70,8 +71,9 @@ class MilpSettings:
         Separate (9)/(10) on integer points (connectivity with the cut model).
     neighbour_rows : bool
         Separate (5).
-    fractional_cuts : bool
-        Also separate (11) and (9) on LP points by max-flow.
+    fractional_cuts : str
+        LP-point separation by max-flow: ``"none"``, ``"groups"`` ((11) at the root LP) or
+        ``"all"`` ((11) and (9), at the root and a few rounds per tree node).
     should_stop : callable, optional
         Polled in every callback; ``True`` ends the solve (best solution kept).
     on_event : callable, optional
@@ -82,7 +84,7 @@ class MilpSettings:
     seed: int = 0
     separator_cuts: bool = False
     neighbour_rows: bool = False
-    fractional_cuts: bool = False
+    fractional_cuts: str = "none"
     should_stop: Callable[[], bool] | None = None
     on_event: EventFn | None = None
 
@@ -129,7 +131,9 @@ class _Separator:
         )
         self.groups = (
             terminal_groups(self.graph)
-            if self.graph is not None and settings.fractional_cuts and settings.separator_cuts
+            if self.graph is not None
+            and settings.fractional_cuts != "none"
+            and settings.separator_cuts
             else []
         )
         self.rounds: dict[int, int] = {}
@@ -200,18 +204,22 @@ class _Separator:
             if integral:  # (9)/(10) on the components of the chosen set
                 for cut in separate_integer(g, vals > 0.5):
                     self._add(result, self._expr(cut.plus, cut.sep) <= cut.rhs, True, "cut")
-            elif self.s.fractional_cuts and self._fractional_round(data):
-                cuts = separate_groups(g, vals, self.groups) + separate_fractional(g, vals)
+            elif self.s.fractional_cuts != "none" and self._fractional_round(data):
+                cuts = separate_groups(g, vals, self.groups)
+                if self.s.fractional_cuts == "all":
+                    cuts += separate_fractional(g, vals)
                 for cut in cuts[:MAX_CUTS_PER_CALL]:
                     self._add(result, self._expr(cut.plus, cut.sep) <= cut.rhs, False, "frac")
         n1 = sum(self.counters[k] for k in ("lazy_rows", "lazy_cuts", "user_cuts"))
         return n1 - n0
 
     def _fractional_round(self, data: mathopt.CallbackData) -> bool:
-        """Max-flow separation at the root always, elsewhere a few rounds per node."""
+        """Max-flow separation at the root always; with "all" a few rounds per tree node."""
         node = int(data.mip_stats.explored_nodes)
         if node == 0:
             return True
+        if self.s.fractional_cuts != "all":
+            return False
         self.rounds[node] = self.rounds.get(node, 0) + 1
         return self.rounds[node] <= FRACTIONAL_ROUNDS_PER_NODE
 
