@@ -43,15 +43,16 @@ LNS_FAST_S = 1.0
 def warm_start(pre: Presolved, *, connectivity: bool, deadline: float) -> NDArray[np.int64] | None:
     """Smallest heuristic solution of the reduced problem (local indices), or ``None``."""
     q = pre.cover.shape[1]
-    tries = []
+    tries: list[NDArray[np.int64]] = []
     for weight in (pre.weight_m, np.ones(q)):
         if tries and deadline_left(deadline) <= 0:
             break
         if connectivity:
-            got = best_connected_heuristic(pre.cover, weight, pre.adjacency, pre.forced)
+            adj = pre.graph()
+            got = best_connected_heuristic(pre.cover, weight, adj, pre.forced)
             if got is not None and deadline_left(deadline) > 0:
                 got = improve_connected(
-                    pre.cover, weight, pre.adjacency, pre.forced, got, max_tries=LOCAL_SEARCH_TRIES
+                    pre.cover, weight, adj, pre.forced, got, max_tries=LOCAL_SEARCH_TRIES
                 )
         else:
             got = cover_then_repair(pre.cover, weight, None, pre.forced)
@@ -108,7 +109,7 @@ def _sub_problem(pre: Presolved, fixed: NDArray[np.int64], free: NDArray[np.int6
         targets=pre.targets[cols],
         cover=cover[:, cols].tocsr(),
         weight_m=pre.weight_m[cols],
-        adjacency=pre.adjacency[sub][:, sub].tocsr(),
+        adjacency=pre.graph()[sub][:, sub].tocsr(),
         connectivity=True,
         stats={},
     )

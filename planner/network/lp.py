@@ -88,10 +88,10 @@ class LpBuilder:
         mat = sp.coo_matrix((val, (row, col)), shape=(self.n_rows, self.n_vars)).tocsr()
         mat.sum_duplicates()
         mat.eliminate_zeros()
-        mat = mat.tocoo()  # canonical CSR -> row-major, column-sorted
-        proto.linear_constraint_matrix.row_ids.extend(mat.row.tolist())
-        proto.linear_constraint_matrix.column_ids.extend(mat.col.tolist())
-        proto.linear_constraint_matrix.coefficients.extend(mat.data.tolist())
+        coo = mat.tocoo()  # canonical CSR -> row-major, column-sorted
+        proto.linear_constraint_matrix.row_ids.extend(coo.row.tolist())
+        proto.linear_constraint_matrix.column_ids.extend(coo.col.tolist())
+        proto.linear_constraint_matrix.coefficients.extend(coo.data.tolist())
         return mathopt.Model.from_model_proto(proto)
 
 
@@ -139,7 +139,7 @@ def _flow_hint(
     pre: Presolved, chosen: NDArray[np.int64], root: int
 ) -> dict[tuple[int, int], float]:
     """Arc flows of a spanning arborescence of ``G[chosen]`` rooted at ``root`` (subtree sizes)."""
-    sub = pre.adjacency[chosen][:, chosen]
+    sub = pre.graph()[chosen][:, chosen]
     pos = int(np.flatnonzero(chosen == root)[0])
     order, pred = breadth_first_order(sub, pos, directed=False, return_predecessors=True)
     size = np.ones(len(chosen))
@@ -164,7 +164,7 @@ def build_flow_model(pre: Presolved, ub: int, hint: NDArray[np.int64]) -> BuiltM
     y_of = np.full(m, -1, np.int64)
     if fixed_root < 0:
         y_of[roots] = _add_root_rows(lp, x, roots)
-    coo = sp.triu(pre.adjacency, k=1).tocoo()
+    coo = sp.triu(pre.graph(), k=1).tocoo()
     tail = np.concatenate([coo.row, coo.col]).astype(np.int64)
     head = np.concatenate([coo.col, coo.row]).astype(np.int64)
     if fixed_root >= 0:

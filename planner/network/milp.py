@@ -182,6 +182,12 @@ class _Run:
             self.stopped = True
         return self.stopped
 
+    def ub(self) -> int:
+        """Size of the incumbent (an upper bound on the optimum)."""
+        if self.incumbent is None:
+            raise SolverError("internal error: no plan before the MILP stages.")
+        return len(self.incumbent)
+
     def proven(self) -> bool:
         return self.incumbent is not None and len(self.incumbent) <= self.bound
 
@@ -342,7 +348,7 @@ def _trivial(run: _Run, pre: Presolved) -> None:
 
 
 def _cover_bound_stage(run: _Run, pre: Presolved, hint: NDArray[np.int64]) -> None:
-    ub = len(run.incumbent)
+    ub = run.ub()
     limit = run.left() * COVER_BOUND_SHARE
     run.say(f"lower bound from the plain cover (up to {limit:.1f} s)")
     bound, plain = cover_bound(
@@ -379,7 +385,7 @@ def _lns_stage(run: _Run, pre: Presolved, start: NDArray[np.int64], neighbour_ro
 def _milp_stage(run: _Run, pre: Presolved, hint: NDArray[np.int64], neighbour_rows: bool) -> None:
     model = run.o.connectivity_model if run.conn else "cover"
     q = pre.cover.shape[1]
-    ub = len(run.incumbent)
+    ub = run.ub()
     run.say(f"building the {model} model ({pre.n_candidates} candidates, {q} pieces)")
     builder = build_flow_model if run.conn and model == "flow" else build_cuts_model
     built = builder(pre, ub, hint)
@@ -411,7 +417,7 @@ def _milp_stage(run: _Run, pre: Presolved, hint: NDArray[np.int64], neighbour_ro
         run.offer(pre.rows[out.chosen], model, "solve")
     if math.isfinite(out.dual_bound):
         run.raise_bound(math.ceil(out.dual_bound - 1e-6), "solve")
-    if out.optimal:
+    if out.optimal and out.chosen is not None:
         run.raise_bound(len(out.chosen), "solve")
     if run.by in ("heuristic", "lns") and run.proven():
         run.by = model  # the MILP proved the heuristic's plan optimal
@@ -429,16 +435,20 @@ def _solve_reduced(run: _Run, pre: Presolved) -> None:
         run.offer(pre.rows[local], "heuristic", "warm start")
     hint = run.local(pre)
     if hint is None:  # the incumbent uses rows presolve dropped: start from the warm start
-        hint = local if local is not None and len(local) <= len(run.incumbent) else None
-    hint = np.zeros(0, np.int64) if hint is None else hint
+        hint = local if local is not None and len(local) <= run.ub() else None
+    start = np.zeros(0, np.int64) if hint is None else hint
     if run.conn and not run.over():
-        _cover_bound_stage(run, pre, hint)
+        _cover_bound_stage(run, pre, start)
     big = pre.n_candidates >= LNS_MIN_CANDIDATES
-    if run.conn and run.o.lns and big and len(hint) and not run.over():
-        _lns_stage(run, pre, hint, neighbour_rows)
-        hint = run.local(pre) if run.local(pre) is not None else hint
+    if run.conn and run.o.lns and big and len(start) and not run.over():
+        _lns_stage(run, pre, start, neighbour_rows)
+        start = _or(run.local(pre), start)
     if not run.over():
-        _milp_stage(run, pre, hint, neighbour_rows)
+        _milp_stage(run, pre, start, neighbour_rows)
+
+
+def _or(a: NDArray[np.int64] | None, b: NDArray[np.int64]) -> NDArray[np.int64]:
+    return b if a is None else a
 
 
 def solve_network(problem: CoverProblem, options: NetworkOptions) -> NetworkResult:

@@ -136,6 +136,14 @@ class Presolved:
     def n_candidates(self) -> int:
         return int(len(self.rows))
 
+    def graph(self) -> sp.csr_matrix:
+        """The overlap graph on the kept candidates (presolved with connectivity only)."""
+        if self.adjacency is None:
+            raise ParameterError(
+                "This reduced problem has no overlap graph: presolve it with connectivity=True."
+            )
+        return self.adjacency
+
 
 def _bool_csr(m: sp.spmatrix) -> sp.csr_matrix:
     out = sp.csr_matrix(m, dtype=bool)

@@ -122,10 +122,13 @@ class _Separator:
         self.scanners = pre.cover.T.tocsr()  # (q, m)
         self.size = np.diff(self.scanners.indptr)
         self.s = settings
-        use_graph = pre.adjacency is not None and (
-            settings.separator_cuts or settings.neighbour_rows
+        adj = pre.adjacency
+        use_graph = settings.separator_cuts or settings.neighbour_rows
+        self.graph = (
+            SeparationGraph.of(adj, pre.cover, pre.forced)
+            if adj is not None and use_graph
+            else None
         )
-        self.graph = SeparationGraph.of(pre.adjacency, pre.cover, pre.forced) if use_graph else None
         self.counters = dict.fromkeys(
             ("lazy_rows", "lazy_cuts", "user_cuts", "fractional_cuts", "callbacks"), 0
         )
@@ -140,7 +143,7 @@ class _Separator:
         self.stopped = False
         self.interrupted = False
 
-    def _expr(self, plus: NDArray[np.int64], minus: NDArray[np.int64]):
+    def _expr(self, plus: NDArray[np.integer], minus: NDArray[np.integer]):
         x = self.x
         if not len(plus):
             return -mathopt.fast_sum(x[int(s)] for s in minus)

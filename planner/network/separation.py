@@ -21,6 +21,7 @@ cuts, one flow); optionally the *back-cut* (the minimum cut nearest the anchor) 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
@@ -103,7 +104,7 @@ def reach(
         nbr = adj[frontier].indices
         nbr = np.unique(nbr[~seen[nbr] & ~blocked[nbr]])
         seen[nbr] = True
-        frontier = nbr
+        frontier = nbr.astype(np.int64)
     return seen
 
 
@@ -203,7 +204,12 @@ def _flow_net(g: SeparationGraph, vals: NDArray[np.float64], anchor: NDArray[np.
     return _FlowNet(nodes, graph, 2 * k)
 
 
-def _residual_side(net: _FlowNet, flow: sp.csr_matrix, start: int, *, forward: bool):
+def _any(m: sp.csr_matrix) -> Any:
+    """scipy's stubs type ``maximum_flow`` for sparse arrays; it takes matrices too."""
+    return m
+
+
+def _residual_side(net: _FlowNet, flow: Any, start: int, *, forward: bool):
     """Nodes reachable from ``start`` in the residual graph (or reaching it, ``forward=False``)."""
     res = (net.graph - flow).tocsr()
     res.data = (res.data > 0).astype(np.int8)
@@ -271,7 +277,7 @@ def separate_fractional(
             if done[i] or vals[net.nodes[i]] <= margin or tried >= max_sources:
                 continue
             tried += 1
-            res = maximum_flow(net.graph, k + int(i), net.sink, method="dinic")
+            res = maximum_flow(_any(net.graph), k + int(i), net.sink, method="dinic")
             if res.flow_value / FLOW_SCALE >= vals[net.nodes[i]] - margin:
                 continue
             flow = res.flow.tocsr()
@@ -366,7 +372,7 @@ def separate_groups(
         if len(src) == 0 or len(dst) == 0:
             continue
         net = _group_cut_net(sub, cap, src, dst)
-        res = maximum_flow(net, 2 * k, 2 * k + 1, method="dinic")
+        res = maximum_flow(_any(net), 2 * k, 2 * k + 1, method="dinic")
         if res.flow_value / FLOW_SCALE >= 1.0 - margin:
             continue
         flow_net = _FlowNet(nodes, net, 2 * k + 1)
