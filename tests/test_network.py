@@ -286,6 +286,11 @@ def test_default_model_is_valid() -> None:
         {"seed": 1.5},
         {"connectivity": "yes"},
         {"progress": 3},
+        {"on_progress": "no"},
+        {"stop": 1},
+        {"lns": "yes"},
+        {"fractional_cuts": "some"},
+        {"fractional_cuts": True},
     ],
 )
 def test_options_are_validated(kwargs: dict) -> None:
@@ -321,7 +326,7 @@ def test_unscanned_target_is_a_parameter_error() -> None:
 
 
 def test_backend_failure_is_a_solver_error(monkeypatch: pytest.MonkeyPatch) -> None:
-    import planner.network.milp as network
+    import planner.network.scip as network
 
     def broken(*args, **kwargs):
         try:

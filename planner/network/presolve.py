@@ -62,6 +62,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from typing import Any, cast
 
 import numba
 import numpy as np
@@ -136,9 +137,17 @@ class Presolved:
     def n_candidates(self) -> int:
         return int(len(self.rows))
 
+    def graph(self) -> sp.csr_matrix:
+        """The overlap graph on the kept candidates (presolved with connectivity only)."""
+        if self.adjacency is None:
+            raise ParameterError(
+                "This reduced problem has no overlap graph: presolve it with connectivity=True."
+            )
+        return self.adjacency
+
 
 def _bool_csr(m: sp.spmatrix) -> sp.csr_matrix:
-    out = sp.csr_matrix(m, dtype=bool)
+    out = sp.csr_matrix(cast(Any, m), dtype=bool)
     out.eliminate_zeros()
     out.sort_indices()
     return out
@@ -417,7 +426,7 @@ def _neighbour_dominance(
     sub: sp.csr_matrix, adj: sp.csr_matrix | None, forced: NDArray[np.bool_]
 ) -> NDArray[np.bool_]:
     """Cheap first stage of P5/P7: compare candidates with their index neighbours."""
-    g = adj if adj is not None else sp.csr_matrix((sub.shape[0], 1), dtype=bool)
+    g = adj if adj is not None else sp.csr_matrix((sub.shape[0], 1)).astype(bool)
     return _candidate_neighbour_passes(
         sub.indptr.astype(np.int64), sub.indices, g.indptr.astype(np.int64), g.indices,
         adj is not None, forced, MAX_NEIGHBOUR_PASSES,
@@ -479,6 +488,7 @@ def presolve(
     connectivity: bool,
     enabled: bool = True,
     allowed: NDArray[np.bool_] | None = None,
+    deadline: float | None = None,
 ) -> Presolved:
     """Reduce the problem without losing optimality (rules P1-P8 of the module docstring).
 
@@ -491,6 +501,9 @@ def presolve(
         ``False`` returns the unreduced problem in the same form (for comparisons).
     allowed : ndarray, shape (n,), bool, optional
         Candidates that may be used at all (e.g. the feasible components of the overlap graph).
+    deadline : float, optional
+        A :func:`time.perf_counter` value: no new round starts after it (every round is exact,
+        so stopping early only leaves a larger reduced problem).
 
     Returns
     -------
@@ -529,6 +542,8 @@ def presolve(
             rounds += 1
             changed = _round(tmat, full_adj, alive, forced, tgt_alive, connectivity, state)
             if not changed or state["last_round"]:
+                break
+            if deadline is not None and time.perf_counter() >= deadline:
                 break
     rows = np.flatnonzero(alive).astype(np.int64)
     cols = np.flatnonzero(tgt_alive)
@@ -608,20 +623,20 @@ def _round(
         return True  # re-run P1 before judging candidates
     # P5 / P7: candidate dominance, first among index neighbours (cheap), then all pairs.
     fr = forced[rows]
-    adj = _bool_csr(full_adj[rows][:, rows]) if connectivity else None
+    adj = _bool_csr(full_adj[rows][:, rows]) if full_adj is not None else None
     drop = _neighbour_dominance(sub, adj, fr)
     if drop.any():
         alive[rows[drop]] = False
         state["pieces_minimal"] = False
         return True
-    drop = _graph_dominance(sub, adj, fr) if connectivity else _plain_dominance(sub, fr)
+    drop = _graph_dominance(sub, adj, fr) if adj is not None else _plain_dominance(sub, fr)
     if drop.any():
         alive[rows[drop]] = False
         state["pieces_minimal"] = False
         changed = True
         # Diminishing returns: the all-pairs step found little; stop after this round.
         state["last_round"] = drop.sum() < MIN_ROUND_GAIN * len(rows)
-    if connectivity and _component_filter(tmat, full_adj, alive, forced, tgt_alive):
+    if full_adj is not None and _component_filter(tmat, full_adj, alive, forced, tgt_alive):
         state["pieces_minimal"] = False
         changed = True
     return changed

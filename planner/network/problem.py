@@ -7,6 +7,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any, cast
 
 import numpy as np
 import scipy.sparse as sp
@@ -89,7 +90,7 @@ def problem_from_matrix(
 
     Overlap is derived as ``scan @ diag(length) @ scan.T``. Handy for tests and notebooks.
     """
-    s = sp.csr_matrix(scan, dtype=bool)
+    s = sp.csr_matrix(cast(Any, scan), dtype=bool)  # dense or sparse in: scipy-stubs can't say
     n, g = s.shape
     length = np.asarray(piece_length_m, dtype=float)
     tgt = np.ones(g, bool) if target is None else np.asarray(target, bool)

@@ -85,9 +85,9 @@ def _build(problem: CoverProblem, d: NDArray[np.float64], opts: SurveyTimeOption
         rows = tcsc.indices[tcsc.indptr[k] : tcsc.indptr[k + 1]]
         model.add_linear_constraint(mathopt.fast_sum(x[p] for p in rows) >= 1)
     inc: list[list[int]] = [[] for _ in range(n_nodes)]
-    for e, (a, b) in enumerate(zip(iu, iv)):
-        inc[a].append(e)
-        inc[b].append(e)
+    for edge, (u, v) in enumerate(zip(iu.tolist(), iv.tolist())):
+        inc[u].append(edge)
+        inc[v].append(edge)
     for p in range(n):  # (3)
         model.add_linear_constraint(mathopt.fast_sum(y[e] for e in inc[p]) == 2 * x[p])
     if depot is not None:

@@ -252,7 +252,7 @@ def survey_time_lower_bound(
         for j in range(i + 1, len(sets)):
             if np.intersect1d(sets[i], sets[j], assume_unique=True).size:
                 continue
-            dmin, _ = trees[j].query(problem.xy[sets[i]], k=1)
+            dmin = np.asarray(trees[j].query(problem.xy[sets[i]], k=1)[0], dtype=float)
             best = max(best, float(dmin.min()))
     walk = (2.0 if options.closed else 1.0) * best
     return n_lb * options.scan_time_s + walk / options.walk_speed_mps
