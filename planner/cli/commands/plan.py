@@ -18,6 +18,7 @@ from planner.cli.commands._common import (
     params_from_args,
     xy_arg,
 )
+from planner.cli.commands._district import add_district_args, run_district
 
 
 def _start_arg(text: str) -> int | tuple[float, float]:
@@ -95,6 +96,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         help="route each reachable group separately instead of failing",
     )
     r.add_argument("--no-route", action="store_true", help="skip the route")
+    add_district_args(p)
     add_output_args(p, "plan")
     return p  # fmt: skip
 
@@ -114,6 +116,8 @@ def run(args: argparse.Namespace) -> int:
     site = load_site_from_args(args)
     for note in site.notes:
         progress(f"note: {note}")
+    if args.tiles is not None:
+        return _emit_plan(args, run_district(args, site, params, progress, t0))
     forbid = forbid_geometry(site, _boundary_lonlat(None, args.forbid)) if args.forbid else None
     start = (
         args.start if isinstance(args.start, int) or args.start is None else np.array(args.start)
@@ -136,6 +140,10 @@ def run(args: argparse.Namespace) -> int:
     )
     plan = result.plan
     plan["timings_s"]["total"] = round(time.perf_counter() - t0, 3)
+    return _emit_plan(args, plan)
+
+
+def _emit_plan(args: argparse.Namespace, plan: dict[str, Any]) -> int:
     emit(args, plan)
     if not args.json:
         print(summary(plan))

@@ -1,0 +1,9 @@
+"""District scale: square tiles that own whole buildings, solved on Dask and stitched.
+
+See :mod:`planner.district.plan` (entry point :func:`plan_district`), ``tiles``, ``task``,
+``cache``, ``dask_run``, ``stitch`` and ``bound`` (the proof of the global lower bound).
+"""
+
+from planner.district.plan import DistrictOptions, plan_district
+
+__all__ = ["DistrictOptions", "plan_district"]

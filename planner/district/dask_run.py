@@ -1,0 +1,126 @@
+"""Run tile tasks on ``dask.distributed``: a LocalCluster here, or an existing cluster.
+
+Each tile is one task (:func:`planner.district.task.solve_tile`: geometry + MILP). Without a
+scheduler address a :class:`distributed.LocalCluster` is started on this machine
+(``n_workers`` processes, one thread each, so the numba kernels and the MILP of different tiles
+run in parallel); with ``scheduler`` an existing cluster is used (its workers must be able to
+import ``planner``). Dask re-runs a task whose worker dies (up to its ``allowed-failures``
+setting, default 3), so killing a worker mid-run only costs that worker's tile.
+
+Results are cached (:mod:`planner.district.cache`); only tiles without a cache entry are
+submitted. Progress: one line per finished tile (and the dashboard link) through ``progress``.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable, Sequence
+
+from planner.district.cache import TileCache, tile_key
+from planner.district.task import TileInput, TileResult, solve_tile
+from planner.errors import ParameterError
+
+ProgressFn = Callable[[str, "float | None"], None]
+
+
+def _quiet(message: str, fraction: float | None = None) -> None:
+    return None
+
+
+def start_client(scheduler: str | None, n_workers: int):  # -> (Client, LocalCluster | None)
+    """A Dask client: on ``scheduler`` if given, else on a new LocalCluster of ``n_workers``."""
+    from distributed import Client, LocalCluster
+
+    if scheduler:
+        try:
+            return Client(scheduler, timeout="20s"), None
+        except (OSError, TimeoutError) as exc:
+            raise ParameterError(
+                f"Cannot reach the Dask scheduler at {scheduler!r}: {exc}. Start one with "
+                "`dask scheduler` (and `dask worker ADDRESS`), or omit --scheduler to use a local "
+                "cluster."
+            ) from None
+    if isinstance(n_workers, bool) or not isinstance(n_workers, int) or n_workers < 1:
+        raise ParameterError(f"--workers must be a positive integer, got {n_workers!r}.")
+    dashboard = ":0"  # a free port (several clusters may run on one machine)
+    cluster = LocalCluster(
+        n_workers=n_workers,
+        threads_per_worker=1,
+        processes=True,
+        dashboard_address=dashboard,
+        silence_logs=logging.ERROR,
+    )
+    return Client(cluster), cluster
+
+
+def run_tiles(
+    inputs: Sequence[TileInput],
+    *,
+    cache: TileCache,
+    scheduler: str | None = None,
+    n_workers: int = 2,
+    progress: ProgressFn = _quiet,
+    client=None,
+) -> tuple[list[TileResult], dict[str, int]]:
+    """Solve every tile (cache first, the rest on Dask); results in the order of ``inputs``.
+
+    Parameters
+    ----------
+    inputs : sequence of TileInput
+    cache : TileCache
+    scheduler : str, optional
+        Address of an existing Dask scheduler (``tcp://host:8786``).
+    n_workers : int
+        Workers of the LocalCluster started when neither ``scheduler`` nor ``client`` is given.
+    client : distributed.Client, optional
+        Use this client (tests, notebooks) instead of starting one.
+
+    Returns
+    -------
+    results : list of TileResult
+    stats : dict
+        ``cached`` (tiles read from the cache), ``computed`` (tiles run on Dask).
+    """
+    keys = [tile_key(inp) for inp in inputs]
+    results: list[TileResult | None] = [cache.load(k) for k in keys]
+    todo = [i for i, r in enumerate(results) if r is None]
+    n = len(inputs)
+    if n - len(todo):
+        progress(f"{n - len(todo)} of {n} tiles from the cache", None)
+    if todo:
+        own = client is None
+        cluster = None
+        if own:
+            client, cluster = start_client(scheduler, n_workers)
+        try:
+            _submit_and_collect(client, inputs, keys, todo, results, cache, progress)
+        finally:
+            if own:
+                client.close()
+                if cluster is not None:
+                    cluster.close()
+    out = [r for r in results if r is not None]
+    return out, {"cached": n - len(todo), "computed": len(todo)}
+
+
+def _submit_and_collect(client, inputs, keys, todo, results, cache, progress) -> None:
+    from distributed import as_completed
+
+    link = getattr(client, "dashboard_link", None)
+    progress(f"dask: {len(todo)} tiles on {client.scheduler.address}; dashboard {link or '-'}", 0.0)
+    futs = [
+        client.submit(solve_tile, inputs[i], key=f"scanplan-tile-{keys[i]}", pure=False)
+        for i in todo
+    ]
+    index = {f.key: i for f, i in zip(futs, todo, strict=True)}
+    for done, fut in enumerate(as_completed(futs), start=1):
+        i = index[fut.key]
+        res = fut.result()
+        results[i] = res
+        cache.store(keys[i], res)
+        progress(
+            f"tile {res.tile_id}: {res.status}, {res.objective} standpoints (bound "
+            f"{res.bound:.1f}, cover bound {res.cover_bound:.1f}), {res.n_candidates:,} candidates,"
+            f" {res.seconds:.1f} s on {res.worker}",
+            done / len(todo),
+        )

@@ -1,0 +1,226 @@
+"""District planning: tiles on Dask, stitched into one plan in the public format.
+
+:func:`plan_district` builds the global candidate grid (its walking graph defines
+reachability for every tile), splits the site into tiles (:mod:`planner.district.tiles`),
+solves the tiles on Dask (:mod:`planner.district.dask_run`, cached), stitches them
+(:mod:`planner.district.stitch`), re-checks the result on the whole site and reports the
+valid global bound (:mod:`planner.district.bound`). The plan's ``solver.tiles`` lists every
+tile (id, outline in WGS84, status, objective, bound, seconds).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from planner.coverage.grid import build_candidates
+from planner.district.bound import global_bound
+from planner.district.cache import TileCache, default_cache_dir
+from planner.district.dask_run import ProgressFn, _quiet, run_tiles
+from planner.district.stitch import (
+    Accounting,
+    evaluate_district,
+    prune_plan,
+    seam_repair,
+    union_standpoints,
+)
+from planner.district.task import TileResult, tile_input
+from planner.district.tiles import Tile, auto_tile_size, make_tiles
+from planner.errors import ParameterError
+from planner.params import PlanParameters
+from planner.plan.planfile import plan_dict
+from planner.site.model import Site
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class DistrictOptions:
+    """Options of :func:`plan_district` (keyword-only).
+
+    Attributes
+    ----------
+    tiles : "auto" or float
+        Tile side in metres, or ``"auto"`` (:func:`planner.district.tiles.auto_tile_size`).
+    scheduler : str, optional
+        Address of an existing Dask scheduler; default: a LocalCluster here.
+    n_workers : int
+        Workers of the LocalCluster (one thread each).
+    cache_dir : path or None
+        Tile cache directory; default ``~/.cache/scanplan/tiles`` (``$SCANPLAN_CACHE``).
+    use_cache : bool
+        Read and write the tile cache.
+    time_limit_s : float
+        Solver time limit per tile, seconds.
+    seed : int
+    connectivity_model : str, optional
+    route : bool
+        Plan the walking route through the stitched standpoints.
+    route_time_limit_s : float
+    start_xy : ndarray, shape (2,), optional
+        Where the robot is unloaded (picks the walkable component).
+    """
+
+    tiles: str | float = "auto"
+    scheduler: str | None = None
+    n_workers: int = 2
+    cache_dir: str | Path | None = None
+    use_cache: bool = True
+    time_limit_s: float = 60.0
+    seed: int = 0
+    connectivity_model: str | None = None
+    route: bool = True
+    route_time_limit_s: float = 30.0
+    start_xy: NDArray[np.float64] | None = None
+
+    def __post_init__(self) -> None:
+        t = self.tiles
+        if isinstance(t, str) and t != "auto":
+            try:
+                t = float(t)
+            except ValueError:
+                raise ParameterError(
+                    f"--tiles must be 'auto' or a size in metres, got {t!r}."
+                ) from None
+            object.__setattr__(self, "tiles", t)
+        if not isinstance(self.tiles, str) and not (math.isfinite(self.tiles) and self.tiles > 0):
+            raise ParameterError(f"--tiles must be a positive size in metres, got {self.tiles!r}.")
+        if not self.time_limit_s > 0:
+            raise ParameterError(f"time_limit_s must be > 0 s, got {self.time_limit_s}.")
+
+
+def _tile_json(site: Site, tile: Tile, res: TileResult, in_bound: bool) -> dict[str, Any]:
+    outline = site.to_lonlat(np.asarray(tile.square.exterior.coords))
+    return {
+        "id": tile.id,
+        "outline": [[round(float(lon), 8), round(float(lat), 8)] for lon, lat in outline],
+        "status": res.status,
+        "objective": res.objective,
+        "bound": round(res.bound, 4) if math.isfinite(res.bound) else None,
+        "cover_bound": round(res.cover_bound, 4) if math.isfinite(res.cover_bound) else None,
+        "in_global_bound": in_bound,
+        "seconds": round(res.seconds, 3),
+        "candidates": res.n_candidates,
+        "walls": len(tile.walls),
+        "worker": res.worker,
+        "peak_rss_mb": round(res.peak_rss_mb, 1),
+        **({"message": res.message} if res.message else {}),
+    }
+
+
+def plan_district(
+    site: Site,
+    params: PlanParameters,
+    options: DistrictOptions,
+    *,
+    progress: ProgressFn = _quiet,
+    client=None,
+) -> dict[str, Any]:
+    """Plan a district tile by tile; returns the plan dict (public format + ``solver.tiles``).
+
+    Parameters
+    ----------
+    site, params
+    options : DistrictOptions
+    client : distributed.Client, optional
+        Run on this client instead of starting one (tests, notebooks).
+    """
+    timings: dict[str, float] = {}
+    t = time.perf_counter()
+    progress("global candidate grid and walking graph", None)
+    cands = build_candidates(site, params, start_xy=options.start_xy, force=True)
+    timings["candidates"] = time.perf_counter() - t
+    size = options.tiles
+    if size == "auto":
+        size = auto_tile_size(site, params, int(cands.reachable.sum()))
+    t = time.perf_counter()
+    tiles = make_tiles(site, params, float(size))
+    inputs = [
+        tile_input(site, cands, tile, params, time_limit_s=options.time_limit_s,
+                   seed=options.seed, connectivity_model=options.connectivity_model)
+        for tile in tiles
+    ]  # fmt: skip
+    timings["tiling"] = time.perf_counter() - t
+    progress(f"{len(tiles)} tiles of {size:g} m, {len(cands):,} candidates", None)
+    cache = TileCache(
+        (options.cache_dir or default_cache_dir()) if options.use_cache else None
+    )  # fmt: skip
+    t = time.perf_counter()
+    results, stats = run_tiles(
+        inputs, cache=cache, scheduler=options.scheduler, n_workers=options.n_workers,
+        progress=progress, client=client,
+    )  # fmt: skip
+    timings["tiles"] = time.perf_counter() - t
+    t = time.perf_counter()
+    xy = union_standpoints(results, params.grid_step_m)
+    n_union = len(xy)
+    message = ""
+    added = 0
+    if params.connectivity:
+        xy, added, message = seam_repair(site, params, cands, tiles, xy)
+    xy = prune_plan(site, params, xy)
+    acc = Accounting.of(results)
+    ev = evaluate_district(site, params, xy, acc)
+    timings["stitch"] = time.perf_counter() - t
+    bound, bound_tiles = global_bound(
+        [tl.region for tl in tiles], [r.cover_bound for r in results]
+    )  # fmt: skip
+    solver = _solver_json(results, ev, bound, n_union, added, message, float(size), stats)
+    solver["tiles"] = [
+        _tile_json(site, tl, r, tl.id in set(bound_tiles))
+        for tl, r in zip(tiles, results, strict=True)
+    ]
+    route_json = None
+    if options.route and len(xy):
+        from planner.route.route import plan_route
+
+        progress(f"route through {len(xy)} standpoints", None)
+        t = time.perf_counter()
+        r = plan_route(cands, xy, closed=params.closed_route,
+                       time_limit_s=options.route_time_limit_s, split_unreachable=True)  # fmt: skip
+        route_json = r[0].to_json() if len(r) == 1 else {
+            "groups": [g.to_json() for g in r], **r[0].to_json()
+        }  # fmt: skip
+        timings["route"] = time.perf_counter() - t
+    return plan_dict(site, params, ev, solver=solver, route=route_json, timings_s=timings)
+
+
+def _solver_json(
+    results: list[TileResult],
+    ev: Any,
+    bound: int,
+    n_union: int,
+    added: int,
+    message: str,
+    size_m: float,
+    stats: dict[str, int],
+) -> dict[str, Any]:
+    k = len(ev.xy)
+    complete = ev.uncovered_length_m <= 1e-3
+    statuses = {r.status for r in results}
+    status = "optimal" if k == bound and complete and ev.connected else "feasible"
+    notes = [message] if message else []
+    if not complete:
+        notes.append(f"{ev.uncovered_length_m:.1f} m of observable wall is not covered")
+    if not ev.connected:
+        notes.append(f"the network has {len(ev.components)} unlinked parts")
+    if "infeasible" in statuses:
+        notes.append("some tiles cannot be linked on their own (see solver.tiles)")
+    out: dict[str, Any] = {
+        "status": status,
+        "objective": k,
+        "bound": float(bound),
+        "gap": round((k - bound) / k, 6) if k else 0.0,
+        "seconds": round(sum(r.seconds for r in results), 3),
+        "tile_size_m": size_m,
+        "tiles_cached": stats["cached"],
+        "tiles_computed": stats["computed"],
+        "stitch": {"union": n_union, "seam_added": added, "pruned": n_union + added - k},
+    }
+    if notes:
+        out["message"] = "; ".join(notes) + "."
+    return out

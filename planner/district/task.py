@@ -1,0 +1,263 @@
+"""One tile's work: its frozen input and :func:`solve_tile` (geometry + MILP), run on a worker.
+
+A tile problem is the global problem restricted to the tile's own target walls:
+
+* **targets**: the walls the tile owns (:mod:`planner.district.tiles`), nothing else;
+* **occluders and overlap walls**: every wall and occluder edge within ``max_range_m`` of the
+  tile region (a viewer in the region sees nothing farther away), with the exact global
+  geometry, so intervals are the ones the global site would give;
+* **candidates**: the *global* grid candidates (multiples of ``grid_step_m``) inside the
+  region, with their *global* reachability flags (reachable = in the walking component of the
+  whole site), so a candidate reachable globally stays reachable in its tile.
+
+:func:`solve_tile` is a pure function of :class:`TileInput`; its result carries the chosen
+standpoints, the solver's status/objective/bound, the bound of the plain set cover (valid for
+the global bound, see :mod:`planner.district.bound`) and the tile's wall accounting in
+global wall indices.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import resource
+import socket
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import shapely
+from numpy.typing import NDArray
+from shapely.geometry import Polygon
+
+from planner.coverage.grid import Candidates
+from planner.coverage.pieces import build_coverage, cover_problem, merge_runs
+from planner.district.tiles import Tile
+from planner.params import PlanParameters
+from planner.site.model import Site
+from planner.site.walls import Segments, Walls
+
+#: Share of a tile's time limit given to the plain set cover when connectivity is required.
+COVER_TIME_SHARE = 1 / 3
+
+Intervals = tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class TileInput:
+    """Everything a worker needs to plan one tile (picklable, no reference to the whole site).
+
+    Attributes
+    ----------
+    tile_id : int
+    site : Site
+        The tile's sub-site: walls (``target`` = owned by this tile) and occluders within
+        ``max_range_m`` of the region, buildings clipped likewise; boundary = the region.
+    wall_ids : ndarray, shape (site.walls,), int64
+        Global index of each sub-site wall.
+    cand_xy : ndarray, shape (n, 2)
+        Global grid candidates inside the region (site CRS, metres).
+    cand_ij : ndarray, shape (n, 2), int64
+        Their grid indices (``xy = ij * grid_step_m``).
+    cand_reachable : ndarray, shape (n,), bool
+        Global reachability of each candidate.
+    params : PlanParameters
+    time_limit_s : float
+        Solver time limit per tile, seconds.
+    seed : int
+    connectivity_model : str or None
+    """
+
+    tile_id: int
+    site: Site
+    wall_ids: NDArray[np.int64]
+    cand_xy: NDArray[np.float64]
+    cand_ij: NDArray[np.int64]
+    cand_reachable: NDArray[np.bool_]
+    params: PlanParameters
+    time_limit_s: float = 60.0
+    seed: int = 0
+    connectivity_model: str | None = None
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class TileResult:
+    """What one tile produced.
+
+    Attributes
+    ----------
+    tile_id : int
+    status : str
+        ``optimal`` / ``feasible`` (time limit) / ``infeasible`` (the tile's walls cannot form
+        one registrable network; ``chosen_xy`` is then the plain cover, linked at the seams).
+    chosen_xy : ndarray, shape (k, 2)
+        Standpoints chosen for the tile (site CRS, metres).
+    objective : int
+        ``k``.
+    bound : float
+        Solver's lower bound on the tile problem (as solved, with connectivity if asked).
+    cover_bound : float
+        Lower bound of the plain set cover of the tile's targets (no connectivity), the number
+        summed by the global bound.
+    seconds : float
+        Wall-clock seconds of the whole tile (geometry + MILP).
+    n_candidates, n_targets : int
+        Grid candidates in the region, target pieces of the tile problem.
+    observable, unobservable, unreachable : tuple of (wall, t0, t1) arrays
+        The tile's owned target wall parts (global wall index, metres along the wall): scanned
+        by some reachable candidate / by no candidate / only by unreachable ones.
+    message : str
+    worker : str
+        ``host:pid`` of the process that ran it.
+    peak_rss_mb : float
+        Peak resident memory of that worker process so far, MiB.
+    """
+
+    tile_id: int
+    status: str
+    chosen_xy: NDArray[np.float64]
+    objective: int
+    bound: float
+    cover_bound: float
+    seconds: float
+    n_candidates: int
+    n_targets: int
+    observable: Intervals
+    unobservable: Intervals
+    unreachable: Intervals
+    message: str = ""
+    worker: str = ""
+    peak_rss_mb: float = 0.0
+
+
+def _walls_subset(walls: Walls, idx: NDArray[np.int64], target: NDArray[np.bool_]) -> Walls:
+    return Walls(
+        walls.start[idx], walls.end[idx], walls.normal[idx], target, walls.height_m[idx],
+        walls.ring[idx],
+    )  # fmt: skip
+
+
+def tile_input(
+    site: Site,
+    candidates: Candidates,
+    tile: Tile,
+    params: PlanParameters,
+    *,
+    time_limit_s: float = 60.0,
+    seed: int = 0,
+    connectivity_model: str | None = None,
+) -> TileInput:
+    """Cut the tile's sub-problem out of the global site and the global candidate grid."""
+    reach = shapely.buffer(tile.region, params.max_range_m, quad_segs=8)
+    shapely.prepare(reach)
+    w_hit = np.flatnonzero(shapely.intersects(reach, site.walls.lines()))
+    o_hit = np.flatnonzero(shapely.intersects(reach, site.occluders.lines()))
+    owned = np.isin(w_hit, tile.walls)
+    walls = _walls_subset(site.walls, w_hit, owned)
+    occ = Segments(site.occluders.start[o_hit], site.occluders.end[o_hit])
+    b_keep = shapely.intersects(reach, site.buildings)
+    o_keep = shapely.intersects(reach, site.obstacles) if len(site.obstacles) else np.zeros(0, bool)
+    sub = dataclasses.replace(
+        site,
+        buildings=site.buildings[b_keep],
+        building_heights_m=site.building_heights_m[b_keep],
+        obstacles=site.obstacles[o_keep],
+        obstacle_heights_m=site.obstacle_heights_m[o_keep],
+        restricted=np.zeros(0, dtype=object),
+        boundary=tile.region,
+        walls=walls,
+        occluders=occ,
+        blocked_geometry=shapely.clip_by_rect(site.blocked_geometry, *reach.bounds),
+        name=f"{site.name}-tile{tile.id}",
+    )
+    shapely.prepare(tile.region)
+    inside = shapely.contains_xy(tile.region, candidates.xy[:, 0], candidates.xy[:, 1])
+    return TileInput(
+        tile_id=tile.id,
+        site=sub,
+        wall_ids=w_hit.astype(np.int64),
+        cand_xy=candidates.xy[inside],
+        cand_ij=candidates.ij[inside],
+        cand_reachable=candidates.reachable[inside],
+        params=params,
+        time_limit_s=float(time_limit_s),
+        seed=int(seed),
+        connectivity_model=connectivity_model,
+    )
+
+
+def _global(ids: NDArray[np.int64], iv: Intervals) -> Intervals:
+    return ids[iv[0]], iv[1], iv[2]
+
+
+def _peak_rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: KiB
+
+
+def solve_tile(inp: TileInput) -> TileResult:
+    """Plan one tile: exact coverage of its candidates, then the network MILP.
+
+    With connectivity the tile's connected network is solved; if the tile's walls cannot be
+    linked on their own, the plain cover is returned (status ``infeasible``) and the stitch
+    links it. The plain set-cover bound is always computed (it is what the global bound sums).
+    """
+    from planner.network.milp import NetworkOptions, solve_network
+
+    t0 = time.perf_counter()
+    p = inp.params
+    site = inp.site
+    n = len(inp.cand_xy)
+    cands = Candidates(
+        inp.cand_xy, inp.cand_ij, p.grid_step_m, np.zeros((0, 2), np.int64), np.zeros(0),
+        np.zeros(n, np.int64), inp.cand_reachable, Polygon(),
+    )  # fmt: skip
+    cov = build_coverage(site, p, cands, seed=inp.seed)
+    piece = (cov.piece_wall, cov.piece_t0, cov.piece_t1)
+
+    def runs(mask: NDArray[np.bool_]) -> Intervals:
+        return _global(inp.wall_ids, merge_runs(*(a[mask] for a in piece)))
+
+    observable = runs(cov.piece_target & cov.piece_reachable)
+    unobservable = runs(cov.piece_target & (cov.piece_count == 0))
+    unreachable = runs(cov.piece_target & (cov.piece_count > 0) & ~cov.piece_reachable)
+    problem = cover_problem(cov, p, n_walls=len(site.walls))
+    common = {"observable": observable, "unobservable": unobservable, "unreachable": unreachable}
+    worker = f"{socket.gethostname()}:{os.getpid()}"
+    if len(problem.targets) == 0:
+        return TileResult(
+            inp.tile_id, "optimal", np.zeros((0, 2)), 0, 0.0, 0.0, time.perf_counter() - t0,
+            n, 0, **common, message="no observable wall", worker=worker,
+            peak_rss_mb=_peak_rss_mb(),
+        )  # fmt: skip
+    opts = {"time_limit_s": inp.time_limit_s, "seed": inp.seed}
+    if inp.connectivity_model is not None:
+        opts["connectivity_model"] = inp.connectivity_model
+    # plain cover first (its bound is what the global bound sums); a third of the time with
+    # connectivity, where the connected network gets the rest
+    share = COVER_TIME_SHARE if p.connectivity else 1.0
+    cover_opts = {**opts, "time_limit_s": share * inp.time_limit_s}
+    cover = solve_network(problem, NetworkOptions(connectivity=False, **cover_opts))
+    net, message = cover, ""
+    if p.connectivity:
+        left = max(1.0, inp.time_limit_s - (time.perf_counter() - t0))
+        net = solve_network(
+            problem, NetworkOptions(connectivity=True, **{**opts, "time_limit_s": left})
+        )
+        if net.status == "infeasible":
+            message = f"tile walls cannot be linked on their own ({net.message}); plain cover used"
+    use = cover if net.status == "infeasible" else net
+    return TileResult(
+        tile_id=inp.tile_id,
+        status=net.status,
+        chosen_xy=problem.xy[use.chosen],
+        objective=len(use.chosen),
+        bound=float(use.bound),
+        cover_bound=float(cover.bound),
+        seconds=time.perf_counter() - t0,
+        n_candidates=n,
+        n_targets=len(problem.targets),
+        **common,
+        message=message,
+        worker=worker,
+        peak_rss_mb=_peak_rss_mb(),
+    )
