@@ -1,0 +1,254 @@
+"""District planning (planner.district): tiles, bound, stitch, Dask LocalCluster, cache, CLI.
+
+The small site is a row of four 25 m x 15 m buildings 15 m apart; with 100 m tiles the third
+building straddles the border x = 500 100 (it is owned by the tile holding its representative
+point). Documented margin: a tiled plan may use up to ``TILED_MARGIN`` (20 %, + 1) more
+standpoints than the untiled optimum; on this site both find 10.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import threading
+import time
+
+import numpy as np
+import pytest
+import shapely
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from shapely.geometry import box
+
+from planner.cli.main import main
+from planner.district import DistrictOptions, plan_district
+from planner.district.bound import disjoint_tiles, global_bound, integer_bound
+from planner.district.cache import TileCache, tile_key
+from planner.district.dask_run import start_client
+from planner.district.task import tile_input
+from planner.district.tiles import auto_tile_size, make_tiles, wall_building
+from planner.errors import ParameterError
+from planner.params import PlanParameters
+from planner.pipeline import make_plan
+from planner.site.model import load_site
+
+X0, Y0 = 500_000.0, 6_000_000.0
+CRS = "EPSG:32632"
+TILE_M = 100.0
+PARAMS = PlanParameters(grid_step_m=2.0, max_range_m=30.0, min_overlap_m=10.0)
+TILED_MARGIN = 0.2
+
+
+def _lonlat_ring(poly):
+    from planner.site.model import _transformer
+
+    t = _transformer(CRS, "EPSG:4326")
+    xy = np.asarray(poly.exterior.coords)
+    lon, lat = t.transform(xy[:, 0], xy[:, 1])
+    return [[float(a), float(b)] for a, b in zip(lon, lat, strict=True)]
+
+
+@pytest.fixture(scope="module")
+def row_file(tmp_path_factory):
+    path = tmp_path_factory.mktemp("district") / "row.geojson"
+    feats = [
+        {"type": "Feature", "properties": {"kind": "building", "height_m": 12},
+         "geometry": {"type": "Polygon", "coordinates": [_lonlat_ring(
+             box(X0 + 40 * i, Y0, X0 + 40 * i + 25, Y0 + 15))]}}
+        for i in range(4)
+    ]  # fmt: skip
+    path.write_text(json.dumps({"type": "FeatureCollection", "features": feats}))
+    return path
+
+
+@pytest.fixture(scope="module")
+def row(row_file):
+    return load_site(row_file, crs=CRS, max_range_m=PARAMS.max_range_m)
+
+
+@pytest.fixture(scope="module")
+def client():
+    c, cluster = start_client(None, 2)
+    yield c
+    c.close()
+    cluster.close()
+
+
+@pytest.fixture(scope="module")
+def cache_dir(tmp_path_factory):
+    return tmp_path_factory.mktemp("tile-cache")
+
+
+@pytest.fixture(scope="module")
+def tiled(row, client, cache_dir):
+    opts = DistrictOptions(tiles=TILE_M, cache_dir=cache_dir, route=False, time_limit_s=30)
+    return plan_district(row, PARAMS, opts, client=client)
+
+
+@pytest.fixture(scope="module")
+def untiled(row):
+    return make_plan(row, PARAMS, route=False, time_limit_s=30).plan
+
+
+# --- tiles ---------------------------------------------------------------------------------
+
+
+def test_every_wall_owned_once_and_buildings_not_cut(row):
+    tiles = make_tiles(row, PARAMS, TILE_M)
+    assert len(tiles) == 2
+    owned = np.concatenate([t.walls for t in tiles])
+    assert sorted(owned.tolist()) == np.flatnonzero(row.walls.target).tolist()
+    b = wall_building(row)
+    for t in tiles:  # a building's walls all lie in one tile
+        for other in tiles:
+            if other is not t:
+                assert not set(b[t.walls]) & set(b[other.walls])
+    # the straddling building (x 500 080..500 105) belongs to the first tile, all its walls
+    cx = shapely.get_coordinates(shapely.centroid(row.buildings))[:, 0]
+    third = int(np.argmin(np.abs(cx - (X0 + 92.5))))
+    assert np.isin(np.flatnonzero(b == third), tiles[0].walls).all()
+
+
+def test_region_holds_every_candidate_that_can_see_an_owned_wall(row):
+    for t in make_tiles(row, PARAMS, TILE_M):
+        lines = row.walls.lines()[t.walls]
+        grown = shapely.union_all(shapely.buffer(lines, PARAMS.max_range_m - 1e-6))
+        assert t.region.buffer(1e-6).covers(grown)
+
+
+def test_tile_size_validation_and_auto(row):
+    with pytest.raises(ParameterError, match="positive"):
+        make_tiles(row, PARAMS, -5)
+    with pytest.raises(ParameterError, match="--tiles"):
+        DistrictOptions(tiles="big")
+    side = auto_tile_size(row, PARAMS, 10_000)
+    assert side >= 2 * PARAMS.max_range_m and side % 10 == 0
+
+
+# --- bound ---------------------------------------------------------------------------------
+
+
+def test_global_bound_sums_disjoint_regions_only():
+    a, b, c = box(0, 0, 10, 10), box(5, 0, 15, 10), box(20, 0, 30, 10)
+    total, chosen = global_bound([a, b, c], [2.0, 3.0000001, 4.2])
+    assert chosen == [1, 2] and total == 3 + 5  # a overlaps b (the larger): not summed
+    assert integer_bound(float("inf")) == 0 and integer_bound(2.9999999) == 3
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 20), st.integers(0, 20), st.integers(1, 6),
+                          st.floats(0, 9)), min_size=1, max_size=8))  # fmt: skip
+def test_disjoint_tiles_are_pairwise_disjoint_and_maximal(specs):
+    regions = [box(x, y, x + s, y + s) for x, y, s, _ in specs]
+    bounds = [v for *_, v in specs]
+    chosen = disjoint_tiles(regions, bounds)
+    for i in chosen:
+        for j in chosen:
+            assert i == j or not regions[i].intersects(regions[j])
+    for k in range(len(regions)):  # maximal: every other positive tile touches a chosen one
+        if k not in chosen and bounds[k] > 0:
+            assert any(regions[k].intersects(regions[i]) for i in chosen)
+
+
+# --- tiled plan on a LocalCluster with 2 workers ------------------------------------------
+
+
+def test_tiled_and_untiled_agree(tiled, untiled):
+    s = tiled["solver"]
+    assert tiled["coverage"]["coverage_pct"] == 100.0 and not tiled["coverage"]["uncovered"]
+    assert tiled["network"]["connected"]
+    n_t, n_u = len(tiled["standpoints"]), len(untiled["standpoints"])
+    assert n_t <= math.floor((1 + TILED_MARGIN) * n_u) + 1
+    # the global bound is valid: no plan (the untiled optimum included) beats it
+    assert s["bound"] <= untiled["solver"]["objective"] and s["bound"] <= n_t
+    assert s["gap"] == pytest.approx((n_t - s["bound"]) / n_t, abs=1e-6)
+    assert len(s["tiles"]) == 2 and {t["status"] for t in s["tiles"]} <= {"optimal", "feasible"}
+    assert all(len(t["outline"]) == 5 and t["seconds"] > 0 for t in s["tiles"])
+
+
+def test_border_wall_counted_once(tiled, untiled):
+    ct, cu = tiled["coverage"], untiled["coverage"]
+    for key in ("wall_length_m", "observable_length_m", "unobservable_length_m"):
+        assert ct[key] == pytest.approx(cu[key], abs=1e-2)
+    assert ct["covered_length_m"] == pytest.approx(cu["observable_length_m"], abs=1e-2)
+
+
+def test_tile_inputs_keep_global_reachability_and_grid(row):
+    from planner.coverage.grid import build_candidates
+
+    cands = build_candidates(row, PARAMS)
+    for t in make_tiles(row, PARAMS, TILE_M):
+        inp = tile_input(row, cands, t, PARAMS)
+        assert np.allclose(inp.cand_xy, inp.cand_ij * PARAMS.grid_step_m)
+        idx = {tuple(v): k for k, v in enumerate(cands.ij.tolist())}
+        rows = [idx[tuple(v)] for v in inp.cand_ij.tolist()]
+        assert np.array_equal(inp.cand_reachable, cands.reachable[rows])
+        assert inp.site.walls.target.sum() == len(t.walls)
+
+
+# --- cache ---------------------------------------------------------------------------------
+
+
+def test_cache_hit_path(row, tiled, cache_dir):
+    # every tile is in the cache: no cluster is needed (client=None would start one otherwise)
+    t = time.perf_counter()
+    opts = DistrictOptions(tiles=TILE_M, cache_dir=cache_dir, route=False, time_limit_s=30)
+    again = plan_district(row, PARAMS, opts)
+    assert again["solver"]["tiles_cached"] == 2 and again["solver"]["tiles_computed"] == 0
+    assert again["standpoints"] == tiled["standpoints"]
+    assert time.perf_counter() - t < 60
+
+
+def test_cache_key_changes_with_parameters(row):
+    from planner.coverage.grid import build_candidates
+
+    cands = build_candidates(row, PARAMS)
+    t = make_tiles(row, PARAMS, TILE_M)[1]
+    k1 = tile_key(tile_input(row, cands, t, PARAMS))
+    assert k1 == tile_key(tile_input(row, cands, t, PARAMS))
+    assert k1 != tile_key(tile_input(row, cands, t, PARAMS.replace(min_overlap_m=12.0)))
+    assert TileCache(None).load(k1) is None
+
+
+def test_cli_plan_tiles_from_cache(row_file, tiled, cache_dir, tmp_path, capfd):
+    out = tmp_path / "plan.json"
+    rc = main(["plan", str(row_file), "--crs", CRS, "--grid-step-m", "2", "--max-range-m", "30",
+               "--min-overlap-m", "10", "--tiles", str(TILE_M), "--cache-dir", str(cache_dir),
+               "--time-limit-s", "30", "--no-route", "--out", str(out), "--quiet"])  # fmt: skip
+    assert rc == 0
+    plan = json.loads(out.read_text())
+    assert plan["format"] == "scanplan.plan/1" and plan["solver"]["tiles_cached"] == 2
+    assert plan["standpoints"] == tiled["standpoints"]
+    assert "standpoints" in capfd.readouterr().out
+    rc = main(["plan", str(row_file), "--tiles", "auto", "--pin", "1,2", "--quiet"])
+    assert rc != 0 and "--pin is not supported with --tiles" in capfd.readouterr().err
+
+
+# --- a worker killed mid-run ---------------------------------------------------------------
+
+
+def test_killed_worker_reruns_its_tile(row, client):
+    pids = client.run(os.getpid)  # {worker address: pid}
+    killed: dict[str, int] = {}
+
+    def killer() -> None:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and not killed:
+            busy = [w for w, keys in client.processing().items() if keys]
+            if busy:
+                killed["pid"] = pids[busy[0]]
+                os.kill(killed["pid"], signal.SIGKILL)
+                return
+            time.sleep(0.05)
+
+    th = threading.Thread(target=killer, daemon=True)
+    th.start()
+    opts = DistrictOptions(tiles=TILE_M, use_cache=False, route=False, time_limit_s=30)
+    plan = plan_district(row, PARAMS, opts, client=client)
+    th.join(timeout=5)
+    assert killed, "no tile was seen running"
+    assert plan["coverage"]["coverage_pct"] == 100.0 and plan["network"]["connected"]
+    workers = {t["worker"].rsplit(":", 1)[1] for t in plan["solver"]["tiles"]}
+    assert str(killed["pid"]) not in workers  # its tile was re-run on a live worker
