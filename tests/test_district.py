@@ -1,8 +1,8 @@
 """District planning (planner.district): tiles, bound, stitch, Dask LocalCluster, cache, CLI.
 
-The small site is a row of four 25 m x 15 m buildings 15 m apart; with 100 m tiles the third
-building straddles the border x = 500 100 (it is owned by the tile holding its representative
-point). Documented margin: a tiled plan may use up to ``TILED_MARGIN`` (20 %, + 1) more
+The small site is a row of four 25 m x 15 m buildings 15 m apart; the tile grid starts at the
+boundary's corner (x = 499 985), so with 100 m tiles the third building (x 500 080..500 105)
+straddles the border x = 500 085; it is owned by the tile holding its representative point. Documented margin: a tiled plan may use up to ``TILED_MARGIN`` (20 %, + 1) more
 standpoints than the untiled optimum; on this site both find 10.
 """
 
@@ -105,10 +105,13 @@ def test_every_wall_owned_once_and_buildings_not_cut(row):
         for other in tiles:
             if other is not t:
                 assert not set(b[t.walls]) & set(b[other.walls])
-    # the straddling building (x 500 080..500 105) belongs to the first tile, all its walls
+    # the straddling building: cut by the border, all its walls owned by one tile
     cx = shapely.get_coordinates(shapely.centroid(row.buildings))[:, 0]
     third = int(np.argmin(np.abs(cx - (X0 + 92.5))))
-    assert np.isin(np.flatnonzero(b == third), tiles[0].walls).all()
+    assert all(row.buildings[third].intersects(t.square) for t in tiles)
+    rep = shapely.point_on_surface(row.buildings[third])
+    home = next(t for t in tiles if t.square.contains(rep))
+    assert np.isin(np.flatnonzero(b == third), home.walls).all()
 
 
 def test_region_holds_every_candidate_that_can_see_an_owned_wall(row):

@@ -2,8 +2,9 @@
 
 **Claim.** Let ``T*`` be a set of tiles whose regions are pairwise disjoint, and ``b_t`` a
 lower bound of the *plain* set cover of tile ``t``'s target pieces over the candidates in its
-region ``R_t``. Then every plan ``S`` that scans all observable wall of the site (with or
-without connectivity) has ``|S| >= sum_{t in T*} ceil(b_t)``.
+region ``R_t``. Then every plan ``S`` of reachable grid candidates that scans all observable
+wall of the site (with or without connectivity; the untiled planner's plans are such plans)
+has ``|S| >= sum_{t in T*} ceil(b_t)``.
 
 **Proof.** Take ``t in T*`` and a target piece ``q`` owned by ``t`` that some reachable
 candidate scans (an observable piece; the tile problem's targets are exactly these). ``S``

@@ -170,6 +170,7 @@ def plan_district(
         [tl.region for tl in tiles], [r.cover_bound for r in results]
     )  # fmt: skip
     solver = _solver_json(results, ev, bound, n_union, added, message, float(size), stats)
+    solver["candidates"] = len(cands)
     solver["tiles"] = [
         _tile_json(site, tl, r, tl.id in set(bound_tiles))
         for tl, r in zip(tiles, results, strict=True)

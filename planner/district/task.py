@@ -32,7 +32,7 @@ from shapely.geometry import Polygon
 
 from planner.coverage.grid import Candidates
 from planner.coverage.pieces import build_coverage, cover_problem, merge_runs
-from planner.district.tiles import Tile
+from planner.district.tiles import Tile, grow
 from planner.params import PlanParameters
 from planner.site.model import Site
 from planner.site.walls import Segments, Walls
@@ -148,7 +148,7 @@ def tile_input(
     connectivity_model: str | None = None,
 ) -> TileInput:
     """Cut the tile's sub-problem out of the global site and the global candidate grid."""
-    reach = shapely.buffer(tile.region, params.max_range_m, quad_segs=8)
+    reach = grow(tile.region, params.max_range_m)
     shapely.prepare(reach)
     w_hit = np.flatnonzero(shapely.intersects(reach, site.walls.lines()))
     o_hit = np.flatnonzero(shapely.intersects(reach, site.occluders.lines()))

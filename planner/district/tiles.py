@@ -1,7 +1,7 @@
 """Square tiles over a site, each owning whole buildings (no building is cut).
 
-The site is split into square tiles of side ``size_m`` anchored at multiples of ``size_m`` in
-the site CRS. Every **building** is assigned to exactly one tile, the one holding its
+The site is split into square tiles of side ``size_m`` anchored at the lower-left corner of
+the site boundary's bounding box (rounded down to a whole metre). Every **building** is assigned to exactly one tile, the one holding its
 representative point (:func:`shapely.point_on_surface`); a wall edge belongs to the building
 whose footprint is nearest to the wall's midpoint (it lies on that footprint's boundary), so
 all walls of a building are owned by the same tile and every wall by exactly one tile.
@@ -22,6 +22,7 @@ import numpy as np
 import shapely
 from numpy.typing import NDArray
 from shapely.geometry import Polygon, box
+from shapely.geometry.base import BaseGeometry
 
 from planner.errors import ParameterError
 from planner.params import PlanParameters
@@ -43,7 +44,8 @@ class Tile:
     id : int
         Tile number (row-major over the tile grid, only tiles owning a target wall are kept).
     ix, iy : int
-        Tile grid indices: the square is ``[ix*s, (ix+1)*s] x [iy*s, (iy+1)*s]``, metres.
+        Tile grid indices: the square is ``x0 + [ix*s, (ix+1)*s] x y0 + [iy*s, (iy+1)*s]``,
+        metres, ``(x0, y0)`` = :func:`tile_origin`.
     square : Polygon
         The tile square (site CRS, metres).
     walls : ndarray, shape (k,), int64
@@ -61,6 +63,16 @@ class Tile:
     region: Polygon
 
 
+#: Segments per quarter circle of the polygonal buffers.
+QUAD_SEGS = 8
+
+
+def grow(geometry: BaseGeometry, distance_m: float) -> BaseGeometry:
+    """Polygonal buffer that contains the exact buffer (circumscribed arcs, +1 mm)."""
+    scale = 1.0 / math.cos(math.pi / (4 * QUAD_SEGS))  # chord -> tangent polygon
+    return shapely.buffer(geometry, distance_m * scale + 1e-3, quad_segs=QUAD_SEGS)
+
+
 def wall_building(site: Site) -> NDArray[np.int64]:
     """Index of the building (into ``site.buildings``) each wall belongs to, shape (n_walls,)."""
     walls = site.walls
@@ -74,17 +86,25 @@ def wall_building(site: Site) -> NDArray[np.int64]:
     return out
 
 
+def tile_origin(site: Site) -> tuple[float, float]:
+    """Lower-left corner of the tile grid: the boundary's bounding box, floored to 1 m."""
+    minx, miny, _, _ = site.boundary.bounds
+    return float(math.floor(minx)), float(math.floor(miny))
+
+
 def auto_tile_size(site: Site, params: PlanParameters, n_candidates: int) -> float:
     """Tile side for ``--tiles auto``, metres.
 
-    About :data:`AUTO_TILE_CANDIDATES` candidates per square at the site's free-space density,
-    at least ``AUTO_MIN_SIDE_RANGES * max_range_m``, rounded up to a multiple of 10 m.
+    Aim: about :data:`AUTO_TILE_CANDIDATES` candidates per square at the site's free-space
+    density, at least ``AUTO_MIN_SIDE_RANGES * max_range_m``; then the boundary's extent is
+    split into a whole number of tiles per axis (fewest seams), rounded up to 10 m.
     """
     minx, miny, maxx, maxy = site.boundary.bounds
     density = n_candidates / max(site.boundary.area, 1.0)  # candidates per m^2
-    side = math.sqrt(AUTO_TILE_CANDIDATES / max(density, 1e-12))
-    side = max(side, AUTO_MIN_SIDE_RANGES * params.max_range_m)
-    side = min(side, max(maxx - minx, maxy - miny) + 1.0)  # never more than one tile's worth
+    aim = math.sqrt(AUTO_TILE_CANDIDATES / max(density, 1e-12))
+    aim = max(aim, AUTO_MIN_SIDE_RANGES * params.max_range_m)
+    w, h = maxx - minx + 1.0, maxy - miny + 1.0
+    side = max(w / max(1, round(w / aim)), h / max(1, round(h / aim)))
     return float(10.0 * math.ceil(side / 10.0))
 
 
@@ -106,7 +126,8 @@ def make_tiles(site: Site, params: PlanParameters, size_m: float) -> list[Tile]:
     if not (isinstance(size_m, (int, float)) and math.isfinite(size_m) and size_m > 0):
         raise ParameterError(f"The tile size must be a positive number of metres, got {size_m!r}.")
     s = float(size_m)
-    rep = shapely.get_coordinates(shapely.point_on_surface(site.buildings))
+    x0, y0 = tile_origin(site)
+    rep = shapely.get_coordinates(shapely.point_on_surface(site.buildings)) - [x0, y0]
     b_tile = np.floor(rep / s).astype(np.int64)  # (nb, 2): ix, iy of each building
     w_tile = b_tile[wall_building(site)]
     walls = site.walls
@@ -116,11 +137,11 @@ def make_tiles(site: Site, params: PlanParameters, size_m: float) -> list[Tile]:
     order = np.lexsort((keys[:, 0], keys[:, 1]))
     for ix, iy in keys[order]:
         own = target[(w_tile[target, 0] == ix) & (w_tile[target, 1] == iy)]
-        square = box(ix * s, iy * s, (ix + 1) * s, (iy + 1) * s)
+        square = box(x0 + ix * s, y0 + iy * s, x0 + (ix + 1) * s, y0 + (iy + 1) * s)
         pts = np.concatenate(
             [shapely.get_coordinates(square), walls.start[own], walls.end[own]]
         )  # fmt: skip
         hull = shapely.convex_hull(shapely.multipoints(pts))
-        region = shapely.buffer(hull, params.max_range_m, quad_segs=8)
+        region = grow(hull, params.max_range_m)
         tiles.append(Tile(len(tiles), int(ix), int(iy), square, own.astype(np.int64), region))
     return tiles
