@@ -2,8 +2,10 @@
 
 The small site is a row of four 25 m x 15 m buildings 15 m apart; the tile grid starts at the
 boundary's corner (x = 499 985), so with 100 m tiles the third building (x 500 080..500 105)
-straddles the border x = 500 085; it is owned by the tile holding its representative point. Documented margin: a tiled plan may use up to ``TILED_MARGIN`` (20 %, + 1) more
-standpoints than the untiled optimum; on this site both find 10.
+straddles the border x = 500 085; it is owned by the tile holding its representative point.
+Documented margin: a tiled connected plan may use up to ``TILED_MARGIN`` (20 %, + 1) more
+standpoints than the untiled optimum; on this site both find 10. Without connectivity the seam
+windows recover the untiled optimum exactly here (8).
 """
 
 from __future__ import annotations
@@ -189,6 +191,18 @@ def test_tile_inputs_keep_global_reachability_and_grid(row):
         rows = [idx[tuple(v)] for v in inp.cand_ij.tolist()]
         assert np.array_equal(inp.cand_reachable, cands.reachable[rows])
         assert inp.site.walls.target.sum() == len(t.walls)
+
+
+def test_seam_windows_recover_the_untiled_plain_cover(row, client):
+    params = PARAMS.replace(connectivity=False)
+    untiled = make_plan(row, params, route=False, time_limit_s=30).plan
+    opts = DistrictOptions(tiles=60.0, use_cache=False, route=False, time_limit_s=30)
+    plan = plan_district(row, params, opts, client=client)
+    s = plan["solver"]
+    assert plan["coverage"]["coverage_pct"] == 100.0
+    assert s["stitch"]["windows_saved"] >= 1  # three tiles of 60 m: the seams cost standpoints
+    assert len(plan["standpoints"]) == len(untiled["standpoints"])
+    assert s["bound"] <= len(untiled["standpoints"])
 
 
 # --- cache ---------------------------------------------------------------------------------

@@ -61,6 +61,7 @@ def run_tiles(
     n_workers: int = 2,
     progress: ProgressFn = _quiet,
     client=None,
+    client_factory: Callable[[], object] | None = None,
 ) -> tuple[list[TileResult], dict[str, int]]:
     """Solve every tile (cache first, the rest on Dask); results in the order of ``inputs``.
 
@@ -74,6 +75,8 @@ def run_tiles(
         Workers of the LocalCluster started when neither ``scheduler`` nor ``client`` is given.
     client : distributed.Client, optional
         Use this client (tests, notebooks) instead of starting one.
+    client_factory : callable, optional
+        Called (only if some tile is not cached) to get the client; the caller closes it.
 
     Returns
     -------
@@ -88,6 +91,8 @@ def run_tiles(
     if n - len(todo):
         progress(f"{n - len(todo)} of {n} tiles from the cache", None)
     if todo:
+        if client is None and client_factory is not None:
+            client = client_factory()
         own = client is None
         cluster = None
         if own:
@@ -124,3 +129,32 @@ def _submit_and_collect(client, inputs, keys, todo, results, cache, progress) ->
             f" {res.seconds:.1f} s on {res.worker}",
             done / len(todo),
         )
+
+
+class LazyClient:
+    """A Dask client started on first use (``get``) and closed by ``close`` if started here."""
+
+    def __init__(self, scheduler: str | None, n_workers: int, client=None) -> None:
+        self.scheduler, self.n_workers = scheduler, n_workers
+        self.client, self.cluster, self.own = client, None, client is None
+
+    def get(self):
+        if self.client is None:
+            self.client, self.cluster = start_client(self.scheduler, self.n_workers)
+        return self.client
+
+    def close(self) -> None:
+        if self.own and self.client is not None:
+            self.client.close()
+            if self.cluster is not None:
+                self.cluster.close()
+            self.client = self.cluster = None
+
+
+def map_tasks(client, fn: Callable, inputs: Sequence, prefix: str) -> list:
+    """Run ``fn`` on every input as Dask tasks; results in input order."""
+    futs = [
+        client.submit(fn, inp, key=f"{prefix}-{i}-{id(inp)}", pure=False)
+        for i, inp in enumerate(inputs)
+    ]
+    return client.gather(futs)

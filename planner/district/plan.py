@@ -22,7 +22,8 @@ from numpy.typing import NDArray
 from planner.coverage.grid import build_candidates
 from planner.district.bound import global_bound
 from planner.district.cache import TileCache, default_cache_dir
-from planner.district.dask_run import ProgressFn, _quiet, run_tiles
+from planner.district.dask_run import LazyClient, ProgressFn, _quiet, map_tasks, run_tiles
+from planner.district.seams import apply, solve_window, window_input, windows
 from planner.district.stitch import (
     Accounting,
     evaluate_district,
@@ -63,6 +64,8 @@ class DistrictOptions:
     route_time_limit_s : float
     start_xy : ndarray, shape (2,), optional
         Where the robot is unloaded (picks the walkable component).
+    seam_windows : bool
+        Without connectivity, re-optimise windows over the seams (:mod:`planner.district.seams`).
     """
 
     tiles: str | float = "auto"
@@ -75,6 +78,7 @@ class DistrictOptions:
     connectivity_model: str | None = None
     route: bool = True
     route_time_limit_s: float = 30.0
+    seam_windows: bool = True
     start_xy: NDArray[np.float64] | None = None
 
     def __post_init__(self) -> None:
@@ -149,19 +153,26 @@ def plan_district(
     cache = TileCache(
         (options.cache_dir or default_cache_dir()) if options.use_cache else None
     )  # fmt: skip
+    lazy = LazyClient(options.scheduler, options.n_workers, client)
+    try:
+        t = time.perf_counter()
+        results, stats = run_tiles(inputs, cache=cache, progress=progress, client_factory=lazy.get)
+        timings["tiles"] = time.perf_counter() - t
+        t = time.perf_counter()
+        xy = union_standpoints(results, params.grid_step_m)
+        n_union = len(xy)
+        message = ""
+        added = 0
+        seam_log: list[dict[str, Any]] = []
+        if params.connectivity:
+            xy, added, message = seam_repair(site, params, cands, tiles, xy)
+        elif options.seam_windows:
+            xy, seam_log = improve_seams(site, params, cands, tiles, float(size), xy, lazy.get,
+                                         options.time_limit_s, progress)  # fmt: skip
+        timings["seam_windows"] = time.perf_counter() - t
+    finally:
+        lazy.close()
     t = time.perf_counter()
-    results, stats = run_tiles(
-        inputs, cache=cache, scheduler=options.scheduler, n_workers=options.n_workers,
-        progress=progress, client=client,
-    )  # fmt: skip
-    timings["tiles"] = time.perf_counter() - t
-    t = time.perf_counter()
-    xy = union_standpoints(results, params.grid_step_m)
-    n_union = len(xy)
-    message = ""
-    added = 0
-    if params.connectivity:
-        xy, added, message = seam_repair(site, params, cands, tiles, xy)
     xy = prune_plan(site, params, xy)
     acc = Accounting.of(results)
     ev = evaluate_district(site, params, xy, acc)
@@ -169,8 +180,11 @@ def plan_district(
     bound, bound_tiles = global_bound(
         [tl.region for tl in tiles], [r.cover_bound for r in results]
     )  # fmt: skip
-    solver = _solver_json(results, ev, bound, n_union, added, message, float(size), stats)
+    saved = sum(w["before"] - w["after"] for w in seam_log)
+    solver = _solver_json(results, ev, bound, n_union, added, saved, message, float(size), stats)
     solver["candidates"] = len(cands)
+    if seam_log:
+        solver["seam_windows"] = seam_log
     solver["tiles"] = [
         _tile_json(site, tl, r, tl.id in set(bound_tiles))
         for tl, r in zip(tiles, results, strict=True)
@@ -190,12 +204,42 @@ def plan_district(
     return plan_dict(site, params, ev, solver=solver, route=route_json, timings_s=timings)
 
 
+def improve_seams(
+    site: Site, params: PlanParameters, cands: Any, tiles: list[Tile], size_m: float,
+    xy: NDArray[np.float64], get_client: Any, time_limit_s: float, progress: ProgressFn,
+) -> tuple[NDArray[np.float64], list[dict[str, Any]]]:  # fmt: skip
+    """Re-solve the seam windows colour by colour (each colour's windows in parallel)."""
+    log: list[dict[str, Any]] = []
+    groups = windows(site, params, size_m, tiles)
+    wid = 0
+    for group in groups:
+        inputs = []
+        for w in group:
+            inputs.append(window_input(site, cands, w, xy, params, window_id=wid,
+                                       time_limit_s=time_limit_s))  # fmt: skip
+            wid += 1
+        todo = [inp for inp in inputs if inp.current > 0]
+        if not todo:
+            continue
+        results = map_tasks(get_client(), solve_window, todo, "scanplan-window")
+        for inp, res in zip(todo, results, strict=True):
+            xy = apply(xy, inp.site.boundary, res)
+            log.append({"id": res.window_id, "status": res.status, "before": res.current,
+                        "after": len(res.chosen_xy) if res.improved else res.current,
+                        "seconds": round(res.seconds, 3)})  # fmt: skip
+            progress(
+                f"seam window {res.window_id}: {log[-1]['before']} -> {log[-1]['after']}", None
+            )
+    return xy, log
+
+
 def _solver_json(
     results: list[TileResult],
     ev: Any,
     bound: int,
     n_union: int,
     added: int,
+    saved: int,
     message: str,
     size_m: float,
     stats: dict[str, int],
@@ -220,7 +264,12 @@ def _solver_json(
         "tile_size_m": size_m,
         "tiles_cached": stats["cached"],
         "tiles_computed": stats["computed"],
-        "stitch": {"union": n_union, "seam_added": added, "pruned": n_union + added - k},
+        "stitch": {
+            "union": n_union,
+            "seam_added": added,
+            "windows_saved": saved,
+            "pruned": n_union + added - saved - k,
+        },
     }
     if notes:
         out["message"] = "; ".join(notes) + "."

@@ -1,10 +1,12 @@
 """Square tiles over a site, each owning whole buildings (no building is cut).
 
 The site is split into square tiles of side ``size_m`` anchored at the lower-left corner of
-the site boundary's bounding box (rounded down to a whole metre). Every **building** is assigned to exactly one tile, the one holding its
-representative point (:func:`shapely.point_on_surface`); a wall edge belongs to the building
-whose footprint is nearest to the wall's midpoint (it lies on that footprint's boundary), so
-all walls of a building are owned by the same tile and every wall by exactly one tile.
+the site boundary's bounding box (rounded down to a whole metre). Every **building** is
+assigned to exactly one tile, the one holding its representative point
+(:func:`shapely.point_on_surface`; a building across the site boundary goes to the nearest
+tile over the boundary); a wall edge belongs to the building whose footprint is nearest to the
+wall's midpoint (it lies on that footprint's boundary), so all walls of a building are owned by
+the same tile and every wall by exactly one tile.
 
 A tile's *region* is where its candidate standpoints come from: the convex hull of the tile
 square and its owned walls, grown by the halo ``max_range_m``. Every candidate that can scan
@@ -129,6 +131,10 @@ def make_tiles(site: Site, params: PlanParameters, size_m: float) -> list[Tile]:
     x0, y0 = tile_origin(site)
     rep = shapely.get_coordinates(shapely.point_on_surface(site.buildings)) - [x0, y0]
     b_tile = np.floor(rep / s).astype(np.int64)  # (nb, 2): ix, iy of each building
+    # a building across the site boundary goes to the nearest tile of the grid over the boundary
+    _, _, maxx, maxy = site.boundary.bounds
+    n_xy = np.maximum(1, np.ceil((np.array([maxx, maxy]) - [x0, y0]) / s)).astype(np.int64)
+    b_tile = np.clip(b_tile, 0, n_xy - 1)
     w_tile = b_tile[wall_building(site)]
     walls = site.walls
     tiles: list[Tile] = []

@@ -1,0 +1,205 @@
+"""Seam windows: re-optimise the stitched plain cover across tile borders (large-neighbourhood).
+
+Tile plans are optimal for their own walls, but a standpoint in a street on a tile border could
+serve both sides, which no single tile sees. A second tiling shifted by half a tile puts every
+seam in the middle of a *window* ``W``; each window is re-solved with everything else fixed:
+
+* free candidates: the global grid candidates inside ``W`` (global reachability);
+* fixed (pinned) viewers: the current standpoints outside ``W`` within ``2 max_range_m`` of it;
+* targets: every observable target piece of the walls within ``max_range_m`` of ``W``.
+
+The current standpoints in ``W`` together with the pins are feasible, so the optimum never uses
+more; it is accepted only when it uses fewer. **Validity**: a standpoint in ``W`` only scans walls
+within ``max_range_m`` of ``W`` (all of them targets here), and every standpoint that scans a
+point of those walls lies within ``2 max_range_m`` of ``W`` (so it is a pin or in ``W``); hence
+replacing the standpoints in ``W`` by the window's solution keeps every observable piece covered.
+Windows of the same colour (``(ix mod k, iy mod k)`` with ``(k − 1) s >= 2 max_range_m``) are
+that far apart, so they do not interact and run in parallel as Dask tasks.
+
+Plain cover only: with connectivity the stitched network is repaired and pruned instead
+(:mod:`planner.district.stitch`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import shapely
+from numpy.typing import NDArray
+from shapely.geometry import Polygon, box
+
+from planner.coverage.grid import Candidates
+from planner.coverage.pieces import build_coverage, cover_problem
+from planner.district.tiles import Tile, grow, tile_origin
+from planner.params import PlanParameters
+from planner.site.model import Site
+from planner.site.walls import Segments, Walls
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class WindowInput:
+    """One seam window's problem (picklable).
+
+    Attributes
+    ----------
+    window_id : int
+    site : Site
+        Walls within ``max_range_m`` of the window (global target flags), occluders within
+        ``2 max_range_m``.
+    cand_xy, cand_reachable : ndarray, shapes (n, 2), (n,)
+        Global grid candidates inside the window and their global reachability.
+    pins_xy : ndarray, shape (p, 2)
+        Current standpoints outside the window within ``2 max_range_m`` of it (kept fixed).
+    current : int
+        Current standpoints inside the window.
+    params : PlanParameters
+    time_limit_s : float
+    """
+
+    window_id: int
+    site: Site
+    cand_xy: NDArray[np.float64]
+    cand_reachable: NDArray[np.bool_]
+    pins_xy: NDArray[np.float64]
+    current: int
+    params: PlanParameters
+    time_limit_s: float = 60.0
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class WindowResult:
+    """Outcome of a window: ``chosen_xy`` replaces the window's standpoints when ``improved``."""
+
+    window_id: int
+    status: str
+    chosen_xy: NDArray[np.float64]
+    current: int
+    improved: bool
+    seconds: float
+
+
+def windows(
+    site: Site, params: PlanParameters, size_m: float, tiles: Sequence[Tile]
+) -> list[list[Polygon]]:
+    """The shifted windows over the tile seams, grouped by colour (each group runs at once)."""
+    x0, y0 = tile_origin(site)
+    s = float(size_m)
+    _, _, maxx, maxy = site.boundary.bounds
+    seams = shapely.union_all([shapely.boundary(t.square) for t in tiles])
+    seams = shapely.difference(
+        seams, shapely.boundary(shapely.union_all([t.square for t in tiles]))
+    )
+    if seams.is_empty:
+        return []
+    k = 1 + math.ceil(2 * params.max_range_m / s)
+    groups: dict[tuple[int, int], list[Polygon]] = {}
+    nx = math.ceil((maxx - x0) / s) + 1
+    ny = math.ceil((maxy - y0) / s) + 1
+    for iy in range(ny):
+        for ix in range(nx):
+            w = box(
+                x0 - s / 2 + ix * s, y0 - s / 2 + iy * s, x0 + s / 2 + ix * s, y0 + s / 2 + iy * s
+            )
+            if w.intersects(seams) and w.intersects(site.boundary):
+                groups.setdefault((ix % k, iy % k), []).append(w)
+    return [groups[c] for c in sorted(groups)]
+
+
+def window_input(
+    site: Site,
+    cands: Candidates,
+    window: Polygon,
+    xy: NDArray[np.float64],
+    params: PlanParameters,
+    *,
+    window_id: int,
+    time_limit_s: float,
+) -> WindowInput:
+    """Cut a window's problem out of the global site, grid and current standpoints."""
+    r = params.max_range_m
+    near, far = grow(window, r), grow(window, 2 * r)
+    w_hit = np.flatnonzero(shapely.intersects(near, site.walls.lines()))
+    o_hit = np.flatnonzero(shapely.intersects(far, site.occluders.lines()))
+    w = site.walls
+    walls = Walls(
+        w.start[w_hit],
+        w.end[w_hit],
+        w.normal[w_hit],
+        w.target[w_hit],
+        w.height_m[w_hit],
+        w.ring[w_hit],
+    )
+    occ = Segments(site.occluders.start[o_hit], site.occluders.end[o_hit])
+    sub = dataclasses.replace(
+        site,
+        walls=walls,
+        occluders=occ,
+        boundary=window,
+        restricted=np.zeros(0, dtype=object),
+        name=f"{site.name}-window{window_id}",
+    )
+    inside = shapely.contains_xy(window, cands.xy[:, 0], cands.xy[:, 1])
+    in_w = shapely.contains_xy(window, xy[:, 0], xy[:, 1])
+    in_far = shapely.contains_xy(far, xy[:, 0], xy[:, 1])
+    return WindowInput(
+        window_id,
+        sub,
+        cands.xy[inside],
+        cands.reachable[inside],
+        xy[in_far & ~in_w],
+        int(in_w.sum()),
+        params,
+        float(time_limit_s),
+    )
+
+
+def solve_window(inp: WindowInput) -> WindowResult:
+    """Fewest standpoints in the window that, with the pins, cover every observable piece."""
+    from planner.network.milp import NetworkOptions, solve_network
+
+    t0 = time.perf_counter()
+    n = len(inp.cand_xy)
+    cands = Candidates(
+        inp.cand_xy,
+        np.zeros((n, 2), np.int64),
+        inp.params.grid_step_m,
+        np.zeros((0, 2), np.int64),
+        np.zeros(0),
+        np.zeros(n, np.int64),
+        inp.cand_reachable,
+        Polygon(),
+    )
+    pins = inp.pins_xy if len(inp.pins_xy) else None
+    cov = build_coverage(inp.site, inp.params, cands, extra_xy=pins)
+    pinned = np.arange(n, n + len(inp.pins_xy), dtype=np.int64)
+    problem = cover_problem(cov, inp.params, n_walls=len(inp.site.walls), pinned=pinned)
+    empty = np.zeros((0, 2))
+    if len(problem.targets) == 0:
+        return WindowResult(
+            inp.window_id, "optimal", empty, inp.current, inp.current > 0, time.perf_counter() - t0
+        )
+    net = solve_network(problem, NetworkOptions(connectivity=False, time_limit_s=inp.time_limit_s))
+    if net.status == "infeasible":
+        return WindowResult(
+            inp.window_id, net.status, empty, inp.current, False, time.perf_counter() - t0
+        )
+    rows = problem.candidate[net.chosen]
+    free = rows[rows < n]
+    chosen = inp.cand_xy[free]
+    improved = len(chosen) < inp.current
+    return WindowResult(
+        inp.window_id, net.status, chosen, inp.current, improved, time.perf_counter() - t0
+    )
+
+
+def apply(xy: NDArray[np.float64], window: Polygon, res: WindowResult) -> NDArray[np.float64]:
+    """Replace the standpoints inside ``window`` by the window's solution (if it improved)."""
+    if not res.improved:
+        return xy
+    in_w = shapely.contains_xy(window, xy[:, 0], xy[:, 1])
+    return np.concatenate([xy[~in_w], res.chosen_xy])
