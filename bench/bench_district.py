@@ -13,8 +13,9 @@ with; the paper's 50 m is infeasible there).
 
 Columns: candidates (global grid), target walls, tiles and tile size, workers, standpoints,
 global bound, gap, wall-clock seconds to the first complete (stitched, re-checked) plan, the
-stitch seconds (seam windows, on Dask, + the serial union/repair/prune/re-check), the sum of the tile seconds, the largest tile's seconds, and the peak RSS of the
-busiest worker (MiB). Every tiled run uses no cache (``use_cache=False``).
+stitch seconds (seam windows on Dask + the serial union/repair/prune/re-check), the sum of the
+tile seconds, the largest tile's seconds, and the peak RSS of the busiest worker (MiB).
+Every tiled run uses no cache (``use_cache=False``).
 """
 
 from __future__ import annotations
@@ -59,11 +60,12 @@ def run_tiled(name, site, params, tiles, workers, time_limit_s):
     wall = time.perf_counter() - t
     s = plan["solver"]
     tl = s["tiles"]
+    stitch = plan["timings_s"]["stitch"] + plan["timings_s"].get("seam_windows", 0.0)
     return [
         name, f"tiled {s['tile_size_m']:g} m", s["candidates"],
         int(sum(x["walls"] for x in tl)), len(tl), workers, len(plan["standpoints"]),
         s["bound"], round(100 * s["gap"], 1), plan["coverage"]["coverage_pct"],
-        plan["network"]["connected"], round(wall, 1), round(plan["timings_s"]["stitch"] + plan["timings_s"].get("seam_windows", 0), 2),
+        plan["network"]["connected"], round(wall, 1), round(stitch, 2),
         round(sum(x["seconds"] for x in tl), 1), round(max(x["seconds"] for x in tl), 1),
         max(x["peak_rss_mb"] for x in tl),
     ]  # fmt: skip
