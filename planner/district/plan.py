@@ -23,7 +23,7 @@ from planner.coverage.grid import build_candidates
 from planner.district.bound import global_bound
 from planner.district.cache import TileCache, default_cache_dir
 from planner.district.dask_run import LazyClient, ProgressFn, _quiet, map_tasks, run_tiles
-from planner.district.seams import apply, solve_window, window_input, windows
+from planner.district.seams import SHIFTS, apply, solve_window, window_input, windows
 from planner.district.stitch import (
     Accounting,
     evaluate_district,
@@ -210,13 +210,14 @@ def improve_seams(
 ) -> tuple[NDArray[np.float64], list[dict[str, Any]]]:  # fmt: skip
     """Re-solve the seam windows colour by colour (each colour's windows in parallel)."""
     log: list[dict[str, Any]] = []
-    groups = windows(site, params, size_m, tiles)
+    groups = [g for sh in SHIFTS for g in windows(site, params, size_m, tiles, sh)]
     wid = 0
     for group in groups:
         inputs = []
         for w in group:
-            inputs.append(window_input(site, cands, w, xy, params, window_id=wid,
-                                       time_limit_s=time_limit_s))  # fmt: skip
+            inputs.append(
+                window_input(site, cands, w, xy, params, window_id=wid, time_limit_s=time_limit_s)
+            )
             wid += 1
         todo = [inp for inp in inputs if inp.current > 0]
         if not todo:
@@ -224,12 +225,11 @@ def improve_seams(
         results = map_tasks(get_client(), solve_window, todo, "scanplan-window")
         for inp, res in zip(todo, results, strict=True):
             xy = apply(xy, inp.site.boundary, res)
+            after = len(res.chosen_xy) if res.improved else res.current
             log.append({"id": res.window_id, "status": res.status, "before": res.current,
-                        "after": len(res.chosen_xy) if res.improved else res.current,
-                        "seconds": round(res.seconds, 3)})  # fmt: skip
-            progress(
-                f"seam window {res.window_id}: {log[-1]['before']} -> {log[-1]['after']}", None
-            )
+                        "after": after, "seconds": round(res.seconds, 3)})  # fmt: skip
+            if after < res.current:
+                progress(f"seam window {res.window_id}: {res.current} -> {after} standpoints")
     return xy, log
 
 

@@ -2,7 +2,9 @@
 
 Tile plans are optimal for their own walls, but a standpoint in a street on a tile border could
 serve both sides, which no single tile sees. A second tiling shifted by half a tile puts every
-seam in the middle of a *window* ``W``; each window is re-solved with everything else fixed:
+seam in the middle of a *window* ``W``; each window is re-solved with everything else fixed
+(then further rounds: the tiles themselves, and the tilings shifted by half a tile in x or y,
+:data:`SHIFTS`):
 
 * free candidates: the global grid candidates inside ``W`` (global reachability);
 * fixed (pinned) viewers: the current standpoints outside ``W`` within ``2 max_range_m`` of it;
@@ -39,6 +41,9 @@ from planner.district.tiles import Tile, grow, tile_origin
 from planner.params import PlanParameters
 from planner.site.model import Site
 from planner.site.walls import Segments, Walls
+
+#: Window tilings, in tiles, one round each: over the corners, the tiles, the x and y seams.
+SHIFTS = ((0.5, 0.5), (0.0, 0.0), (0.5, 0.0), (0.0, 0.5))
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -84,9 +89,16 @@ class WindowResult:
 
 
 def windows(
-    site: Site, params: PlanParameters, size_m: float, tiles: Sequence[Tile]
+    site: Site,
+    params: PlanParameters,
+    size_m: float,
+    tiles: Sequence[Tile],
+    shift: tuple[float, float] = (0.5, 0.5),
 ) -> list[list[Polygon]]:
-    """The shifted windows over the tile seams, grouped by colour (each group runs at once)."""
+    """Windows of the tiling shifted by ``shift`` tiles that meet a seam, grouped by colour.
+
+    Each group's windows are at least ``2 max_range_m`` apart (they run at once).
+    """
     x0, y0 = tile_origin(site)
     s = float(size_m)
     _, _, maxx, maxy = site.boundary.bounds
@@ -102,9 +114,8 @@ def windows(
     ny = math.ceil((maxy - y0) / s) + 1
     for iy in range(ny):
         for ix in range(nx):
-            w = box(
-                x0 - s / 2 + ix * s, y0 - s / 2 + iy * s, x0 + s / 2 + ix * s, y0 + s / 2 + iy * s
-            )
+            ax, ay = x0 + (ix - shift[0]) * s, y0 + (iy - shift[1]) * s
+            w = box(ax, ay, ax + s, ay + s)
             if w.intersects(seams) and w.intersects(site.boundary):
                 groups.setdefault((ix % k, iy % k), []).append(w)
     return [groups[c] for c in sorted(groups)]
