@@ -12,9 +12,11 @@ connectivity, the plain cover, which is what the 300 m Helsinki box can be solve
 with; the paper's 50 m is infeasible there).
 
 Columns: candidates (global grid), target walls, tiles and tile size, workers, standpoints,
-global bound, gap, wall-clock seconds to the first complete (stitched, re-checked) plan, the
-stitch seconds (seam windows on Dask + the serial union/repair/prune/re-check), the sum of the
-tile seconds, the largest tile's seconds, and the peak RSS of the busiest worker (MiB).
+global bound, gap, covered share and connectivity of the re-checked plan; seconds: to the first
+complete plan (grid + tiles; without connectivity the union of the tile plans is already a
+complete cover, with it the seam repair is included), to the final plan (wall clock), of the
+seam windows (on Dask) / seam repair, of the serial stitch (union, prune, re-check on the whole
+site); the sum and the largest of the tile seconds; the peak RSS of the busiest worker (MiB).
 Every tiled run uses no cache (``use_cache=False``).
 """
 
@@ -36,8 +38,8 @@ from planner.site.model import load_site
 MUNICH = DATA / "osm" / "munich_altstadt_valhalla.osm.bz2"
 HEADERS = (
     "site", "run", "candidates", "walls", "tiles", "workers", "standpoints", "bound", "gap %",
-    "covered %", "connected", "first plan s", "stitch s", "sum tile s", "max tile s",
-    "peak RSS MiB",
+    "covered %", "connected", "first plan s", "final s", "seams s", "stitch s", "sum tile s",
+    "max tile s", "peak RSS MiB",
 )  # fmt: skip
 
 
@@ -60,12 +62,15 @@ def run_tiled(name, site, params, tiles, workers, time_limit_s):
     wall = time.perf_counter() - t
     s = plan["solver"]
     tl = s["tiles"]
-    stitch = plan["timings_s"]["stitch"] + plan["timings_s"].get("seam_windows", 0.0)
+    tm = plan["timings_s"]
+    windows = tm.get("seams", 0.0)
+    first = tm["candidates"] + tm["tiling"] + tm["tiles"] + (windows if params.connectivity else 0)
     return [
         name, f"tiled {s['tile_size_m']:g} m", s["candidates"],
         int(sum(x["walls"] for x in tl)), len(tl), workers, len(plan["standpoints"]),
         s["bound"], round(100 * s["gap"], 1), plan["coverage"]["coverage_pct"],
-        plan["network"]["connected"], round(wall, 1), round(stitch, 2),
+        plan["network"]["connected"], round(first, 1), round(wall, 1), round(windows, 1),
+        round(tm["stitch"], 2),
         round(sum(x["seconds"] for x in tl), 1), round(max(x["seconds"] for x in tl), 1),
         max(x["peak_rss_mb"] for x in tl),
     ]  # fmt: skip
@@ -82,7 +87,8 @@ def run_untiled(name, site, params, time_limit_s):
     return [
         name, "untiled", len(res.prepared.candidates), int(site.walls.target.sum()), 1, 1,
         len(p["standpoints"]), s["bound"], None if s["gap"] is None else round(100 * s["gap"], 1),
-        p["coverage"]["coverage_pct"], p["network"]["connected"], round(wall, 1), "", "", "",
+        p["coverage"]["coverage_pct"], p["network"]["connected"], round(wall, 1), round(wall, 1),
+        "", "", "", "",
         round(rss, 1),
     ]  # fmt: skip
 

@@ -169,7 +169,7 @@ def plan_district(
         elif options.seam_windows:
             xy, seam_log = improve_seams(site, params, cands, tiles, float(size), xy, lazy.get,
                                          options.time_limit_s, progress)  # fmt: skip
-        timings["seam_windows"] = time.perf_counter() - t
+        timings["seams"] = time.perf_counter() - t
     finally:
         lazy.close()
     t = time.perf_counter()
