@@ -205,6 +205,23 @@ def test_seam_windows_recover_the_untiled_plain_cover(row, client):
     assert s["bound"] <= len(untiled["standpoints"])
 
 
+def test_seam_repair_links_networks_across_tiles(row):
+    from planner.coverage.grid import build_candidates
+    from planner.district.stitch import n_components, seam_repair
+
+    cands = build_candidates(row, PARAMS)
+    tiles = make_tiles(row, PARAMS, TILE_M)
+    ok = np.flatnonzero(cands.reachable)
+    west = ok[np.argmin(cands.xy[ok, 0])]
+    east = ok[np.argmax(cands.xy[ok, 0])]
+    xy = cands.xy[[west, east]]  # ~ 150 m apart: no shared wall
+    assert n_components(row, PARAMS, xy) == 2
+    fixed, added, message = seam_repair(row, PARAMS, cands, tiles, xy)
+    assert message == "" and added >= 1 and len(fixed) == 2 + added
+    assert n_components(row, PARAMS, fixed) == 1
+    assert all(any(np.allclose(p, q) for q in fixed) for p in xy)  # the originals are kept
+
+
 # --- cache ---------------------------------------------------------------------------------
 
 
