@@ -13,7 +13,9 @@ submitted. Progress: one line per finished tile (and the dashboard link) through
 
 from __future__ import annotations
 
+import importlib.util
 import logging
+import uuid
 from collections.abc import Callable, Sequence
 
 from planner.district.cache import TileCache, tile_key
@@ -112,6 +114,8 @@ def _submit_and_collect(client, inputs, keys, todo, results, cache, progress) ->
     from distributed import as_completed
 
     link = getattr(client, "dashboard_link", None)
+    if link and importlib.util.find_spec("bokeh") is None:
+        link = f"{link} (needs bokeh on the scheduler)"
     progress(f"dask: {len(todo)} tiles on {client.scheduler.address}; dashboard {link or '-'}", 0.0)
     futs = [
         client.submit(solve_tile, inputs[i], key=f"scanplan-tile-{keys[i]}", pure=False)
@@ -154,7 +158,6 @@ class LazyClient:
 def map_tasks(client, fn: Callable, inputs: Sequence, prefix: str) -> list:
     """Run ``fn`` on every input as Dask tasks; results in input order."""
     futs = [
-        client.submit(fn, inp, key=f"{prefix}-{i}-{id(inp)}", pure=False)
-        for i, inp in enumerate(inputs)
+        client.submit(fn, inp, key=f"{prefix}-{uuid.uuid4().hex}", pure=False) for inp in inputs
     ]
     return client.gather(futs)
