@@ -18,6 +18,7 @@ from planner.cli.commands._common import (
     params_from_args,
     xy_arg,
 )
+from planner.cli.commands._district import add_district_args, run_district
 from planner.params import OBJECTIVES, WALK_MODELS, PlanParameters
 
 
@@ -140,6 +141,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         help="free: shortest walks in the continuous walkable space, any angle (default); "
         "grid: the paper's octilinear moves on the candidate grid",
     )
+    add_district_args(p)
     add_output_args(p, "plan")
     return p  # fmt: skip
 
@@ -175,6 +177,8 @@ def run(args: argparse.Namespace) -> int:
     site = load_site_from_args(args)
     for note in site.notes:
         progress(f"note: {note}")
+    if args.tiles is not None:
+        return _emit_plan(args, run_district(args, site, params, progress, t0))
     forbid = None
     if args.forbid:
         forbid_ll = read_polygons_lonlat(
@@ -207,6 +211,10 @@ def run(args: argparse.Namespace) -> int:
     )
     plan = result.plan
     plan["timings_s"]["total"] = round(time.perf_counter() - t0, 3)
+    return _emit_plan(args, plan)
+
+
+def _emit_plan(args: argparse.Namespace, plan: dict[str, Any]) -> int:
     emit(args, plan)
     if not args.json:
         print(summary(plan))
