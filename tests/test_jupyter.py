@@ -131,6 +131,16 @@ def test_set_params_replans_and_moves_the_controls(wb: Workbench) -> None:
         wb.params = {"min_overlap_m": 5.0}  # type: ignore[assignment]
 
 
+def test_set_params_reaches_fields_without_a_control(wb: Workbench) -> None:
+    # min_gap_m has no GUI control: the value must still reach the session and the plan
+    plan = wb.set_params(min_gap_m=0.0)
+    assert plan is not None and plan["parameters"]["min_gap_m"] == 0.0
+    assert wb.params.min_gap_m == 0.0 and wb.app.session.params.min_gap_m == 0.0
+    assert "params" not in vars(wb.app)  # nothing parked on the App itself
+    plan = wb.set_params(min_gap_m=0.05)
+    assert plan is not None and plan["parameters"]["min_gap_m"] == 0.05
+
+
 def test_infeasible_params_raise_and_keep_the_plan(wb: Workbench) -> None:
     before = wb.standpoints
     with pytest.raises(InfeasibleError, match=r"20\.0 m"):

@@ -376,7 +376,9 @@ class Workbench:
         if target == app.plan_params and limit is None and app.last_error is None:
             return self.plan  # this plan is already drawn
         _move_controls(app, target)
-        app.params = target  # the GUI callbacks drop any field the controls do not show
+        # App forwards only attribute reads to its session (an assignment would stay on the
+        # App): hand the session the full target, including fields that have no control
+        app.session.sync_controls(target)
         app.request_plan()
         self.wait()
         if app.plan_params != target or app.last_error is not None:

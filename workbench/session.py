@@ -270,10 +270,13 @@ class Session(Editing, PlanDrawing):
     # ---- parameters -------------------------------------------------------------------------
 
     def params_from_gui(self) -> PlanParameters:
-        """The parameters the widgets show (raises ParameterError when they are invalid)."""
+        """The parameters the widgets show (raises ParameterError when they are invalid).
+
+        Fields without a control (e.g. ``min_gap_m`` set from code) keep their current value.
+        """
         g = self.gui
         values = {n: float(g.params[n].value) for n in NUMERIC_PARAMETERS}
-        return PlanParameters(
+        return self.params.replace(
             **values,
             connectivity=bool(g.connectivity.value),
             closed_route=bool(g.closed_route.value),
