@@ -290,13 +290,14 @@ class AreaPicker:
         if site is None:
             return
         if self.boundary is not None:
-            ring = np.asarray(boundary_polygon(self.boundary).envelope.exterior.coords)
+            bounds = tuple(boundary_polygon(self.boundary).bounds)
         elif self.bbox is not None:
-            w, so, e, n = self.bbox
-            ring = np.array([(w, so), (e, so), (e, n), (w, n), (w, so)])
+            bounds = tuple(self.bbox)
         else:
             s.target.scene.remove_by_name("/area")
             return
+        w, so, e, n = bounds
+        ring = np.array([(w, so), (e, so), (e, n), (w, n), (w, so)])
         xy = site_xy_of(site, ring)
         p = s.frame.to_local(xy, 0.3).astype(np.float32)
         segs = np.stack([p[:-1], p[1:]], axis=1)

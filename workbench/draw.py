@@ -6,6 +6,7 @@ changes more than one node, so a tab never sees a mix of two plans.
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import numpy as np
@@ -15,7 +16,7 @@ from planner.plan.evaluate import clearance_violations
 from workbench import scene as sc
 from workbench.edits import label_heights, visit_order
 from workbench.gui import metrics_markdown
-from workbench.live import colour_walls, join_visibility, overlap_edges
+from workbench.live import WallColouring, colour_walls, join_visibility, overlap_edges
 from workbench.messages import plain
 
 #: Standpoints closer than this (metres) get stacked labels.
@@ -24,6 +25,9 @@ LABEL_SEPARATION_M = 6.0
 
 class PlanDrawing:
     """Scene and metrics drawing of the session state (see :class:`workbench.session.Session`)."""
+
+    #: Wall colours of the standpoints shown (``None`` before the first plan).
+    colouring: WallColouring | None
 
     # ---- derived state ----------------------------------------------------------------------
 
@@ -106,7 +110,7 @@ class PlanDrawing:
                 colour=self._marker_colour(i),
                 label_height_m=float(heights[i]),
             )
-            m.on_click(lambda _e, j=i: self.select(j))
+            m.on_click(functools.partial(_select_clicked, self, i))
             self._markers[i], self._labels[i] = m, lab
 
     def _update_marker(self: Any, i: int) -> None:
@@ -183,3 +187,8 @@ class PlanDrawing:
         if name not in self.layers:
             raise ParameterError(f"Unknown layer {name!r}; use one of {', '.join(sc.LAYERS)}.")
         self.layers[name].visible = visible
+
+
+def _select_clicked(session: Any, i: int, _event: Any) -> None:
+    """Click on standpoint ``i``'s marker: select it."""
+    session.select(i)

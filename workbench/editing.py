@@ -33,6 +33,14 @@ from workbench.sites import lonlat_of
 class Editing:
     """Edit operations of the session (see the module docstring)."""
 
+    #: The route drawn: polyline ``(m, 2)`` site CRS (m), its length (m) and plan-format
+    #: ``route`` object; ``None`` when there is no route.
+    route_polyline: NDArray[np.float64] | None
+    route_length_m: float | None
+    route_json: dict[str, Any] | None
+    #: The last "Check plan" report (plan-format dict), ``None`` when stale or not run.
+    check_report: dict[str, Any] | None
+
     def _split_vis(self: Any, xy: NDArray[np.float64], params: PlanParameters) -> tuple:
         if len(xy) == 0:
             return ()

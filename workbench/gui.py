@@ -7,6 +7,8 @@ are collected in :class:`Gui` (attribute names are stable; tests drive them).
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -130,7 +132,7 @@ def build_gui(s: Session) -> Gui:
         defaults = {"candidates": False}
         for name in sc.LAYERS:
             h = gui.add_checkbox(name.capitalize(), defaults.get(name, True))
-            h.on_update(lambda e, n=name: s.set_layer(n, bool(e.target.value)))
+            h.on_update(_layer_toggle(s, name))
             g.layers[name] = h
             s.layers[name].visible = defaults.get(name, True)
         g.all_viewsheds = gui.add_checkbox("Viewsheds of all standpoints", False)
@@ -138,9 +140,23 @@ def build_gui(s: Session) -> Gui:
     with gui.add_folder("Export", expand_by_default=False):
         for kind in EXPORT_KINDS:
             b = gui.add_button(f"Download {kind}", icon=viser.Icon.DOWNLOAD)
-            b.on_click(lambda e, k=kind: s.on_export(e, k))
+            b.on_click(functools.partial(_export_clicked, s, kind))
             g.export[kind] = b
     return g
+
+
+def _layer_toggle(s: Session, name: str) -> Callable[[Any], None]:
+    """The callback of layer ``name``'s checkbox."""
+
+    def toggled(event: Any) -> None:
+        s.set_layer(name, bool(event.target.value))
+
+    return toggled
+
+
+def _export_clicked(s: Session, kind: str, event: Any) -> None:
+    """The callback of the "Download ``kind``" button."""
+    s.on_export(event, kind)
 
 
 def _site_folder(s: Session, g: Gui) -> None:

@@ -193,7 +193,7 @@ def _placed_cloud(scans: Any, result: RegistrationResult | None) -> PointCloud:
     xyz, st, reg = [], [], []
     for i, sid in enumerate(scans.station_ids.tolist()):
         ok = result is not None and bool(result.stations.registered[i])
-        pose = result.stations.pose[i] if ok else scans.initial_poses[i]
+        pose = result.stations.pose[i] if result is not None and ok else scans.initial_poses[i]
         if result is None and len(scans.station_ids) == 1:
             pose, ok = scans.true_poses[i], True  # a single station: nothing to register
         if not np.isfinite(pose).all():
@@ -565,7 +565,7 @@ class InspectPanel:
     def _draw_edges(self) -> None:
         data, scene = self.data, self.host.server.scene
         res = data.registration if data is not None else None
-        if res is None or len(res.edges) == 0:
+        if data is None or res is None or len(res.edges) == 0:
             scene.remove_by_name("/inspect/edges")
             return
         pos = {int(s): xy for s, xy in zip(data.station_ids, data.station_xy, strict=True)}

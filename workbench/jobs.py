@@ -151,7 +151,9 @@ def display_copy(prep: Prepared) -> Prepared:
     z = np.zeros(0)
     zi = np.zeros(0, np.int64)
     empty_vis = Visibility(zi, zi, z, z, np.zeros(n + 1, np.int64))
-    slim = dataclasses.replace(cov, scan=sp.csr_matrix((n, 0), dtype=bool), visibility=empty_vis)
+    slim = dataclasses.replace(
+        cov, scan=sp.csr_matrix(np.zeros((n, 0), dtype=bool)), visibility=empty_vis
+    )
     return dataclasses.replace(prep, coverage=slim)
 
 

@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 import shapely
 import viser
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 from shapely.geometry.base import BaseGeometry
 
 from planner.site.model import Site
@@ -91,7 +91,7 @@ class Frame:
         c = site.boundary.centroid
         return cls((round(c.x / 10.0) * 10.0, round(c.y / 10.0) * 10.0))
 
-    def to_local(self, xy: NDArray[np.float64], z: float | NDArray[np.float64] = 0.0) -> NDArray:
+    def to_local(self, xy: ArrayLike, z: float | NDArray[np.float64] = 0.0) -> NDArray[np.float64]:
         """Site ``(n, 2)`` -> scene ``(n, 3)`` float64 with the given height(s)."""
         xy = np.asarray(xy, dtype=float).reshape(-1, 2)
         zz = np.broadcast_to(np.asarray(z, dtype=float), (len(xy),))

@@ -29,6 +29,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import viser
+from numpy.typing import NDArray
 
 from planner.coverage.viewshed import OccluderIndex, occluder_index
 from planner.errors import ParameterError, PlannerError
@@ -93,7 +94,7 @@ class Session(Editing, PlanDrawing):
         self.colouring: WallColouring | None = None
         self.edges = np.zeros((0, 2), np.int64)
         self.edge_overlap_m = np.zeros(0)
-        self.route_polyline: np.ndarray | None = None
+        self.route_polyline: NDArray[np.float64] | None = None
         self.route_length_m: float | None = None
         self.route_note = ""
         self.route_json: dict[str, Any] | None = None

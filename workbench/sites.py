@@ -43,7 +43,7 @@ READ_TIME_LIMIT_S = 60.0
 
 def defaults_for(name: str) -> PlanParameters:
     """The parameters a site opens with: the sample's documented ones, else the defaults."""
-    return PlanParameters(**SAMPLE_DEFAULTS.get(name, {}))
+    return PlanParameters().replace(**SAMPLE_DEFAULTS.get(name, {}))
 
 
 def is_osm(name: str) -> bool:

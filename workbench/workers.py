@@ -28,7 +28,8 @@ def _worker_main(conn: Any) -> None:
     from planner._stderr import filter_native_stderr
 
     filter_native_stderr()  # SCIP's harmless event-handler lines
-    numba.set_num_threads(max(1, numba.config.NUMBA_NUM_THREADS))
+    # numba.config sets its NUMBA_* names at run time from the environment (no static attribute)
+    numba.set_num_threads(max(1, int(getattr(numba.config, "NUMBA_NUM_THREADS", 1))))
     cache: dict[tuple[Any, ...], Prepared] = {}
     while True:
         try:
