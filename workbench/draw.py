@@ -18,6 +18,7 @@ from workbench.edits import label_heights, visit_order
 from workbench.gui import metrics_markdown
 from workbench.live import WallColouring, colour_walls, join_visibility, overlap_edges
 from workbench.messages import plain
+from workbench.survey import shown_figures, sliver_lines, survey_lines
 
 #: Standpoints closer than this (metres) get stacked labels.
 LABEL_SEPARATION_M = 6.0
@@ -68,6 +69,18 @@ class PlanDrawing:
             edited=self.edited,
             n_edges=len(self.edges),
             connected=self._connected(),
+            survey=survey_lines(
+                shown_figures(len(self.standpoints), self.route_length_m, self.live_params),
+                objective=self.live_params.objective,
+                two_stage=self.two_stage,
+                edited=self.edited,
+                bound_s=((self.plan or {}).get("solver") or {})
+                .get("survey_time", {})
+                .get("bound_s"),
+            ),
+            slivers=()
+            if self.edited
+            else sliver_lines((self.plan or {}).get("coverage") or {}, self.live_params.min_gap_m),
         )
 
     def _label(self: Any, i: int, place: int | None = None) -> str:

@@ -8,7 +8,7 @@ are collected in :class:`Gui` (attribute names are stable; tests drive them).
 from __future__ import annotations
 
 import functools
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -18,6 +18,7 @@ from planner.params import NUMERIC_PARAMETERS
 from workbench import scene as sc
 from workbench.live import WallColouring
 from workbench.messages import metres
+from workbench.survey import OBJECTIVE_LABELS
 
 if TYPE_CHECKING:
     from workbench.session import Session
@@ -40,6 +41,15 @@ LABELS = {
     "max_incidence_deg": "Max incidence (°)",
     "min_overlap_m": "Min overlap (m)",
     "clearance_m": "Clearance (m)",
+}
+#: Parameters chosen from a list: name -> (label, {option shown: value}).
+CHOICES: dict[str, tuple[str, dict[str, str]]] = {
+    "objective": ("Optimise for", OBJECTIVE_LABELS),
+}
+#: Further numeric parameters typed in a number box: name -> (label, min, max, step).
+NUMBERS: dict[str, tuple[str, float, float, float]] = {
+    "scan_time_s": ("Scan time per station (s)", 1.0, 3600.0, 1.0),
+    "walk_speed_mps": ("Walking speed (m/s)", 0.1, 5.0, 0.1),
 }
 #: The same names in running text.
 WORDS = {
@@ -85,6 +95,8 @@ class Gui:
     area_boundary: Any = None
     area_plan: Any = None
     params: dict[str, Any] = field(default_factory=dict)
+    choices: dict[str, Any] = field(default_factory=dict)
+    numbers: dict[str, Any] = field(default_factory=dict)
     pending: Any = None
     reset: Any = None
     connectivity: Any = None
@@ -211,6 +223,16 @@ def _parameter_folder(s: Session, g: Gui) -> None:
         g.connectivity.on_update(s.on_param_widget)
         g.closed_route = gui.add_checkbox("Closed route", s.params.closed_route)
         g.closed_route.on_update(s.on_param_widget)
+        for name, (label, options) in CHOICES.items():
+            shown = next(k for k, v in options.items() if v == getattr(s.params, name))
+            dropdown = gui.add_dropdown(label, tuple(options), initial_value=shown)
+            dropdown.on_update(s.on_param_widget)
+            g.choices[name] = dropdown
+        for name, (label, lo, hi, step) in NUMBERS.items():
+            v = float(getattr(s.params, name))
+            box = gui.add_number(label, v, min=min(lo, v), max=max(hi, v), step=step)
+            box.on_update(s.on_param_widget)
+            g.numbers[name] = box
         g.time_limit = gui.add_number(
             "Time limit (s)", float(s.app.options.time_limit_s), min=1.0, max=3600.0, step=1.0
         )
@@ -257,8 +279,11 @@ def metrics_markdown(
     edited: bool,
     n_edges: int,
     connected: bool,
+    survey: Sequence[str] = (),
+    slivers: Sequence[str] = (),
 ) -> str:
-    """The metrics panel text (Markdown; plain words, lengths in metres)."""
+    """The metrics panel text (Markdown; plain words, lengths in metres); ``survey`` and
+    ``slivers`` are extra lines (:mod:`workbench.survey`) after the route and the walls."""
     lines = [f"**Standpoints:** {n}" + (f" ({n_pinned} pinned)" if n_pinned else "")]
     solver = (plan or {}).get("solver") or {}
     if solver and not edited:
@@ -278,6 +303,7 @@ def metrics_markdown(
             f"**Cannot be seen:** {metres(cov.get('unobservable_length_m', 0))}; only from an "
             f"enclosed yard: {metres(cov.get('unreachable_length_m', 0))}"
         )
+    lines.extend(slivers)
     lines.append(
         f"**Overlap:** {n_edges} pairs of scans, "
         + ("all registrable as one network" if connected else "NOT one connected network")
@@ -286,6 +312,7 @@ def metrics_markdown(
         lines.append(f"**Route:** — {route_note}".rstrip())
     else:
         lines.append(f"**Route length:** {metres(route_length_m)} {route_note}".rstrip())
+    lines.extend(survey)
     if solver and not edited:
         secs = solver.get("seconds")
         status = {"optimal": "proven fewest", "feasible": "best found in the time limit"}.get(

@@ -74,6 +74,10 @@ class PlanOutcome:
         Exception class name.
     seconds : float
         Wall-clock seconds of the job.
+    two_stage : dict or None
+        For a ``survey-time`` plan: the two-stage (``count``) plan of the same parameters,
+        re-planned in the same job for comparison, as
+        :func:`workbench.survey.two_stage_summary` (``None`` otherwise or if it failed).
     """
 
     plan: dict[str, Any] | None
@@ -81,6 +85,7 @@ class PlanOutcome:
     error: str | None = None
     error_type: str | None = None
     seconds: float = 0.0
+    two_stage: dict[str, Any] | None = None
 
     @property
     def ok(self) -> bool:
@@ -157,6 +162,41 @@ def display_copy(prep: Prepared) -> Prepared:
     return dataclasses.replace(prep, coverage=slim)
 
 
+def _two_stage(
+    job: PlanJob,
+    prep: Prepared,
+    plan: dict[str, Any],
+    progress: Callable[[str, float | None], None],
+) -> dict[str, Any] | None:
+    """For a feasible ``survey-time`` plan, re-plan with ``objective="count"`` on the same
+    geometry (cached: only the network solve and the route run again) and summarise it; the
+    screen shows both side by side. ``None`` for other plans or when that re-plan fails."""
+    from planner.pipeline import make_plan
+    from workbench.survey import two_stage_summary
+
+    if job.params.objective != "survey-time" or plan.get("solver", {}).get("status") not in (
+        "optimal",
+        "feasible",
+    ):
+        return None
+    count = job.params.replace(objective="count")
+    pins = np.asarray(job.pins_xy, float).reshape(-1, 2)
+    try:
+        res = make_plan(
+            job.site,
+            count,
+            pins_xy=pins if len(pins) else None,
+            time_limit_s=job.time_limit_s,
+            prepared=dataclasses.replace(prep, params=count),
+            progress=progress,
+        )
+    except PlannerError:
+        return None
+    if res.plan.get("solver", {}).get("status") not in ("optimal", "feasible"):
+        return None
+    return two_stage_summary(res.plan)
+
+
 def _geometry_key(job: PlanJob) -> tuple[Any, ...]:
     return (
         job.site_token,
@@ -230,7 +270,10 @@ def run_job(
             prepared=prep,
             progress=progress,
         )
-        return PlanOutcome(res.plan, display_copy(prep), seconds=time.perf_counter() - t0)
+        two = _two_stage(job, prep, res.plan, progress)
+        return PlanOutcome(
+            res.plan, display_copy(prep), seconds=time.perf_counter() - t0, two_stage=two
+        )
     except Cancelled:
         raise
     except PlannerError as exc:

@@ -24,6 +24,9 @@ FLAG_NAMES = {
     "--min-overlap-m": "Min overlap",
     "--clearance-m": "Clearance",
     "--time-limit-s": "Time limit",
+    "--objective": "Optimise for",
+    "--scan-time-s": "Scan time per station",
+    "--walk-speed-mps": "Walking speed",
     "--no-connectivity": "untick “Connected overlap graph”",
     "--open-route": "untick “Closed route”",
     "--crs": "a matching coordinate system",
@@ -44,6 +47,8 @@ _PHRASES = (
     (re.compile(r"\bmax_incidence_deg\b"), "Max incidence"),
     (re.compile(r"\bclearance_m\b"), "Clearance"),
     (re.compile(r"\btime_limit_s\b"), "Time limit"),
+    (re.compile(r"\bscan_time_s\b"), "Scan time per station"),
+    (re.compile(r"\bwalk_speed_mps\b"), "Walking speed"),
 )
 _FLAG = re.compile(r"--[a-z][a-z0-9-]*")
 

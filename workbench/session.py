@@ -42,7 +42,7 @@ from workbench.drag import DragCoalescer, gizmo_scale_m
 from workbench.draw import PlanDrawing
 from workbench.editing import Editing
 from workbench.edits import Standpoints, empty_standpoints, keep_numbering, renumber_plan
-from workbench.gui import build_gui
+from workbench.gui import CHOICES, build_gui
 from workbench.inspect import CLOUD_UPLOAD_LIMIT_BYTES, InspectInput, InspectPanel
 from workbench.live import WallClasses, WallColouring, wall_classes
 from workbench.messages import plain
@@ -102,6 +102,8 @@ class Session(Editing, PlanDrawing):
         self.messages: list[tuple[str, str]] = []
         self.last_error: str | None = None
         self.check_report: dict[str, Any] | None = None
+        #: With a survey-time plan: its two-stage (count) counterpart, see PlanOutcome.
+        self.two_stage: dict[str, Any] | None = None
         self._edit_version = 0
         self._syncing = False
         self._reading = False
@@ -276,7 +278,9 @@ class Session(Editing, PlanDrawing):
         Fields without a control (e.g. ``min_gap_m`` set from code) keep their current value.
         """
         g = self.gui
-        values = {n: float(g.params[n].value) for n in NUMERIC_PARAMETERS}
+        values: dict[str, Any] = {n: float(g.params[n].value) for n in NUMERIC_PARAMETERS}
+        values |= {n: float(h.value) for n, h in g.numbers.items()}
+        values |= {n: CHOICES[n][1][str(h.value)] for n, h in g.choices.items()}
         return self.params.replace(
             **values,
             connectivity=bool(g.connectivity.value),
@@ -293,6 +297,15 @@ class Session(Editing, PlanDrawing):
                     h.min, h.max = min(float(h.min), v), max(float(h.max), v)
                     if float(h.value) != v:
                         h.value = v
+                for n, h in self.gui.numbers.items():
+                    v = float(getattr(params, n))
+                    h.min, h.max = min(float(h.min), v), max(float(h.max), v)
+                    if float(h.value) != v:
+                        h.value = v
+                for n, h in self.gui.choices.items():
+                    shown = _option_of(n, getattr(params, n))
+                    if h.value != shown:
+                        h.value = shown
                 for h, v in (
                     (self.gui.connectivity, params.connectivity),
                     (self.gui.closed_route, params.closed_route),
@@ -431,6 +444,7 @@ class Session(Editing, PlanDrawing):
             d = np.hypot(*(xy[:, None, :] - pins[None, :, :]).transpose(2, 0, 1))
             pinned = d.min(axis=1) < 1e-2
         self.plan, self.plan_params, self.plan_generation = plan, job.params, gen
+        self.two_stage = outcome.two_stage
         self.prepared = outcome.prepared
         self._classes = wall_classes(
             self.site, outcome.prepared.coverage if outcome.prepared else None
@@ -480,7 +494,7 @@ class Session(Editing, PlanDrawing):
             self.site_token = self.app.token_for(site)
             self.frame = sc.Frame.for_site(site)
             self._occ = occluder_index(site)
-            self.plan = self.plan_params = self.prepared = None
+            self.plan = self.plan_params = self.prepared = self.two_stage = None
             self._classes = wall_classes(site, None)
             self.standpoints = empty_standpoints()
             self.selected = None
@@ -566,3 +580,8 @@ class Session(Editing, PlanDrawing):
         g = self.gui
         for h in (g.upload, g.upload_standpoints, g.area_boundary, self.inspect.upload):
             self.app.guard.unlimit(h)
+
+
+def _option_of(name: str, value: str) -> str:
+    """The option a dropdown shows for parameter ``name`` = ``value``."""
+    return next(k for k, v in CHOICES[name][1].items() if v == value)
