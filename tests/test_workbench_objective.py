@@ -150,3 +150,38 @@ def test_sliver_figures_are_shown_with_the_plan(app):
     assert "coverage_pct_ignoring_slivers" in cov
     assert "**Coverage:** " in app.gui.metrics.content
     assert f"{cov['coverage_pct']:.1f}" in app.gui.metrics.content
+
+
+def test_walk_model_and_registrability_selectors_reach_the_plan(app):
+    g = app.gui
+    assert g.choices["walk_model"].value == "Any direction (free space)"
+    assert g.choices["registrability"].value == "Enough wall (min overlap)"
+    free_length = app.plan["route"]["length_m"]
+    g.choices["walk_model"].value = "Along the candidate grid (paper)"
+    assert app.wait_idle(120) and app.plan["parameters"]["walk_model"] == "grid"
+    # octilinear moves on the grid are never shorter than any-angle paths through free space
+    assert app.plan["route"]["length_m"] >= free_length - 1e-6
+    g.numbers["min_constraint_m"].value = 2.0
+    assert app.wait_idle(120) and app.plan_params.min_constraint_m == 2.0
+    # the lone square cannot be linked by walls facing two ways at 10 m overlap: the planner
+    # got the choice (its answer names it) and the controls go back to the plan drawn
+    g.choices["registrability"].value = "Walls facing two ways"
+    assert app.wait_idle(120)
+    assert app.last_error is not None and "walls facing two ways (at least 2 m" in app.last_error
+    assert g.choices["registrability"].value == "Enough wall (min overlap)"
+    assert app.params == app.plan_params and app.plan_params.registrability == "length"
+    app.reset_parameters()
+    assert app.wait_idle(120) and g.choices["walk_model"].value == "Any direction (free space)"
+    assert app.plan_params == SQUARE
+
+
+def test_registrability_message_in_gui_words():
+    from workbench.messages import plain
+
+    text = plain(
+        "(With registrability 'geometry' an edge also needs shared walls that fix the pose, "
+        "min_constraint_m = 5 m. Lower --min-constraint-m, or plan with --registrability length "
+        "and check the result with `register`.)"
+    )
+    assert "--" not in text and "`register`" not in text and "min_constraint_m" not in text
+    assert "“Walls facing two ways”" in text and "“Enough wall (min overlap)”" in text

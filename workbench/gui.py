@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Any
 
 import viser
 
-from planner.params import NUMERIC_PARAMETERS
+from planner.params import NUMERIC_PARAMETERS, PlanParameters
 from workbench import scene as sc
 from workbench.live import WallColouring
 from workbench.messages import metres
@@ -45,11 +45,20 @@ LABELS = {
 #: Parameters chosen from a list: name -> (label, {option shown: value}).
 CHOICES: dict[str, tuple[str, dict[str, str]]] = {
     "objective": ("Optimise for", OBJECTIVE_LABELS),
+    "walk_model": (
+        "Walking paths",
+        {"Any direction (free space)": "free", "Along the candidate grid (paper)": "grid"},
+    ),
+    "registrability": (
+        "Scans register when they share",
+        {"Enough wall (min overlap)": "length", "Walls facing two ways": "geometry"},
+    ),
 }
 #: Further numeric parameters typed in a number box: name -> (label, min, max, step).
 NUMBERS: dict[str, tuple[str, float, float, float]] = {
     "scan_time_s": ("Scan time per station (s)", 1.0, 3600.0, 1.0),
     "walk_speed_mps": ("Walking speed (m/s)", 0.1, 5.0, 0.1),
+    "min_constraint_m": ("Min wall in the weaker direction (m)", 0.0, 100.0, 0.5),
 }
 #: The same names in running text.
 WORDS = {
@@ -119,6 +128,42 @@ class Gui:
     layers: dict[str, Any] = field(default_factory=dict)
     all_viewsheds: Any = None
     export: dict[str, Any] = field(default_factory=dict)
+
+    def read_params(self, current: PlanParameters) -> PlanParameters:
+        """The parameters the controls show; fields without a control (e.g. ``min_gap_m`` set
+        from code) keep their value in ``current``. Raises ParameterError when invalid."""
+        values: dict[str, Any] = {n: float(self.params[n].value) for n in NUMERIC_PARAMETERS}
+        values |= {n: float(h.value) for n, h in self.numbers.items()}
+        values |= {n: CHOICES[n][1][str(h.value)] for n, h in self.choices.items()}
+        return current.replace(
+            **values,
+            connectivity=bool(self.connectivity.value),
+            closed_route=bool(self.closed_route.value),
+        )
+
+    def show_params(self, params: PlanParameters) -> None:
+        """Set every parameter control to ``params`` (ranges widened to fit; a control that
+        already shows its value is not touched, so its callback does not run)."""
+        for n, h in [*((n, self.params[n]) for n in NUMERIC_PARAMETERS), *self.numbers.items()]:
+            v = float(getattr(params, n))
+            h.min, h.max = min(float(h.min), v), max(float(h.max), v)
+            if float(h.value) != v:
+                h.value = v
+        for n, h in self.choices.items():
+            shown = option_of(n, getattr(params, n))
+            if h.value != shown:
+                h.value = shown
+        for h, on in (
+            (self.connectivity, params.connectivity),
+            (self.closed_route, params.closed_route),
+        ):
+            if bool(h.value) != bool(on):
+                h.value = bool(on)
+
+
+def option_of(name: str, value: str) -> str:
+    """The option the dropdown of parameter ``name`` shows for ``value``."""
+    return next(k for k, v in CHOICES[name][1].items() if v == value)
 
 
 def build_gui(s: Session) -> Gui:
@@ -224,7 +269,7 @@ def _parameter_folder(s: Session, g: Gui) -> None:
         g.closed_route = gui.add_checkbox("Closed route", s.params.closed_route)
         g.closed_route.on_update(s.on_param_widget)
         for name, (label, options) in CHOICES.items():
-            shown = next(k for k, v in options.items() if v == getattr(s.params, name))
+            shown = option_of(name, getattr(s.params, name))
             dropdown = gui.add_dropdown(label, tuple(options), initial_value=shown)
             dropdown.on_update(s.on_param_widget)
             g.choices[name] = dropdown

@@ -27,6 +27,10 @@ FLAG_NAMES = {
     "--objective": "Optimise for",
     "--scan-time-s": "Scan time per station",
     "--walk-speed-mps": "Walking speed",
+    "--walk-model": "Walking paths",
+    "--registrability length": "“Enough wall (min overlap)” in “Scans register when they share”",
+    "--registrability": "Scans register when they share",
+    "--min-constraint-m": "Min wall in the weaker direction",
     "--no-connectivity": "untick “Connected overlap graph”",
     "--open-route": "untick “Closed route”",
     "--crs": "a matching coordinate system",
@@ -49,6 +53,11 @@ _PHRASES = (
     (re.compile(r"\btime_limit_s\b"), "Time limit"),
     (re.compile(r"\bscan_time_s\b"), "Scan time per station"),
     (re.compile(r"\bwalk_speed_mps\b"), "Walking speed"),
+    (re.compile(r"\bmin_constraint_m\b"), "Min wall in the weaker direction"),
+    (re.compile(r"\bwalk_model\b"), "Walking paths"),
+    (re.compile(r"(?<!-)\bregistrability 'geometry'"), "“Walls facing two ways”"),
+    (re.compile(r"(?<!-)\bregistrability\b"), "Scans register when they share"),
+    (re.compile(r"with `register`"), "in “Inspect” (simulate and register)"),
 )
 _FLAG = re.compile(r"--[a-z][a-z0-9-]*")
 

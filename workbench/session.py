@@ -33,7 +33,7 @@ from numpy.typing import NDArray
 
 from planner.coverage.viewshed import OccluderIndex, occluder_index
 from planner.errors import ParameterError, PlannerError
-from planner.params import NUMERIC_PARAMETERS, PlanParameters
+from planner.params import PlanParameters
 from planner.pipeline import Prepared
 from planner.site.model import Site
 from workbench import scene as sc
@@ -42,7 +42,7 @@ from workbench.drag import DragCoalescer, gizmo_scale_m
 from workbench.draw import PlanDrawing
 from workbench.editing import Editing
 from workbench.edits import Standpoints, empty_standpoints, keep_numbering, renumber_plan
-from workbench.gui import CHOICES, build_gui
+from workbench.gui import build_gui
 from workbench.inspect import CLOUD_UPLOAD_LIMIT_BYTES, InspectInput, InspectPanel
 from workbench.live import WallClasses, WallColouring, wall_classes
 from workbench.messages import plain
@@ -277,41 +277,14 @@ class Session(Editing, PlanDrawing):
 
         Fields without a control (e.g. ``min_gap_m`` set from code) keep their current value.
         """
-        g = self.gui
-        values: dict[str, Any] = {n: float(g.params[n].value) for n in NUMERIC_PARAMETERS}
-        values |= {n: float(h.value) for n, h in g.numbers.items()}
-        values |= {n: CHOICES[n][1][str(h.value)] for n, h in g.choices.items()}
-        return self.params.replace(
-            **values,
-            connectivity=bool(g.connectivity.value),
-            closed_route=bool(g.closed_route.value),
-        )
+        return self.gui.read_params(self.params)
 
     def sync_controls(self, params: PlanParameters) -> None:
         """Set the widgets to ``params`` without planning (their callbacks are ignored)."""
         with self._lock:
             self._syncing = True
             try:
-                for n in NUMERIC_PARAMETERS:
-                    h, v = self.gui.params[n], float(getattr(params, n))
-                    h.min, h.max = min(float(h.min), v), max(float(h.max), v)
-                    if float(h.value) != v:
-                        h.value = v
-                for n, h in self.gui.numbers.items():
-                    v = float(getattr(params, n))
-                    h.min, h.max = min(float(h.min), v), max(float(h.max), v)
-                    if float(h.value) != v:
-                        h.value = v
-                for n, h in self.gui.choices.items():
-                    shown = _option_of(n, getattr(params, n))
-                    if h.value != shown:
-                        h.value = shown
-                for h, v in (
-                    (self.gui.connectivity, params.connectivity),
-                    (self.gui.closed_route, params.closed_route),
-                ):
-                    if bool(h.value) != bool(v):
-                        h.value = bool(v)
+                self.gui.show_params(params)
             finally:
                 self._syncing = False
             self.params = params
@@ -415,9 +388,15 @@ class Session(Editing, PlanDrawing):
         message = plain(str(solver.get("message", "The plan is infeasible.")))
         best = solver.get("max_connectable_overlap_m")
         asked = job.params.min_overlap_m
+        geometry = (
+            " and walls facing two ways (at least "
+            f"{job.params.min_constraint_m:g} m in the weaker direction)"
+            if job.params.registrability == "geometry"
+            else ""
+        )
         why = (
-            f"No plan: with min overlap {asked:g} m the scans cannot all be linked into one "
-            "network."
+            f"No plan: with min overlap {asked:g} m{geometry} the scans cannot all be linked "
+            "into one network."
             if job.params.connectivity
             else "No plan: these values cannot be met."
         )
@@ -580,8 +559,3 @@ class Session(Editing, PlanDrawing):
         g = self.gui
         for h in (g.upload, g.upload_standpoints, g.area_boundary, self.inspect.upload):
             self.app.guard.unlimit(h)
-
-
-def _option_of(name: str, value: str) -> str:
-    """The option a dropdown shows for parameter ``name`` = ``value``."""
-    return next(k for k, v in CHOICES[name][1].items() if v == value)
