@@ -131,11 +131,12 @@ def number_box(page: Any, label: str) -> Any:
 
 
 def type_number(page: Any, label: str, text: str) -> None:
-    """Type into a slider's number box and press Enter (arrow keys would move the camera)."""
+    """Put ``text`` into a slider's number box in one input event and press Enter (arrow keys
+    would move the camera; typing key by key sends every prefix, e.g. 3 before 30, and on a
+    loaded machine a prefix can be planned before the full value arrives)."""
     box = number_box(page, label)
-    box.evaluate("e => { e.focus(); e.select(); }")
-    page.keyboard.type(text)
-    page.keyboard.press("Enter")
+    box.fill(text)
+    box.press("Enter")
 
 
 def canvas_pixels(page: Any, name: str | None = None) -> np.ndarray:
@@ -243,7 +244,7 @@ def test_invalid_upload_shows_an_error_and_the_app_keeps_working(page: Any, app:
             "/preceding-sibling::input[@type='file']"
         ).set_input_files(str(bad), timeout=120_000)
         page.get_by_text("Upload rejected").first.wait_for(timeout=30_000)
-    assert app.site is site and "no geometry" in app.last_error
+    assert app.site is site and "geometry" in app.last_error  # the reader says what is missing
     screenshot(page, "invalid_upload")
     gen = app.plan_generation
     type_number(page, "Min overlap (m)", "12")

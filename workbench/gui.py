@@ -146,7 +146,8 @@ class Gui:
         already shows its value is not touched, so its callback does not run)."""
         for n, h in [*((n, self.params[n]) for n in NUMERIC_PARAMETERS), *self.numbers.items()]:
             v = float(getattr(params, n))
-            h.min, h.max = min(float(h.min), v), max(float(h.max), v)
+            if v < float(h.min) or v > float(h.max):  # each assignment is a message to the page
+                h.min, h.max = min(float(h.min), v), max(float(h.max), v)
             if float(h.value) != v:
                 h.value = v
         for n, h in self.choices.items():
