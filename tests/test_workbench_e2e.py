@@ -131,11 +131,12 @@ def number_box(page: Any, label: str) -> Any:
 
 
 def type_number(page: Any, label: str, text: str) -> None:
-    """Type into a slider's number box and press Enter (arrow keys would move the camera)."""
+    """Put ``text`` into a slider's number box in one input event and press Enter (arrow keys
+    would move the camera; typing key by key sends every prefix, e.g. 3 before 30, and on a
+    loaded machine a prefix can be planned before the full value arrives)."""
     box = number_box(page, label)
-    box.evaluate("e => { e.focus(); e.select(); }")
-    page.keyboard.type(text)
-    page.keyboard.press("Enter")
+    box.fill(text)
+    box.press("Enter")
 
 
 def canvas_pixels(page: Any, name: str | None = None) -> np.ndarray:

@@ -7,15 +7,18 @@ are collected in :class:`Gui` (attribute names are stable; tests drive them).
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import viser
 
-from planner.params import NUMERIC_PARAMETERS
+from planner.params import NUMERIC_PARAMETERS, PlanParameters
 from workbench import scene as sc
 from workbench.live import WallColouring
 from workbench.messages import metres
+from workbench.survey import OBJECTIVE_LABELS
 
 if TYPE_CHECKING:
     from workbench.session import Session
@@ -38,6 +41,24 @@ LABELS = {
     "max_incidence_deg": "Max incidence (°)",
     "min_overlap_m": "Min overlap (m)",
     "clearance_m": "Clearance (m)",
+}
+#: Parameters chosen from a list: name -> (label, {option shown: value}).
+CHOICES: dict[str, tuple[str, dict[str, str]]] = {
+    "objective": ("Optimise for", OBJECTIVE_LABELS),
+    "walk_model": (
+        "Walking paths",
+        {"Any direction (free space)": "free", "Along the candidate grid (paper)": "grid"},
+    ),
+    "registrability": (
+        "Scans register when they share",
+        {"Enough wall (min overlap)": "length", "Walls facing two ways": "geometry"},
+    ),
+}
+#: Further numeric parameters typed in a number box: name -> (label, min, max, step).
+NUMBERS: dict[str, tuple[str, float, float, float]] = {
+    "scan_time_s": ("Scan time per station (s)", 1.0, 3600.0, 1.0),
+    "walk_speed_mps": ("Walking speed (m/s)", 0.1, 5.0, 0.1),
+    "min_constraint_m": ("Min wall in the weaker direction (m)", 0.0, 100.0, 0.5),
 }
 #: The same names in running text.
 WORDS = {
@@ -83,6 +104,8 @@ class Gui:
     area_boundary: Any = None
     area_plan: Any = None
     params: dict[str, Any] = field(default_factory=dict)
+    choices: dict[str, Any] = field(default_factory=dict)
+    numbers: dict[str, Any] = field(default_factory=dict)
     pending: Any = None
     reset: Any = None
     connectivity: Any = None
@@ -105,6 +128,43 @@ class Gui:
     layers: dict[str, Any] = field(default_factory=dict)
     all_viewsheds: Any = None
     export: dict[str, Any] = field(default_factory=dict)
+
+    def read_params(self, current: PlanParameters) -> PlanParameters:
+        """The parameters the controls show; fields without a control (e.g. ``min_gap_m`` set
+        from code) keep their value in ``current``. Raises ParameterError when invalid."""
+        values: dict[str, Any] = {n: float(self.params[n].value) for n in NUMERIC_PARAMETERS}
+        values |= {n: float(h.value) for n, h in self.numbers.items()}
+        values |= {n: CHOICES[n][1][str(h.value)] for n, h in self.choices.items()}
+        return current.replace(
+            **values,
+            connectivity=bool(self.connectivity.value),
+            closed_route=bool(self.closed_route.value),
+        )
+
+    def show_params(self, params: PlanParameters) -> None:
+        """Set every parameter control to ``params`` (ranges widened to fit; a control that
+        already shows its value is not touched, so its callback does not run)."""
+        for n, h in [*((n, self.params[n]) for n in NUMERIC_PARAMETERS), *self.numbers.items()]:
+            v = float(getattr(params, n))
+            if v < float(h.min) or v > float(h.max):  # each assignment is a message to the page
+                h.min, h.max = min(float(h.min), v), max(float(h.max), v)
+            if float(h.value) != v:
+                h.value = v
+        for n, h in self.choices.items():
+            shown = option_of(n, getattr(params, n))
+            if h.value != shown:
+                h.value = shown
+        for h, on in (
+            (self.connectivity, params.connectivity),
+            (self.closed_route, params.closed_route),
+        ):
+            if bool(h.value) != bool(on):
+                h.value = bool(on)
+
+
+def option_of(name: str, value: str) -> str:
+    """The option the dropdown of parameter ``name`` shows for ``value``."""
+    return next(k for k, v in CHOICES[name][1].items() if v == value)
 
 
 def build_gui(s: Session) -> Gui:
@@ -130,7 +190,7 @@ def build_gui(s: Session) -> Gui:
         defaults = {"candidates": False}
         for name in sc.LAYERS:
             h = gui.add_checkbox(name.capitalize(), defaults.get(name, True))
-            h.on_update(lambda e, n=name: s.set_layer(n, bool(e.target.value)))
+            h.on_update(_layer_toggle(s, name))
             g.layers[name] = h
             s.layers[name].visible = defaults.get(name, True)
         g.all_viewsheds = gui.add_checkbox("Viewsheds of all standpoints", False)
@@ -138,9 +198,23 @@ def build_gui(s: Session) -> Gui:
     with gui.add_folder("Export", expand_by_default=False):
         for kind in EXPORT_KINDS:
             b = gui.add_button(f"Download {kind}", icon=viser.Icon.DOWNLOAD)
-            b.on_click(lambda e, k=kind: s.on_export(e, k))
+            b.on_click(functools.partial(_export_clicked, s, kind))
             g.export[kind] = b
     return g
+
+
+def _layer_toggle(s: Session, name: str) -> Callable[[Any], None]:
+    """The callback of layer ``name``'s checkbox."""
+
+    def toggled(event: Any) -> None:
+        s.set_layer(name, bool(event.target.value))
+
+    return toggled
+
+
+def _export_clicked(s: Session, kind: str, event: Any) -> None:
+    """The callback of the "Download ``kind``" button."""
+    s.on_export(event, kind)
 
 
 def _site_folder(s: Session, g: Gui) -> None:
@@ -195,6 +269,16 @@ def _parameter_folder(s: Session, g: Gui) -> None:
         g.connectivity.on_update(s.on_param_widget)
         g.closed_route = gui.add_checkbox("Closed route", s.params.closed_route)
         g.closed_route.on_update(s.on_param_widget)
+        for name, (label, options) in CHOICES.items():
+            shown = option_of(name, getattr(s.params, name))
+            dropdown = gui.add_dropdown(label, tuple(options), initial_value=shown)
+            dropdown.on_update(s.on_param_widget)
+            g.choices[name] = dropdown
+        for name, (label, lo, hi, step) in NUMBERS.items():
+            v = float(getattr(s.params, name))
+            box = gui.add_number(label, v, min=min(lo, v), max=max(hi, v), step=step)
+            box.on_update(s.on_param_widget)
+            g.numbers[name] = box
         g.time_limit = gui.add_number(
             "Time limit (s)", float(s.app.options.time_limit_s), min=1.0, max=3600.0, step=1.0
         )
@@ -241,8 +325,11 @@ def metrics_markdown(
     edited: bool,
     n_edges: int,
     connected: bool,
+    survey: Sequence[str] = (),
+    slivers: Sequence[str] = (),
 ) -> str:
-    """The metrics panel text (Markdown; plain words, lengths in metres)."""
+    """The metrics panel text (Markdown; plain words, lengths in metres); ``survey`` and
+    ``slivers`` are extra lines (:mod:`workbench.survey`) after the route and the walls."""
     lines = [f"**Standpoints:** {n}" + (f" ({n_pinned} pinned)" if n_pinned else "")]
     solver = (plan or {}).get("solver") or {}
     if solver and not edited:
@@ -262,6 +349,7 @@ def metrics_markdown(
             f"**Cannot be seen:** {metres(cov.get('unobservable_length_m', 0))}; only from an "
             f"enclosed yard: {metres(cov.get('unreachable_length_m', 0))}"
         )
+    lines.extend(slivers)
     lines.append(
         f"**Overlap:** {n_edges} pairs of scans, "
         + ("all registrable as one network" if connected else "NOT one connected network")
@@ -270,6 +358,7 @@ def metrics_markdown(
         lines.append(f"**Route:** — {route_note}".rstrip())
     else:
         lines.append(f"**Route length:** {metres(route_length_m)} {route_note}".rstrip())
+    lines.extend(survey)
     if solver and not edited:
         secs = solver.get("seconds")
         status = {"optimal": "proven fewest", "feasible": "best found in the time limit"}.get(

@@ -29,10 +29,11 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import viser
+from numpy.typing import NDArray
 
 from planner.coverage.viewshed import OccluderIndex, occluder_index
 from planner.errors import ParameterError, PlannerError
-from planner.params import NUMERIC_PARAMETERS, PlanParameters
+from planner.params import PlanParameters
 from planner.pipeline import Prepared
 from planner.site.model import Site
 from workbench import scene as sc
@@ -93,7 +94,7 @@ class Session(Editing, PlanDrawing):
         self.colouring: WallColouring | None = None
         self.edges = np.zeros((0, 2), np.int64)
         self.edge_overlap_m = np.zeros(0)
-        self.route_polyline: np.ndarray | None = None
+        self.route_polyline: NDArray[np.float64] | None = None
         self.route_length_m: float | None = None
         self.route_note = ""
         self.route_json: dict[str, Any] | None = None
@@ -101,6 +102,8 @@ class Session(Editing, PlanDrawing):
         self.messages: list[tuple[str, str]] = []
         self.last_error: str | None = None
         self.check_report: dict[str, Any] | None = None
+        #: With a survey-time plan: its two-stage (count) counterpart, see PlanOutcome.
+        self.two_stage: dict[str, Any] | None = None
         self._edit_version = 0
         self._syncing = False
         self._reading = False
@@ -270,31 +273,18 @@ class Session(Editing, PlanDrawing):
     # ---- parameters -------------------------------------------------------------------------
 
     def params_from_gui(self) -> PlanParameters:
-        """The parameters the widgets show (raises ParameterError when they are invalid)."""
-        g = self.gui
-        values = {n: float(g.params[n].value) for n in NUMERIC_PARAMETERS}
-        return PlanParameters(
-            **values,
-            connectivity=bool(g.connectivity.value),
-            closed_route=bool(g.closed_route.value),
-        )
+        """The parameters the widgets show (raises ParameterError when they are invalid).
+
+        Fields without a control (e.g. ``min_gap_m`` set from code) keep their current value.
+        """
+        return self.gui.read_params(self.params)
 
     def sync_controls(self, params: PlanParameters) -> None:
         """Set the widgets to ``params`` without planning (their callbacks are ignored)."""
         with self._lock:
             self._syncing = True
             try:
-                for n in NUMERIC_PARAMETERS:
-                    h, v = self.gui.params[n], float(getattr(params, n))
-                    h.min, h.max = min(float(h.min), v), max(float(h.max), v)
-                    if float(h.value) != v:
-                        h.value = v
-                for h, v in (
-                    (self.gui.connectivity, params.connectivity),
-                    (self.gui.closed_route, params.closed_route),
-                ):
-                    if bool(h.value) != bool(v):
-                        h.value = bool(v)
+                self.gui.show_params(params)
             finally:
                 self._syncing = False
             self.params = params
@@ -398,9 +388,15 @@ class Session(Editing, PlanDrawing):
         message = plain(str(solver.get("message", "The plan is infeasible.")))
         best = solver.get("max_connectable_overlap_m")
         asked = job.params.min_overlap_m
+        geometry = (
+            " and walls facing two ways (at least "
+            f"{job.params.min_constraint_m:g} m in the weaker direction)"
+            if job.params.registrability == "geometry"
+            else ""
+        )
         why = (
-            f"No plan: with min overlap {asked:g} m the scans cannot all be linked into one "
-            "network."
+            f"No plan: with min overlap {asked:g} m{geometry} the scans cannot all be linked "
+            "into one network."
             if job.params.connectivity
             else "No plan: these values cannot be met."
         )
@@ -427,6 +423,7 @@ class Session(Editing, PlanDrawing):
             d = np.hypot(*(xy[:, None, :] - pins[None, :, :]).transpose(2, 0, 1))
             pinned = d.min(axis=1) < 1e-2
         self.plan, self.plan_params, self.plan_generation = plan, job.params, gen
+        self.two_stage = outcome.two_stage
         self.prepared = outcome.prepared
         self._classes = wall_classes(
             self.site, outcome.prepared.coverage if outcome.prepared else None
@@ -476,7 +473,7 @@ class Session(Editing, PlanDrawing):
             self.site_token = self.app.token_for(site)
             self.frame = sc.Frame.for_site(site)
             self._occ = occluder_index(site)
-            self.plan = self.plan_params = self.prepared = None
+            self.plan = self.plan_params = self.prepared = self.two_stage = None
             self._classes = wall_classes(site, None)
             self.standpoints = empty_standpoints()
             self.selected = None
