@@ -1,5 +1,5 @@
-"""Point-cloud files (cloud_io): PLY through plyfile, PCD through open3d, LAS/LAZ, E57, KITTI,
-XYZ; real files from ../shared/data and hand-made ones."""
+"""Point-cloud files (cloud_io): PLY (plyfile; ASCII vectorised), PCD (numpy; compressed through
+open3d), LAS/LAZ, E57, KITTI, XYZ; real files from ../shared/data and hand-made ones."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from conftest import data_path
 
-from planner.errors import ParameterError, SiteFileError, SiteNotFoundError
+from planner.errors import SiteFileError, SiteNotFoundError
 from planner.rehearsal.cloud_io import read_cloud, read_ply, write_cloud
 from planner.rehearsal.clouds import PointCloud
 
@@ -153,7 +153,7 @@ def test_pcd_errors(tmp_path: Path) -> None:
     )
     with pytest.raises(SiteFileError, match="not a readable PCD"):
         read_cloud(tmp_path / "t.pcd")
-    with pytest.raises(ParameterError, match="no points"):
-        write_cloud(tmp_path / "e.pcd", PointCloud(np.zeros((0, 3))))
-    # The same empty cloud is fine as PLY.
-    assert len(read_cloud(write_cloud(tmp_path / "e.ply", PointCloud(np.zeros((0, 3)))))) == 0
+    # An empty cloud is written and read back as PCD (open3d wrote none) and as PLY.
+    for suffix in (".pcd", ".ply"):
+        empty = read_cloud(write_cloud(tmp_path / f"e{suffix}", PointCloud(np.zeros((0, 3)))))
+        assert empty.xyz.shape == (0, 3)

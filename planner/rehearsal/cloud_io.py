@@ -12,8 +12,10 @@ Formats
   the ``vertex`` element's scalar properties; a ``comment crs EPSG:xxxx`` header line (written
   by :func:`write_cloud`) gives the CRS. CloudCompare's ``scalar_`` prefix is removed
   (``scalar_intensity`` -> ``intensity``).
-- **PCD** v0.7 (ascii, binary, binary_compressed) through open3d's tensor I/O (``open3d.t.io``);
-  ``rgb`` comes back as ``red``/``green``/``blue``, normals as ``normal_x``/``_y``/``_z``.
+- **PCD** v0.7: ``DATA ascii`` and ``binary`` by :mod:`planner.rehearsal.pcd` (numpy, the
+  header-described records in one block), ``binary_compressed`` through open3d's tensor I/O;
+  packed ``rgb`` comes back as ``red``/``green``/``blue``, normals as ``normal_x``/``_y``/``_z``;
+  written as ``DATA binary`` by :mod:`planner.rehearsal.pcd`.
 - **LAS/LAZ** through laspy (LAZ with the lazrs backend); the CRS from the header's WKT/GeoTIFF
   keys when present.
 - **E57** through pye57: every scan, each transformed by its pose into the file's frame.
@@ -37,6 +39,7 @@ from numpy.typing import NDArray
 from planner._files import write_with
 from planner.errors import ParameterError, SiteFileError, SiteNotFoundError
 from planner.rehearsal.clouds import PointCloud
+from planner.rehearsal.pcd import pcd_fields, read_pcd_header, read_pcd_records, write_pcd_binary
 from planner.rehearsal.ply import read_ply, storable, write_ply
 
 #: Coordinates up to this magnitude (metres) are written as float32 (about 0.5 mm resolution at
@@ -139,6 +142,15 @@ def _read_ply_cloud(path: Path) -> PointCloud:
 
 
 def _read_pcd(path: Path) -> PointCloud:
+    header = read_pcd_header(path)
+    if header.data != "binary_compressed":
+        xyz, fields = pcd_fields(read_pcd_records(path, header))
+        return PointCloud(xyz, fields, source=str(path))
+    return _read_pcd_open3d(path)
+
+
+def _read_pcd_open3d(path: Path) -> PointCloud:
+    """``DATA binary_compressed`` (LZF) PCD through open3d's tensor reader."""
     import open3d as o3d
 
     with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
@@ -294,8 +306,6 @@ def write_cloud(path: str | Path, cloud: PointCloud) -> Path:
     ------
     SiteFileError
         Unknown suffix.
-    ParameterError
-        An empty cloud written as PCD (open3d writes no PCD without points).
     """
     path = Path(path)
     suffix = path.suffix.lower()
@@ -338,27 +348,12 @@ def _write_ply_cloud(path: Path, cloud: PointCloud) -> None:
 
 
 def _write_pcd(path: Path, cloud: PointCloud) -> None:
-    import open3d as o3d
-
-    if len(cloud) == 0:
-        raise ParameterError(
-            f"Cannot write {str(path)!r}: the cloud has no points and open3d writes no PCD "
-            "without points. Write it as .ply instead."
-        )
-    pcd = o3d.t.geometry.PointCloud()
-    pcd.point.positions = o3d.core.Tensor(
-        np.ascontiguousarray(cloud.xyz.astype(_coord_dtype(cloud.xyz)))
-    )
+    fields = {}
     for name, arr in cloud.fields.items():
         a = storable(arr)
-        if a is not None and name != "positions":
-            pcd.point[name] = o3d.core.Tensor(
-                np.ascontiguousarray(a.astype(a.dtype.newbyteorder("="))[:, None])
-            )
-    with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
-        ok = o3d.t.io.write_point_cloud(str(path), pcd, write_ascii=False, compressed=False)
-    if not ok:
-        raise SiteFileError(f"open3d could not write the PCD file {str(path)!r}. Check the folder.")
+        if a is not None and a.ndim == 1 and name not in ("x", "y", "z"):
+            fields["_".join(name.split()) or "_"] = a  # a PCD field name is one word
+    write_pcd_binary(path, cloud.xyz, fields, _coord_dtype(cloud.xyz))
 
 
 def _write_las(path: Path, cloud: PointCloud) -> None:
