@@ -2,8 +2,9 @@
 
 Run: ``.venv/bin/python bench/bench_cloud_io.py [--points 2000000] [--ascii-points 100000]``.
 Prints a Markdown table: format, points, read s (``read_cloud``), the library reader it
-replaced (open3d's tensor PCD reader, plyfile for ASCII PLY), write s (``write_cloud``; ASCII
-files are written by plyfile / open3d, as read_cloud never writes ASCII). Best of 3 runs.
+replaced (open3d's tensor PCD reader, plyfile for PLY), write s (``write_cloud``; ASCII files
+are written by numpy / open3d, as write_cloud writes no ASCII). Best of ``--repeat`` runs
+(the ASCII PLY's plyfile read: one run).
 
 The cloud: uniform random points in a 40 m cube shifted to UTM-size coordinates (float64
 coordinates), a float32 intensity and an int32 station field.
@@ -42,14 +43,16 @@ def _plyfile_read(path: Path) -> None:
 
 
 def _write_ascii_ply(path: Path, cloud: PointCloud) -> None:
-    import plyfile
-
-    rec = np.empty(len(cloud), dtype=[("x", "f8"), ("y", "f8"), ("z", "f8"), ("intensity", "f4"),
-                                      ("station", "i4")])  # fmt: skip
-    rec["x"], rec["y"], rec["z"] = cloud.xyz.T
-    rec["intensity"] = cloud.fields["intensity"]
-    rec["station"] = cloud.fields["station"]
-    plyfile.PlyData([plyfile.PlyElement.describe(rec, "vertex")], text=True).write(str(path))
+    """An ASCII PLY as plyfile would write it (plyfile's own text writer takes minutes)."""
+    head = (
+        f"ply\nformat ascii 1.0\ncomment bench\nelement vertex {len(cloud)}\nproperty double x\n"
+        "property double y\nproperty double z\nproperty float intensity\nproperty int station\n"
+        "end_header\n"
+    )
+    table_ = np.column_stack([cloud.xyz, cloud.fields["intensity"], cloud.fields["station"]])
+    with open(path, "w") as fh:
+        fh.write(head)
+        np.savetxt(fh, table_, fmt=["%.17g", "%.17g", "%.17g", "%.9g", "%d"])
 
 
 def _write_o3d_pcd(path: Path, cloud: PointCloud, *, ascii: bool, compressed: bool) -> None:
@@ -101,7 +104,7 @@ def main() -> None:
         np.testing.assert_allclose(back.xyz, small.xyz, rtol=1e-12)
         _, t_ref = timed(lambda: _plyfile_read(path), 1)
         rows.append(("PLY ascii", f"{len(small):,}", f"{t_r:.3f}", f"{t_ref:.3f} (plyfile)",
-                     f"{t_w:.3f} (plyfile)"))  # fmt: skip
+                     f"{t_w:.3f} (np.savetxt)"))  # fmt: skip
         path = d / "a.pcd"
         _, t_w = timed(lambda: _write_o3d_pcd(path, small, ascii=True, compressed=False), 1)
         back, t_r = timed(lambda: read_cloud(path), r)

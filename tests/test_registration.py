@@ -27,6 +27,7 @@ from planner.rehearsal.registration import (
     edges_from_plan,
     horizontal_spread,
     optimise_pose_graph,
+    optimise_pose_graph_open3d,
     pose_difference,
     register_pair,
     register_scans,
@@ -235,7 +236,12 @@ def test_constraint_analysis_of_simple_geometry() -> None:
     assert h[0] == pytest.approx(0.0) and abs(d[1]) == pytest.approx(1.0)  # slide along y
 
 
-def test_pose_graph_recovers_a_consistent_network() -> None:
+def _open3d_poses(start, edges, tr, info, *, fixed):  # type: ignore[no-untyped-def]
+    return optimise_pose_graph_open3d(start, edges, tr, info, fixed=fixed)[0]
+
+
+@pytest.mark.parametrize("solve", [optimise_pose_graph, _open3d_poses], ids=["lm", "open3d"])
+def test_pose_graph_recovers_a_consistent_network(solve) -> None:  # type: ignore[no-untyped-def]
     rng = np.random.default_rng(1)
     true = np.stack([yaw_pose(*rng.uniform(-20, 20, 2), 1.5, rng.uniform(0, 6)) for _ in range(5)])
     edges = np.array([[0, 1], [1, 2], [2, 3], [3, 4], [4, 0], [0, 2]])
@@ -244,7 +250,7 @@ def test_pose_graph_recovers_a_consistent_network() -> None:
     start = true.copy()
     for i in range(1, 5):
         start[i] = true[i] @ yaw_pose(0.3, -0.2, 0.05, 0.03)
-    out = optimise_pose_graph(start, edges, tr, info, fixed=0)
+    out = solve(start, edges, tr, info, fixed=0)
     for i in range(5):
         dt, da = pose_difference(true[i], out[i])
         assert dt < 1e-6 and da < 1e-5
@@ -254,11 +260,124 @@ def test_pose_graph_recovers_a_consistent_network() -> None:
 
     info_y = info.copy()
     info_y[:, 4, 4] = 0.0
-    out = optimise_pose_graph(start[:2], edges[:1], tr[:1], info_y[:1], fixed=0)
+    out = solve(start[:2], edges[:1], tr[:1], info_y[:1], fixed=0)
     r0 = _edge_residual(start[0], start[1], tr[0])
     r1 = _edge_residual(out[0], out[1], tr[0])
     assert np.abs(r1[[0, 1, 2, 3, 5]]).max() < 1e-6
     assert abs(r1[4]) < abs(r0[4]) + 0.5
+
+
+def test_open3d_information_is_moved_by_the_adjoint() -> None:
+    """open3d linearises inv(T_ab) inv(P_a) P_b (b's frame), ours log(inv(P_a) P_b inv(T_ab))
+    (a's frame): the same motion, r_a = Ad(T_ab) r_b, so the costs agree to second order."""
+    from planner.rehearsal.registration.posegraph import _adjoint, _open3d_information
+    from planner.rehearsal.registration.se3 import _exp, _log
+
+    rng = np.random.default_rng(7)
+    t = yaw_pose(12.0, -30.0, 1.0, 1.1) @ _exp(np.r_[0.1, -0.2, 0.05, 0.0, 0.0, 0.0])
+    xi = 1e-5 * rng.normal(size=6)  # first order: the second-order term is ~|xi|^2 |t| = 3e-9
+    np.testing.assert_allclose(_log(t @ _exp(xi) @ np.linalg.inv(t)), _adjoint(t) @ xi, atol=1e-8)
+    assert np.abs(_adjoint(t) @ xi - xi).max() > 1e-5  # the adjoint matters at 30 m
+    a = rng.normal(size=(6, 6))
+    lam_a = a @ a.T
+    lam_b = _open3d_information(t, lam_a)
+    r_a = _adjoint(t) @ xi
+    assert float(xi @ lam_b @ xi) == pytest.approx(float(r_a @ lam_a @ r_a), rel=1e-12)
+
+
+def test_open3d_and_lm_reach_the_same_optimum_on_anisotropic_graphs() -> None:
+    """Independent re-check: both back ends minimise pose_graph_cost; on a ring with chords,
+    anisotropic information and ICP-sized edge noise (1e-5 rad, 10 um) they end at the same
+    poses. (They differ at second order in the residual -- open3d linearises the rotation as
+    (R - R^T) / 2 -- so with 1e-3 rad noise they are 0.35 mm apart.)"""
+    from planner.rehearsal.registration import pose_graph_cost
+    from planner.rehearsal.registration.se3 import _exp
+
+    rng = np.random.default_rng(3)
+    k = 6
+    true = np.stack([yaw_pose(*rng.uniform(-30, 30, 2), 1.5, rng.uniform(0, 6)) for _ in range(k)])
+    edges = np.array([[i, (i + 1) % k] for i in range(k)] + [[0, 3], [1, 4]])
+    tr = np.stack(
+        [np.linalg.solve(true[a], true[b]) @ _exp(1e-5 * rng.normal(size=6)) for a, b in edges]
+    )
+    info = []
+    for _ in edges:
+        q = rng.normal(size=(6, 6))
+        info.append(q @ np.diag([1e5, 1e5, 1e4, 1e4, 1e3, 1e2]) @ q.T)
+    start = np.stack([t @ yaw_pose(0.2, -0.1, 0.0, 0.02) for t in true])
+    start[0] = true[0]
+    lm = optimise_pose_graph(start, edges, tr, np.stack(info), fixed=0)
+    o3d_, kept = optimise_pose_graph_open3d(start, edges, tr, np.stack(info), fixed=0)
+    assert kept.all()
+    c_lm, c_o3d = (pose_graph_cost(p, edges, tr, np.stack(info)) for p in (lm, o3d_))
+    assert c_o3d == pytest.approx(c_lm, rel=1e-4)
+    for i in range(k):
+        dt, da = pose_difference(lm[i], o3d_[i])
+        assert dt < 5e-6 and da < 2e-5
+    np.testing.assert_allclose(o3d_[0], start[0], atol=1e-12)  # the fixed node stays
+
+
+def test_open3d_ridge_stops_drift_in_a_free_direction() -> None:
+    """A 3 x 4 grid of stations (random headings, 2 deg / 0.3 m start errors) whose edges all
+    leave world y free (walls facing x and the ground only; the measured y is the start's, as
+    the degeneracy-aware ICP returns it): without the ridge open3d's LM moves stations
+    tens of metres along y (177 m in the benchmark's grid); with it they stay at the start's
+    scale."""
+    from planner.rehearsal.registration import posegraph
+    from planner.rehearsal.registration.se3 import _exp, _information
+
+    rng = np.random.default_rng(0)
+    xy = np.array([(25.0 * i, 25.0 * j) for j in range(3) for i in range(4)])
+    true = np.stack([yaw_pose(x, y, 1.5, rng.uniform(0, 2 * math.pi)) for x, y in xy])
+    start = np.stack([t @ yaw_pose(*rng.normal(0, 0.2, 2), 0.0, math.radians(2.0)) for t in true])
+    start[0] = true[0]
+    edges = np.array([(a, b) for a in range(12) for b in range(a + 1, 12)
+                      if np.linalg.norm(xy[a] - xy[b]) < 36.0])  # fmt: skip
+    tr, info = [], []
+    for a, b in edges:
+        mid = 0.5 * (xy[a] + xy[b])
+        pw = np.column_stack([rng.choice([-12.0, 12.0], 3000) + mid[0],
+                              rng.uniform(-10, 10, 3000) + mid[1],
+                              rng.uniform(0, 5, 3000)])  # fmt: skip
+        nw = np.tile([1.0, 0.0, 0.0], (3000, 1))
+        ground = rng.uniform(size=3000) < 0.4
+        pw[ground, 2] = 0.0
+        nw[ground] = [0.0, 0.0, 1.0]
+        info.append(_information((pw - true[a][:3, 3]) @ true[a][:3, :3], nw @ true[a][:3, :3],
+                                 np.ones(3000)))  # fmt: skip
+        noise = np.r_[rng.normal(0, 2e-5, 3), rng.normal(0, 5e-4, 3)]
+        pb = true[a] @ np.linalg.solve(true[a], true[b]) @ _exp(noise)
+        pb[1, 3] = (true[a] @ np.linalg.solve(start[a], start[b]))[1, 3]  # y: the start's
+        tr.append(np.linalg.solve(true[a], pb))
+    args = (start, edges, np.stack(tr), np.stack(info))
+    ridge = posegraph.OPEN3D_RIDGE
+    try:
+        posegraph.OPEN3D_RIDGE = 0.0
+        drift = optimise_pose_graph_open3d(*args, fixed=0)[0]
+    finally:
+        posegraph.OPEN3D_RIDGE = ridge
+    kept = optimise_pose_graph_open3d(*args, fixed=0)[0]
+    assert np.abs(drift[:, 1, 3] - true[:, 1, 3]).max() > 20.0
+    # with the ridge: the y of the measured (start) relative poses, composed over up to five
+    # edges with 2 deg heading errors at 25 m (measured 1.97 m)
+    assert np.abs(kept[:, 1, 3] - true[:, 1, 3]).max() < 3.0
+    np.testing.assert_allclose(kept[:, 0, 3], true[:, 0, 3], atol=0.01)  # x is measured
+
+
+def test_open3d_line_process_prunes_a_wrong_loop_closure() -> None:
+    rng = np.random.default_rng(1)
+    true = np.stack([yaw_pose(*rng.uniform(-20, 20, 2), 1.5, rng.uniform(0, 6)) for _ in range(5)])
+    edges = np.array([[0, 1], [1, 2], [2, 3], [3, 4], [4, 0], [0, 2]])
+    tr = np.stack([np.linalg.solve(true[a], true[b]) for a, b in edges])
+    tr[5] = tr[5] @ yaw_pose(0.5, 0.0, 0.0, 0.09)  # the chord 0-2 converged 0.5 m / 5 deg off
+    info = np.stack([np.diag([1e4, 1e4, 1e4, 1e3, 1e3, 1e3])] * len(edges))
+    loops = np.array([False] * 4 + [True, True])
+    out, kept = optimise_pose_graph_open3d(true, edges, tr, info, fixed=0, uncertain=loops)
+    assert kept.tolist() == [True] * 5 + [False]
+    assert max(pose_difference(true[i], out[i])[0] for i in range(5)) < 1e-6
+    # Without the line process the chord pulls the ring off.
+    out, kept = optimise_pose_graph_open3d(true, edges, tr, info, fixed=0)
+    assert kept.all() and max(pose_difference(true[i], out[i])[0] for i in range(5)) > 0.05
 
 
 def test_bad_edges_are_rejected(campus) -> None:  # type: ignore[no-untyped-def]

@@ -54,16 +54,19 @@ Network
      are left out. Stations are grouped into connected components of the remaining edges; only
      the anchor's component is registered, and a station with no edge to it is reported as
      *not registrable* and is not merged.
-(R4) Pose graph per component: our own Levenberg-Marquardt
-     (:func:`~planner.rehearsal.registration.posegraph.optimise_pose_graph`; open3d's pose
-     graph is not used), the anchor held fixed, node poses started along a maximum-fitness
-     spanning tree. Each edge's information matrix is its weighted point-to-plane normal
-     matrix, so a direction the shared geometry does not constrain gets no weight.
+(R4) Pose graph per component, the anchor held fixed, node poses started along a
+     maximum-fitness spanning tree. Each edge's information matrix is its weighted
+     point-to-plane normal matrix, so a direction the shared geometry does not constrain gets
+     no weight. Back end (``RegistrationOptions.pose_graph``, :mod:`.posegraph`): open3d's
+     ``PoseGraph`` + ``global_optimization`` (Levenberg-Marquardt; default), the information
+     moved into the frame of open3d's residual and a 1e-9 ridge added; ``"open3d-loops"``
+     marks the edges off the spanning tree as loop closures open3d's line process may prune;
+     ``"lm"`` is our own Levenberg-Marquardt (:func:`.posegraph.optimise_pose_graph`).
 (R4') An edge whose ICP result the optimised network contradicts by more than
      ``max_graph_residual_m`` (RMS motion of its matched points) converged to a wrong alignment
      (e.g. turned by 90 degrees between orthogonal walls): the worst such edge is marked
-     ``inconsistent`` and dropped, and (R3)-(R4) are repeated. A weak prior ties every node to
-     its start pose so that a direction no edge constrains stays where it started.
+     ``inconsistent`` and dropped, and (R3)-(R4) are repeated. A direction no edge constrains
+     stays near its start: the ridge (open3d) or a weak prior towards the start poses (lm).
 (R5) Per station the optimised pose and, when the true pose is known (simulation), its error;
      per edge, the disagreement between its ICP result and the optimised poses.
 (R6) Per station a status -- ``registered``, ``weakly constrained``, ``inconsistent`` or ``not
@@ -105,7 +108,11 @@ from planner.rehearsal.registration.options import (
     STATION_WEAK,
     RegistrationOptions,
 )
-from planner.rehearsal.registration.posegraph import optimise_pose_graph, pose_graph_cost
+from planner.rehearsal.registration.posegraph import (
+    optimise_pose_graph,
+    optimise_pose_graph_open3d,
+    pose_graph_cost,
+)
 from planner.rehearsal.registration.register import (
     register_pair,
     register_scans,
@@ -157,6 +164,7 @@ __all__ = [
     "horizontal_spread",
     "load_scan_dir",
     "optimise_pose_graph",
+    "optimise_pose_graph_open3d",
     "pose_difference",
     "pose_graph_cost",
     "register_pair",

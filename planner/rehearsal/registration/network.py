@@ -82,8 +82,10 @@ def _solve_once(
     good: NDArray[np.bool_],
     anchor_id: int | None,
     anchor_pose: NDArray[np.float64] | str,
+    opts: RegistrationOptions | None = None,
 ) -> tuple[NDArray[np.int64], int, NDArray[np.float64], NDArray[np.float64]]:
     """(R4) Components of the ``good`` edges and a pose graph per component."""
+    o = opts or RegistrationOptions()
     k = len(scans.station_ids)
     comp, anchor = _components(scans.station_ids, ia[good], ib[good], anchor_id)
     p0 = anchor_pose_of(scans, anchor, anchor_pose)
@@ -99,7 +101,7 @@ def _solve_once(
                 poses[root] = root_pose
             continue
         sel = np.flatnonzero(good & (comp[ia] == c))
-        for i, p in _optimise_component(
+        solved, _ = _optimise_component(
             members,
             root,
             root_pose,
@@ -108,7 +110,10 @@ def _solve_once(
             np.stack([fits[j].transform for j in sel]),
             np.array([fits[j].fitness for j in sel]),
             [fits[j].information for j in sel],
-        ).items():
+            backend=o.pose_graph,
+            prune_distance_m=o.max_graph_residual_m,
+        )  # an edge open3d's line process pruned is left to (R4') below
+        for i, p in solved.items():
             poses[i] = p
         for j in sel:
             residual[j] = _residual_m(poses[ia[j]], poses[ib[j]], fits[j])
@@ -130,7 +135,7 @@ def solve_network(
     inconsistent = np.zeros(len(fits), dtype=bool)
     while True:
         comp, anchor, poses, residual = _solve_once(
-            scans, ia, ib, fits, good, anchor_id, anchor_pose
+            scans, ia, ib, fits, good, anchor_id, anchor_pose, opts
         )
         over = good & (residual > opts.max_graph_residual_m)
         if not over.any():

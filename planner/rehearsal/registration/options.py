@@ -82,6 +82,10 @@ class RegistrationOptions:
         backs up FPFH + RANSAC when a pose is missing.
     seed : int
         Seed of open3d's random generator (RANSAC).
+    pose_graph : {"open3d", "open3d-loops", "lm"}
+        Pose-graph back end (R4, :mod:`~planner.rehearsal.registration.posegraph`): open3d's
+        ``global_optimization`` (default); the same with the edges off the start tree as
+        loop closures open3d's line process may prune; or our own Levenberg-Marquardt.
     """
 
     levels: tuple[tuple[float, float], ...] = ((0.5, 2.5), (0.25, 1.0), (0.1, 0.4))
@@ -105,6 +109,7 @@ class RegistrationOptions:
     search_cell_m: float = 0.5
     search_step_deg: float = 3.0
     seed: int = 0
+    pose_graph: str = "open3d"
 
     def __post_init__(self) -> None:
         try:
@@ -148,6 +153,10 @@ class RegistrationOptions:
         ):
             if not getattr(self, name) > 0:
                 raise ParameterError(f"{name} must be > 0, got {getattr(self, name)}.")
+        if self.pose_graph not in ("open3d", "open3d-loops", "lm"):
+            raise ParameterError(
+                f"pose_graph must be 'open3d', 'open3d-loops' or 'lm', got {self.pose_graph!r}."
+            )
         if not 0 <= self.weak_eigenvalue < 1:
             raise ParameterError(f"weak_eigenvalue must lie in [0, 1), got {self.weak_eigenvalue}.")
 

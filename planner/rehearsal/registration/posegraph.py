@@ -1,4 +1,17 @@
-"""(R4) Pose graph: components, spanning-tree start and Levenberg-Marquardt."""
+"""(R4) Pose graph: components, spanning-tree start and two interchangeable back ends.
+
+- ``"lm"`` (default): our own Levenberg-Marquardt, :func:`optimise_pose_graph` -- numpy/scipy,
+  central-difference Jacobians of right perturbations, the anchor held fixed, and a weak prior
+  (1e-9 of the mean edge information) towards the spanning-tree start, so a direction no edge
+  constrains keeps its start value.
+- ``"open3d"``: open3d's ``PoseGraph`` + ``global_optimization`` with
+  ``GlobalOptimizationLevenbergMarquardt`` (:func:`optimise_pose_graph_open3d`): the same edges
+  and information matrices (moved into the frame of open3d's residual, :func:`_open3d_information`),
+  every non-tree edge an ``uncertain`` loop closure whose line process may prune it.
+
+Both minimise the same cost (:func:`pose_graph_cost`); the README's "Rehearsal" benchmark
+section has the comparison that decided the default.
+"""
 
 from __future__ import annotations
 
@@ -7,6 +20,9 @@ from numpy.typing import NDArray
 
 from planner.errors import ParameterError
 from planner.rehearsal.registration.se3 import _edge_residual, _exp, _log
+
+#: Pose-graph back ends (module docstring).
+POSE_GRAPH_BACKENDS = ("open3d", "open3d-loops", "lm")
 
 
 def _components(
@@ -53,8 +69,22 @@ def _optimise_component(
     tr: NDArray[np.float64],
     fitness: NDArray[np.float64],
     info: list[NDArray[np.float64]],
-) -> dict[int, NDArray[np.float64]]:
-    """(R4) Pose-graph optimisation of one component; returns station index -> pose."""
+    backend: str = "lm",
+    prune_distance_m: float = 0.02,
+) -> tuple[dict[int, NDArray[np.float64]], NDArray[np.bool_]]:
+    """(R4) Pose-graph optimisation of one component.
+
+    ``backend`` is ``"open3d"`` (:func:`optimise_pose_graph_open3d`, every edge certain),
+    ``"open3d-loops"`` (the same, the edges off the spanning tree as uncertain loop closures with
+    line-process scale ``prune_distance_m``) or ``"lm"`` (:func:`optimise_pose_graph`).
+
+    Returns
+    -------
+    poses : dict
+        Station index -> optimised pose.
+    kept : ndarray, shape (E,), bool
+        False for an edge the back end pruned itself (open3d's line process; never for "lm").
+    """
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import minimum_spanning_tree
 
@@ -66,11 +96,13 @@ def _optimise_component(
     lb = np.array([local[int(i)] for i in ib])
     tree = minimum_spanning_tree(coo_matrix((w, (la, lb)), shape=(m, m))).tocoo()
     nbrs: dict[int, list[tuple[int, int, bool]]] = {n: [] for n in range(m)}
+    on_tree = np.zeros(len(la), dtype=bool)
     lookup: dict[tuple[int, int], int] = {}
     for j, (x, y) in enumerate(zip(la, lb, strict=True)):
         lookup.setdefault((int(x), int(y)), j)
     for x, y in zip(tree.row, tree.col, strict=True):
         j = lookup.get((int(x), int(y)), lookup.get((int(y), int(x)), -1))
+        on_tree[j] = True
         forward = (int(la[j]), int(lb[j])) == (int(x), int(y))
         nbrs[int(x)].append((int(y), j, forward))
         nbrs[int(y)].append((int(x), j, not forward))
@@ -90,8 +122,22 @@ def _optimise_component(
                 init[v_] = init[u] @ np.linalg.inv(tr[j])
             stack.append(v_)
     edges_local = np.stack([la, lb], axis=1)
-    poses = optimise_pose_graph(np.stack(init), edges_local, tr, np.stack(info), fixed=r)
-    return {int(members[n]): poses[n] for n in range(m)}
+    if backend in ("open3d", "open3d-loops"):
+        poses, kept = optimise_pose_graph_open3d(
+            np.stack(init),
+            edges_local,
+            tr,
+            np.stack(info),
+            fixed=r,
+            uncertain=~on_tree if backend == "open3d-loops" else None,
+            prune_distance_m=prune_distance_m,
+        )
+    elif backend == "lm":
+        poses = optimise_pose_graph(np.stack(init), edges_local, tr, np.stack(info), fixed=r)
+        kept = np.ones(len(la), dtype=bool)
+    else:
+        raise ParameterError(f"pose_graph must be one of {POSE_GRAPH_BACKENDS}, got {backend!r}.")
+    return {int(members[n]): poses[n] for n in range(m)}, kept
 
 
 def pose_graph_cost(
@@ -222,3 +268,123 @@ def optimise_pose_graph(
         if not improved or done:
             break
     return p
+
+
+def _adjoint(t: NDArray[np.float64]) -> NDArray[np.float64]:
+    """6x6 adjoint of a rigid transform in (rotation, translation) order:
+    ``T exp(xi) inv(T) = exp(Ad(T) xi)``."""
+    rot, p = t[:3, :3], t[:3, 3]
+    skew = np.array([[0.0, -p[2], p[1]], [p[2], 0.0, -p[0]], [-p[1], p[0], 0.0]])
+    ad = np.zeros((6, 6))
+    ad[:3, :3] = rot
+    ad[3:, 3:] = rot
+    ad[3:, :3] = skew @ rot
+    return ad
+
+
+def _open3d_information(
+    transform: NDArray[np.float64], information: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """An edge's information in the frame of open3d's residual.
+
+    Ours is about a's frame, ``r_a = log(inv(P_a) P_b inv(T_ab))``; open3d's pose graph (source
+    b, target a, transformation ``T_ab``) linearises ``inv(T_ab) inv(P_a) P_b``, the same small
+    motion in b's frame: ``r_a = Ad(T_ab) r_b``, so ``Lambda_b = Ad^T Lambda_a Ad``.
+    """
+    ad = _adjoint(transform)
+    out = ad.T @ information @ ad
+    return np.asarray(0.5 * (out + out.T), dtype=np.float64)
+
+
+#: Ridge added to each edge's information for open3d, as a share of its mean eigenvalue: the
+#: counterpart of the LM's weak prior. Without it open3d's LM lets a direction no edge
+#: constrains drift (measured: 168 m on a grid whose edges all leave y free; 2 m with it,
+#: where the start was).
+OPEN3D_RIDGE = 1e-9
+
+
+def optimise_pose_graph_open3d(
+    poses: NDArray[np.float64],
+    edges: NDArray[np.int64],
+    transforms: NDArray[np.float64],
+    information: NDArray[np.float64],
+    *,
+    fixed: int,
+    uncertain: NDArray[np.bool_] | None = None,
+    prune_distance_m: float = 0.02,
+    max_iterations: int = 100,
+    frame: str = "b",
+) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """open3d's ``global_optimization`` (Levenberg-Marquardt) on the same pose graph.
+
+    Each edge becomes ``PoseGraphEdge(source=b, target=a, T_ab, information)`` (open3d's
+    convention ``T_ab = inv(P_a) P_b``); node ``fixed`` is open3d's ``reference_node`` (its
+    pose is restored afterwards; open3d itself optimises every node). Edges flagged
+    ``uncertain`` are loop closures with a line process (Choi et al. 2015): open3d prunes one
+    whose confidence ends below ``edge_prune_threshold`` (0.25), i.e. whose residual motion
+    exceeds about ``prune_distance_m`` (the line-process weight is ``prune_distance_m^2`` times
+    the mean ``information[5, 5]``, a number of matches).
+
+    Parameters
+    ----------
+    poses, edges, transforms, information
+        As :func:`pose_graph_cost` (information in a's frame).
+    fixed : int
+        Node held (gauge).
+    uncertain : ndarray, shape (E,), bool, optional
+        Loop-closure edges open3d may prune (default none).
+    prune_distance_m : float
+        open3d's ``max_correspondence_distance`` (line-process scale), metres.
+    max_iterations : int
+    frame : {"b", "a"}
+        ``"b"`` passes the information moved into open3d's residual frame
+        (:func:`_open3d_information`); ``"a"`` passes ours unchanged (benchmark only: the naive
+        use, wrong by the adjoint).
+
+    Returns
+    -------
+    poses : ndarray, shape (m, 4, 4)
+    kept : ndarray, shape (E,), bool
+        False for the loop closures open3d pruned.
+    """
+    import open3d as o3d
+
+    reg = o3d.pipelines.registration
+    p = np.array(poses, dtype=np.float64, copy=True)
+    unc = np.zeros(len(edges), dtype=bool) if uncertain is None else np.asarray(uncertain, bool)
+    kept = np.ones(len(edges), dtype=bool)
+    if len(p) < 2 or len(edges) == 0:
+        return p, kept
+    graph = reg.PoseGraph()
+    for pose in p:
+        graph.nodes.append(reg.PoseGraphNode(pose))
+    for j, ((a, b), tab, lam) in enumerate(zip(edges, transforms, information, strict=True)):
+        info = _open3d_information(tab, lam) if frame == "b" else np.asarray(lam, np.float64)
+        info = info + OPEN3D_RIDGE * float(np.trace(info)) / 6.0 * np.eye(6)
+        graph.edges.append(
+            reg.PoseGraphEdge(int(b), int(a), tab, info, uncertain=bool(unc[j]), confidence=1.0)
+        )
+    criteria = reg.GlobalOptimizationConvergenceCriteria()
+    criteria.max_iteration = max_iterations
+    # open3d's defaults (1e-6 relative increment of the pose vector, world metres) stop ~5 um
+    # short on a 40 m graph; these run to the float limit in a few more iterations.
+    criteria.min_relative_increment = 1e-12
+    criteria.min_relative_residual_increment = 1e-12
+    criteria.min_right_term = 1e-12
+    criteria.min_residual = 1e-30
+    option = reg.GlobalOptimizationOption(
+        max_correspondence_distance=prune_distance_m,
+        edge_prune_threshold=0.25,
+        preference_loop_closure=1.0,
+        reference_node=int(fixed),
+    )
+    with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
+        reg.global_optimization(graph, reg.GlobalOptimizationLevenbergMarquardt(), criteria, option)
+    out = np.stack([np.asarray(n.pose, dtype=np.float64) for n in graph.nodes])
+    # open3d returns the graph without the pruned edges, the others in their order.
+    left = [(int(e.source_node_id), int(e.target_node_id)) for e in graph.edges]
+    k = 0
+    for j, (a, b) in enumerate(edges):
+        kept[j] = k < len(left) and left[k] == (int(b), int(a))
+        k += int(kept[j])
+    return out, kept
