@@ -1,16 +1,23 @@
-"""(R4) Pose graph: components, spanning-tree start and two interchangeable back ends.
+"""(R4) Pose graph: components, spanning-tree start and three back ends
+(``RegistrationOptions.pose_graph``).
 
-- ``"lm"`` (default): our own Levenberg-Marquardt, :func:`optimise_pose_graph` -- numpy/scipy,
+- ``"open3d"`` (default): open3d's ``PoseGraph`` + ``global_optimization`` with
+  ``GlobalOptimizationLevenbergMarquardt`` (:func:`optimise_pose_graph_open3d`): one
+  ``PoseGraphEdge`` per working edge (source b, target a, the ICP transform ``T_ab``), its
+  information -- the weighted point-to-plane normal matrix ICP computed -- moved into the frame
+  of open3d's residual (:func:`_open3d_information`) plus a ridge of :data:`OPEN3D_RIDGE` of its
+  mean eigenvalue (against drift in directions no edge constrains), every edge certain, the
+  anchor as ``reference_node``, convergence thresholds tightened to 1e-12.
+- ``"open3d-loops"``: the same, the edges off the spanning tree ``uncertain`` loop closures that
+  open3d's line process may prune.
+- ``"lm"``: our own Levenberg-Marquardt, :func:`optimise_pose_graph` -- numpy/scipy,
   central-difference Jacobians of right perturbations, the anchor held fixed, and a weak prior
   (1e-9 of the mean edge information) towards the spanning-tree start, so a direction no edge
   constrains keeps its start value.
-- ``"open3d"``: open3d's ``PoseGraph`` + ``global_optimization`` with
-  ``GlobalOptimizationLevenbergMarquardt`` (:func:`optimise_pose_graph_open3d`): the same edges
-  and information matrices (moved into the frame of open3d's residual, :func:`_open3d_information`),
-  every non-tree edge an ``uncertain`` loop closure whose line process may prune it.
 
-Both minimise the same cost (:func:`pose_graph_cost`); the README's "Rehearsal" benchmark
-section has the comparison that decided the default.
+All minimise :func:`pose_graph_cost` (open3d with its first-order residual: the optima agree
+to micrometres at ICP-sized edge noise); the README's "Rehearsal" benchmark section has the
+comparison that decided the default (same poses, 40-70x faster).
 """
 
 from __future__ import annotations
@@ -349,6 +356,10 @@ def optimise_pose_graph_open3d(
     """
     import open3d as o3d
 
+    if frame not in ("a", "b"):
+        raise ParameterError(f"frame must be 'a' or 'b', got {frame!r}.")
+    if not 0 <= fixed < len(poses):
+        raise ParameterError(f"fixed must name one of the {len(poses)} nodes, got {fixed}.")
     reg = o3d.pipelines.registration
     p = np.array(poses, dtype=np.float64, copy=True)
     unc = np.zeros(len(edges), dtype=bool) if uncertain is None else np.asarray(uncertain, bool)
