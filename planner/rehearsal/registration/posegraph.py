@@ -17,7 +17,7 @@
 
 All minimise :func:`pose_graph_cost` (open3d with its first-order residual: the optima agree
 to micrometres at ICP-sized edge noise); the README's "Rehearsal" benchmark section has the
-comparison that decided the default (same poses, 40-70x faster).
+comparison that decided the default (same poses, 10-230x faster).
 """
 
 from __future__ import annotations
