@@ -32,7 +32,13 @@ import time
 from _common import HELSINKI, SAMPLES, helsinki_bbox, table
 
 from planner.coverage.pieces import cover_problem
-from planner.network.milp import CONNECTIVITY_MODELS, NetworkOptions, NetworkResult, solve_network
+from planner.network.milp import (
+    CONNECTIVITY_MODELS,
+    NetworkOptions,
+    NetworkProgress,
+    NetworkResult,
+    solve_network,
+)
 from planner.network.problem import CoverProblem
 from planner.params import PlanParameters
 from planner.pipeline import prepare
@@ -56,13 +62,25 @@ def load(name: str) -> Site | None:
     return load_site(SAMPLES / f"{name}.geojson")
 
 
-def solve(problem: CoverProblem, model: str, time_limit_s: float, seed: int) -> NetworkResult:
+def _print_progress(p: NetworkProgress) -> None:
+    if p.chosen is not None or p.stage in ("cover bound", "done"):
+        print(
+            f"    {p.seconds:8.1f} s {p.stage:11s} plan {p.objective} bound {p.bound:g}",
+            file=sys.stderr,
+            flush=True,
+        )
+
+
+def solve(
+    problem: CoverProblem, model: str, time_limit_s: float, seed: int, verbose: bool = False
+) -> NetworkResult:
     conn = model != "cover"
     opts = NetworkOptions(
         connectivity=conn,
         connectivity_model=model if conn else "cuts",
         time_limit_s=time_limit_s,
         seed=seed,
+        on_progress=_print_progress if verbose else None,
     )
     res = solve_network(problem, opts)
     print(
@@ -71,6 +89,8 @@ def solve(problem: CoverProblem, model: str, time_limit_s: float, seed: int) -> 
         file=sys.stderr,
         flush=True,
     )
+    if verbose and res.objective is not None:
+        print(f"  plan rows: {res.chosen.tolist()}", file=sys.stderr, flush=True)
     return res
 
 
@@ -98,7 +118,12 @@ def row(name: str, label: str, model: str, res: NetworkResult, geometry_s: float
 
 
 def run_site(
-    name: str, models: list[str], time_limit_s: float, seed: int, overlaps: list[float]
+    name: str,
+    models: list[str],
+    time_limit_s: float,
+    seed: int,
+    overlaps: list[float],
+    verbose: bool = False,
 ) -> list[list]:
     site = load(name)
     if site is None:
@@ -115,7 +140,7 @@ def run_site(
         for ov in overlaps:
             at = dataclasses.replace(problem, min_overlap_m=ov)
             for model in models:
-                res = solve(at, model, time_limit_s, seed)
+                res = solve(at, model, time_limit_s, seed, verbose)
                 out.append(row(name, f"{ov:g}", model, res, geometry_s))
         return out
     first = None
@@ -146,11 +171,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--overlaps", default="", help="comma-separated min_overlap_m values (default: paper's)"
     )
+    ap.add_argument(
+        "--verbose", action="store_true", help="print every better plan/bound and the plan rows"
+    )
     args = ap.parse_args(argv)
     rows: list[list] = []
     for name in args.sites.split(","):
         overlaps = [float(v) for v in args.overlaps.split(",") if v]
-        rows += run_site(name, args.models.split(","), args.time_limit_s, args.seed, overlaps)
+        rows += run_site(
+            name, args.models.split(","), args.time_limit_s, args.seed, overlaps, args.verbose
+        )
     print(table(HEADERS, rows))
     worse = [r for r in rows if isinstance(r[7], int) and isinstance(r[4], int) and r[7] > r[4]]
     if worse:

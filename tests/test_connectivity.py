@@ -106,3 +106,33 @@ def test_spanning_forest_has_the_thresholded_components() -> None:
         b = connected_components(full, directed=False)[1]
         same = {(x, y) for x, y in itertools.combinations(range(n), 2) if a[x] == a[y]}
         assert same == {(x, y) for x, y in itertools.combinations(range(n), 2) if b[x] == b[y]}
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_overlap_adjacency_is_the_thresholded_overlap(seed: int) -> None:
+    """The fast CSR construction equals the definition: ``overlap >= L`` off the diagonal."""
+    problem = random_problem(seed, n_cand=15, n_pieces=12)
+    dense = problem.overlap_m.toarray()
+    rows = np.array([0, 3, 4, 7, 11, 14])
+    for threshold in (0.5, 5.0, float(np.median(dense[dense > 0]))):
+        want = dense >= threshold - 1e-9
+        np.fill_diagonal(want, False)
+        got = overlap_adjacency(problem, min_overlap_m=threshold)
+        assert got.dtype == bool and got.has_sorted_indices
+        np.testing.assert_array_equal(got.toarray(), want)
+        sub = overlap_adjacency(problem, min_overlap_m=threshold, rows=rows)
+        np.testing.assert_array_equal(sub.toarray(), want[np.ix_(rows, rows)])
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_precomputed_matrices_give_the_same_report(seed: int) -> None:
+    from planner.network.connectivity import target_matrix
+
+    problem = random_problem(seed, n_cand=10, n_pieces=14)
+    a = analyse_connectivity(problem)
+    b = analyse_connectivity(
+        problem, cover=target_matrix(problem), adjacency=overlap_adjacency(problem)
+    )
+    assert a.feasible == b.feasible and a.max_connectable_overlap_m == b.max_connectable_overlap_m
+    np.testing.assert_array_equal(a.component, b.component)
+    np.testing.assert_array_equal(a.feasible_components, b.feasible_components)

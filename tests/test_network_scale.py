@@ -170,6 +170,52 @@ def test_packing_bound_by_hand() -> None:
     cover = sp.csr_matrix(np.array([[1, 0, 1], [0, 1, 0], [0, 1, 1]], bool))
     assert packing_bound(cover, np.zeros(3, bool)) == 2
     assert packing_bound(cover, np.array([False, False, True])) == 2  # forced 2, then piece 0
+    assert packing_bound(cover.tocsc(), np.zeros(3, bool)) == 2  # CSC is taken as it is
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_greedy_on_masked_components_equals_greedy_on_sliced_ones(seed: int) -> None:
+    """Two copies of a random site that share no overlap: two feasible components.
+
+    The baseline masks each component in the whole matrices instead of slicing them; its plan
+    must be the one the sliced computation gives (the smaller of the two components' plans).
+    """
+    from planner.network.greedy import cover_then_repair, greedy_cover
+
+    base = random_problem(seed, n_cand=9, n_pieces=12, min_overlap_m=1.0)
+    if exhaustive_optimum(base, connectivity=True) is None:
+        pytest.skip("this seed has no connected cover")
+    n = base.n_candidates
+    scan = sp.vstack([base.scan, base.scan]).tocsr()
+    both = problem_from_matrix(
+        scan,
+        base.piece_length_m,
+        target=base.piece_target_length_m > 0,
+        min_overlap_m=base.min_overlap_m,
+    )
+    ov = base.overlap_m.toarray()
+    ov2 = ov * np.random.default_rng(seed).uniform(0.5, 1.0, ov.shape)
+    ov2 = np.minimum(ov2, ov2.T)
+    import dataclasses
+
+    both = dataclasses.replace(both, overlap_m=sp.csr_matrix(sp.block_diag([ov, ov2])))
+    report = analyse_connectivity(both)
+    cover = target_matrix(both)
+    adj = overlap_adjacency(both)
+    weight = both.piece_target_length_m[both.targets]
+    want = []
+    for c in report.feasible_components:
+        rows = np.flatnonzero(report.component == c)
+        local = cover_then_repair(
+            cover[rows], weight, adj[rows][:, rows].tocsr(), np.zeros(len(rows), bool)
+        )
+        want.append(rows[local])
+    got = greedy_cover(both, connectivity=True, report=report, cover=cover, adjacency=adj)
+    assert not check_solution(both, got)
+    best = min(want, key=len)
+    assert len(got) == len(best)
+    np.testing.assert_array_equal(got, np.sort(best))
+    assert len(report.feasible_components) >= 1 and n == base.n_candidates
 
 
 def _check_cuts_hold(problem: CoverProblem, cuts, covers) -> None:

@@ -24,13 +24,13 @@ from planner.network.presolve import Presolved
 from planner.network.scip import MilpSettings, solve_milp
 
 
-def packing_bound(cover: sp.csr_matrix, forced: NDArray[np.bool_]) -> int:
+def packing_bound(cover: sp.csr_matrix | sp.csc_matrix, forced: NDArray[np.bool_]) -> int:
     """Forced candidates plus a packing of pieces with disjoint scanners (none forced).
 
     Parameters
     ----------
-    cover : scipy.sparse.csr_matrix, shape (m, q), bool
-        Candidate scans target piece.
+    cover : scipy.sparse.csr_matrix or csc_matrix, shape (m, q), bool
+        Candidate scans target piece (CSC is used as it is: no conversion).
     forced : ndarray, shape (m,), bool
         Candidates every solution contains.
 
@@ -39,7 +39,7 @@ def packing_bound(cover: sp.csr_matrix, forced: NDArray[np.bool_]) -> int:
     int
         A lower bound on the size of every cover that contains the forced candidates.
     """
-    scanners = sp.csr_matrix(cover).T.tocsr()
+    scanners = (cover if sp.isspmatrix_csc(cover) else sp.csc_matrix(cover)).T.tocsr()
     sizes = np.diff(scanners.indptr)
     used = np.asarray(forced, bool).copy()
     count = int(used.sum())

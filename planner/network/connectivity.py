@@ -101,16 +101,18 @@ def overlap_adjacency(
         Symmetric, no diagonal; edges as in :meth:`CoverProblem.edges`.
     """
     threshold = problem.min_overlap_m if min_overlap_m is None else float(min_overlap_m)
-    ov = problem.overlap_m if rows is None else problem.overlap_m[rows][:, rows]
-    upper = sp.triu(ov, k=1).tocoo()
-    keep = upper.data >= threshold - EDGE_TOLERANCE_M
+    ov = sp.csr_matrix(problem.overlap_m if rows is None else problem.overlap_m[rows][:, rows])
     m = ov.shape[0]
-    r, c = upper.row[keep], upper.col[keep]
-    adj = sp.csr_matrix(
-        (np.ones(2 * len(r), dtype=bool), (np.concatenate([r, c]), np.concatenate([c, r]))),
-        shape=(m, m),
+    # The upper triangle's entries over the threshold, straight into CSR (no COO round trip:
+    # 4x faster on Helsinki 300 m, 13 M stored overlaps), then symmetrised.
+    row = np.repeat(np.arange(m), np.diff(ov.indptr))
+    keep = (ov.indices > row) & (ov.data >= threshold - EDGE_TOLERANCE_M)
+    indptr = np.concatenate([[0], np.cumsum(np.bincount(row[keep], minlength=m))])
+    upper = sp.csr_matrix(
+        (np.ones(int(keep.sum()), dtype=bool), ov.indices[keep], indptr), shape=(m, m)
     )
-    adj.sum_duplicates()
+    adj = sp.csr_matrix(upper + upper.T)
+    adj.sort_indices()
     return adj
 
 
@@ -122,11 +124,10 @@ def target_matrix(problem: CoverProblem) -> sp.csr_matrix:
 def _component_cover(labels: NDArray[np.int64], n_comp: int, cover: sp.csr_matrix) -> sp.csr_matrix:
     """Which targets each component scans: boolean (n_comp x r)."""
     n = len(labels)
-    member = sp.csr_matrix((np.ones(n), (labels, np.arange(n))), shape=(n_comp, n))
-    out = (member @ cover.astype(np.float64)).tocsr()
-    out.data = out.data > 0
+    member = sp.csr_matrix((np.ones(n, bool), (labels, np.arange(n))), shape=(n_comp, n))
+    out = sp.csr_matrix(member @ sp.csr_matrix(cover, dtype=bool))  # boolean product: OR
     out.eliminate_zeros()
-    return out.astype(bool)
+    return out
 
 
 def _feasible_components(
@@ -184,13 +185,16 @@ def maximum_spanning_forest(problem: CoverProblem) -> tuple[NDArray[np.int64], N
     return np.stack([a, b], axis=1), w[at]
 
 
-def max_connectable_overlap(problem: CoverProblem) -> float | None:
+def max_connectable_overlap(
+    problem: CoverProblem, *, cover: sp.csr_matrix | None = None
+) -> float | None:
     """Largest ``min_overlap_m`` (metres) at which a connected cover exists.
 
     See the module docstring for the argument. Returns ``inf`` when a single candidate
-    suffices and ``None`` when no positive threshold links the targets.
+    suffices and ``None`` when no positive threshold links the targets. ``cover``: the
+    :func:`target_matrix` of ``problem`` when the caller has it already.
     """
-    cover = target_matrix(problem)
+    cover = target_matrix(problem) if cover is None else cover
     if _single_candidate_suffices(problem, cover):
         return math.inf
     edges, weight = maximum_spanning_forest(problem)
@@ -236,12 +240,23 @@ def _maximal_groups(comp_cover: sp.csr_matrix, targets: NDArray[np.int64]) -> li
     return [targets[rows[int(i)].indices].astype(np.int64) for i in keep]
 
 
-def analyse_connectivity(problem: CoverProblem, *, with_lstar: bool = True) -> ConnectivityReport:
+def analyse_connectivity(
+    problem: CoverProblem,
+    *,
+    with_lstar: bool = True,
+    cover: sp.csr_matrix | None = None,
+    adjacency: sp.csr_matrix | None = None,
+) -> ConnectivityReport:
     """Exact test whether a connected cover exists, with an explanation when it does not.
 
     Parameters
     ----------
     problem : CoverProblem
+    with_lstar : bool
+        Also compute ``max_connectable_overlap_m`` when feasible.
+    cover, adjacency : scipy.sparse.csr_matrix, optional
+        :func:`target_matrix` and :func:`overlap_adjacency` of ``problem`` when the caller has
+        them already (seconds each on large sites).
 
     Returns
     -------
@@ -251,14 +266,14 @@ def analyse_connectivity(problem: CoverProblem, *, with_lstar: bool = True) -> C
         solver computes it after its first plan); ``unlinked`` and ``message`` only when
         infeasible.
     """
-    cover = target_matrix(problem)
+    cover = target_matrix(problem) if cover is None else cover
     pinned = np.unique(problem.pinned)
-    adj = overlap_adjacency(problem)
+    adj = overlap_adjacency(problem) if adjacency is None else adjacency
     labels, feasible, comp_cover = _feasible_components(adj, cover, pinned)
     if len(feasible):
-        lstar = max_connectable_overlap(problem) if with_lstar else None
+        lstar = max_connectable_overlap(problem, cover=cover) if with_lstar else None
         return ConnectivityReport(True, labels, feasible, lstar, [], "")
-    lstar = max_connectable_overlap(problem)
+    lstar = max_connectable_overlap(problem, cover=cover)
     groups = _maximal_groups(comp_cover, problem.targets)
     length = problem.piece_target_length_m
     groups.sort(key=lambda g: -float(length[g].sum()))

@@ -158,6 +158,9 @@ def cover_then_repair(
     weight: NDArray[np.float64],
     adjacency: sp.csr_matrix | None,
     forced: NDArray[np.bool_],
+    *,
+    allowed: NDArray[np.bool_] | None = None,
+    scanners: sp.csc_matrix | None = None,
 ) -> NDArray[np.int64]:
     """The baseline on arrays: greedy cover, then (with ``adjacency``) repair, then prune.
 
@@ -172,6 +175,12 @@ def cover_then_repair(
         (the caller passes one feasible component).
     forced : ndarray, shape (m,), bool
         Candidates that must be chosen.
+    allowed : ndarray, shape (m,), bool, optional
+        Only these candidates may be chosen (one feasible component of the overlap graph, which
+        must hold the forced ones; the others are never picked and paths cannot leave it).
+        Saves slicing large matrices to the component.
+    scanners : scipy.sparse.csc_matrix, shape (m, q), bool, optional
+        ``cover`` in CSC form, when the caller has it already.
 
     Returns
     -------
@@ -184,10 +193,12 @@ def cover_then_repair(
     # loop costs one pass over the matrix): uncovered length in micrometres, ties broken by the
     # number of uncovered pieces, then by the lower index.
     w_um = np.rint(np.asarray(weight, float) * 1e6).astype(np.int64)
-    cnt = cover.astype(np.int64)
-    gain = (cnt @ np.where(uncovered, w_um, 0)) * (cover.shape[1] + 1) + cnt @ uncovered
-    scanners = cover.tocsc()
+    # One exact int64 product (bool matrix @ int64 vector): length·(q + 1) + count per piece.
     key = w_um * (cover.shape[1] + 1) + 1
+    gain = cover @ np.where(uncovered, key, 0)
+    if allowed is not None:
+        gain[~np.asarray(allowed, bool)] = np.iinfo(np.int64).min // 2  # never picked
+    scanners = cover.tocsc() if scanners is None else scanners
     while uncovered.any():
         best = int(np.argmax(gain))
         if gain[best] <= 0:
@@ -350,6 +361,9 @@ def greedy_cover(
     *,
     connectivity: bool,
     report: ConnectivityReport | None = None,
+    cover: sp.csr_matrix | None = None,
+    adjacency: sp.csr_matrix | None = None,
+    scanners: sp.csc_matrix | None = None,
 ) -> NDArray[np.int64]:
     """The greedy baseline on a :class:`CoverProblem` (see the module docstring).
 
@@ -360,6 +374,11 @@ def greedy_cover(
         Repair connectivity in the overlap graph after the greedy cover.
     report : ConnectivityReport, optional
         A precomputed :func:`~planner.network.connectivity.analyse_connectivity` of ``problem``.
+    cover, adjacency, scanners : sparse matrices, optional
+        Precomputed :func:`~planner.network.connectivity.target_matrix` (CSR),
+        :func:`~planner.network.connectivity.overlap_adjacency` and the target matrix in CSC
+        form (on large sites each costs seconds; :func:`planner.network.milp.solve_network`
+        builds them once).
 
     Returns
     -------
@@ -374,8 +393,9 @@ def greedy_cover(
         With connectivity, no connected cover exists (message as from
         :func:`planner.network.connectivity.analyse_connectivity`).
     """
-    cover = target_matrix(problem)
-    if np.any(np.diff(cover.tocsc().indptr) == 0):
+    cover = target_matrix(problem) if cover is None else cover
+    scanners = cover.tocsc() if scanners is None else scanners
+    if np.any(np.diff(scanners.indptr) == 0):
         raise ParameterError(
             "A target wall piece has no candidate that scans it; the CoverProblem lists as "
             "targets only pieces some candidate scans (rebuild it with planner.coverage.pieces)."
@@ -385,20 +405,22 @@ def greedy_cover(
     forced = np.zeros(n, bool)
     forced[problem.pinned] = True
     if not connectivity:
-        return cover_then_repair(cover, weight, None, forced).astype(np.int64)
+        return cover_then_repair(cover, weight, None, forced, scanners=scanners).astype(np.int64)
+    if adjacency is None:
+        adjacency = overlap_adjacency(problem)
     if report is None:
-        report = analyse_connectivity(problem)
+        report = analyse_connectivity(problem, cover=cover, adjacency=adjacency)
     if not report.feasible:
         raise InfeasibleError(report.message)
-    adjacency = overlap_adjacency(problem)
     labels = report.component
     comps = report.feasible_components
     sizes = np.bincount(labels)[comps]
     results = []
     for c in comps[np.argsort(-sizes, kind="stable")][:MAX_COMPONENTS]:
-        rows = np.flatnonzero(labels == c)
-        local = cover_then_repair(
-            cover[rows], weight, adjacency[rows][:, rows].tocsr(), forced[rows]
+        # The whole matrices with the other components masked: a component is closed under
+        # the paths of the repair, and slicing the matrices costs more than the greedy.
+        chosen = cover_then_repair(
+            cover, weight, adjacency, forced, allowed=labels == c, scanners=scanners
         )
-        results.append(rows[local])
+        results.append(chosen)
     return np.sort(min(results, key=len)).astype(np.int64)

@@ -114,6 +114,8 @@ from planner.network.connectivity import (
     ConnectivityReport,
     analyse_connectivity,
     max_connectable_overlap,
+    overlap_adjacency,
+    target_matrix,
 )
 from planner.network.greedy import greedy_cover
 from planner.network.lns import LnsSettings, improve_by_lns, warm_start
@@ -281,14 +283,17 @@ class _Run:
 # --------------------------------------------------------------------------------------------
 
 
-def _validate_problem(problem: CoverProblem) -> None:
+def _validate_problem(problem: CoverProblem) -> tuple[sp.csr_matrix, sp.csc_matrix]:
+    """Check the problem; returns its target matrix in CSR and CSC form (built once here)."""
     if not isinstance(problem, CoverProblem):
         raise ParameterError(f"solve_network needs a CoverProblem, got {type(problem).__name__}.")
     n = problem.n_candidates
     if len(problem.pinned) and (problem.pinned.min() < 0 or problem.pinned.max() >= n):
         raise ParameterError(f"pinned rows must lie in 0..{n - 1}.")
+    cover = target_matrix(problem)
+    scanners = cover.tocsc()
     if len(problem.targets):
-        counts = np.diff(sp.csc_matrix(problem.scan[:, problem.targets]).indptr)
+        counts = np.diff(scanners.indptr)
         if np.any(counts == 0):
             bad = problem.targets[counts == 0]
             raise ParameterError(
@@ -296,6 +301,7 @@ def _validate_problem(problem: CoverProblem) -> None:
                 "scans them; targets must be observable pieces (rebuild the CoverProblem with "
                 "planner.coverage.pieces, which reports unobservable walls separately)."
             )
+    return cover, scanners
 
 
 def _single_solution(pre: Presolved) -> int | None:
@@ -478,30 +484,42 @@ def solve_network(problem: CoverProblem, options: NetworkOptions) -> NetworkResu
     t0 = time.perf_counter()
     if not isinstance(options, NetworkOptions):
         raise ParameterError("options must be a NetworkOptions.")
-    _validate_problem(problem)
+    cover, scanners = _validate_problem(problem)  # built once: seconds each on large sites
     run = _Run(problem, options, t0)
     lstar = None
     allowed = None
     report = None
+    adjacency = None
     if run.conn:
         run.say("checking that a registrable network exists")
-        report = analyse_connectivity(problem, with_lstar=False)  # lstar after the first plan
+        adjacency = overlap_adjacency(problem)
+        # lstar after the first plan
+        report = analyse_connectivity(problem, with_lstar=False, cover=cover, adjacency=adjacency)
         if not report.feasible:
             run.say("done: connectivity is infeasible", 1.0)
             return _infeasible(problem, options, report, t0)
         allowed = np.isin(report.component, report.feasible_components)
     run.say("greedy baseline")
-    greedy = greedy_cover(problem, connectivity=run.conn, report=report)
+    greedy = greedy_cover(
+        problem,
+        connectivity=run.conn,
+        report=report,
+        cover=cover,
+        adjacency=adjacency,
+        scanners=scanners,
+    )
     run.greedy_count = len(greedy)
     run.offer(greedy, "heuristic", "greedy")
     run.size.update(
         candidates_before=problem.n_candidates,
         pieces_before=len(problem.targets),
-        packing_bound=_packing(problem),
+        packing_bound=_packing(problem, scanners),
     )
     run.raise_bound(run.size["packing_bound"], "greedy")
+    del adjacency, scanners
     if run.conn:
-        lstar = max_connectable_overlap(problem)
+        lstar = max_connectable_overlap(problem, cover=cover)
+    del cover
     if not run.over():
         run.say(f"presolve (greedy: {len(greedy)} standpoints)")
         pre = presolve(
@@ -517,8 +535,7 @@ def solve_network(problem: CoverProblem, options: NetworkOptions) -> NetworkResu
     return run.finish()
 
 
-def _packing(problem: CoverProblem) -> int:
+def _packing(problem: CoverProblem, scanners: sp.csc_matrix) -> int:
     forced = np.zeros(problem.n_candidates, bool)
     forced[problem.pinned] = True
-    scan = sp.csr_matrix(problem.scan)[:, problem.targets]
-    return packing_bound(scan, forced)
+    return packing_bound(scanners, forced)
