@@ -5,10 +5,11 @@ Prints Markdown tables (paste into the README). Target: simulate + register the 
 0.2 deg in <= 60 s on the project's 2-core machines.
 
 ``--rates`` (issue 11) instead plans the sample sites at several ``min_overlap_m`` /
-``max_range_m`` settings under both registrability criteria (and several ``min_constraint_m``),
-simulates and registers every plan over ``--seeds`` seeds (per ``--step`` / ``--noise-mm``),
-and reports the rate of stations more than 1 cm / 0.05 deg off their true pose, how many of
-those the per-station status flagged, and how many correct stations it flagged.
+``max_range_m`` settings under both registrability criteria (and several ``min_constraint_m``
+and ``min_ground_m2``), simulates and registers every plan over ``--seeds`` seeds (per
+``--step`` / ``--noise-mm``), and reports the rate of stations more than 1 cm / 0.05 deg off
+their true pose, how many of those are off in height (|dz| > 1 cm), how many of those the
+per-station status flagged, and how many correct stations it flagged.
 
 Measured: ray-casting throughput (open3d ``cast_rays`` alone, and the whole simulation
 including noise, incidence and range filtering), seconds to simulate every station, seconds to
@@ -83,26 +84,34 @@ def rates(args: argparse.Namespace) -> None:
         mesh = extrude_site(site)
         for overlap in _floats(args.overlaps):
             for rng in _floats(args.ranges):
-                settings = [("length", 0.0)] + [("geometry", c) for c in _floats(args.constraints)]
-                for crit, mc in settings:
+                settings = [("length", 0.0, 0.0)] + [
+                    ("geometry", c, g)
+                    for c in _floats(args.constraints)
+                    for g in _floats(args.grounds)
+                ]
+                for crit, mc, mg in settings:
                     p = PlanParameters(min_overlap_m=overlap, max_range_m=rng,
-                                       registrability=crit, min_constraint_m=mc or 2.0)  # fmt: skip
+                                       registrability=crit, min_constraint_m=mc or 5.0,
+                                       min_ground_m2=mg)  # fmt: skip
                     t0 = time.perf_counter()
                     plan = make_plan(site, p, time_limit_s=args.time_limit, route=False).plan
                     t_plan = time.perf_counter() - t0
                     ids, xy = standpoints_from_plan(plan)
                     edges, ov = edges_from_plan(plan)
-                    label = f"{site_name} {overlap:g}/{rng:g} {crit}" + (f" {mc:g}" if mc else "")
+                    label = f"{site_name} {overlap:g}/{rng:g} {crit}" + (
+                        f" {mc:g} m, {mg:g} m²" if crit == "geometry" else ""
+                    )
                     if len(ids) < 2 or len(edges) == 0:
                         rows.append((label, plan["solver"]["status"], len(ids), "-", "-", "-",
-                                     "-", "-", f"{t_plan:.0f}"))  # fmt: skip
+                                     "-", "-", "-", f"{t_plan:.0f}"))  # fmt: skip
+                        print(rows[-1], flush=True)
                         continue
                     for step in _floats(args.steps):
                         for noise in _floats(args.noise_mm):
                             sc = ScannerModel.from_parameters(
                                 p, angular_step_deg=step, range_noise_mm=noise
                             )
-                            n = bad = caught = false_flag = not_reg = 0
+                            n = bad = caught = false_flag = not_reg = off_z = 0
                             for seed in range(args.seeds):
                                 sim = simulate_scans(mesh, xy, station_ids=ids, scanner=sc,
                                                      seed=seed)  # fmt: skip
@@ -111,6 +120,10 @@ def rates(args: argparse.Namespace) -> None:
                                 st = res.stations
                                 off = ~((st.error_m <= 0.01) & (st.error_deg <= 0.05))
                                 flagged = np.array([s != "registered" for s in st.status])
+                                z_of = {sc_.station_id: sc_.true_pose[2, 3] for sc_ in sim.scans}
+                                true_z = np.array([z_of[int(i)] for i in st.station_id])
+                                dz = np.abs(st.pose[:, 2, 3] - true_z)
+                                off_z += int((off & (dz > 0.01)).sum())
                                 n += len(off)
                                 bad += int(off.sum())
                                 caught += int((off & flagged).sum())
@@ -121,15 +134,15 @@ def rates(args: argparse.Namespace) -> None:
                             rows.append((
                                 label, plan["solver"]["status"], len(ids), f"{step:g}",
                                 f"{noise:g}", f"{bad}/{n} ({100 * bad / n:.1f} %)",
-                                f"{caught}/{bad}", f"{false_flag}", f"{t_plan:.0f}",
+                                f"{off_z}", f"{caught}/{bad}", f"{false_flag}", f"{t_plan:.0f}",
                             ))  # fmt: skip
                             print(rows[-1], flush=True)
     print()
     print(
         table(
-            ["site overlap/range criterion [min_constraint_m]", "plan", "standpoints",
-             "step deg", "noise mm", "stations > 1 cm", "flagged of those",
-             "correct but flagged", "plan s"],
+            ["site overlap/range criterion [min_constraint_m, min_ground_m2]", "plan",
+             "standpoints", "step deg", "noise mm", "stations > 1 cm", "of those |dz| > 1 cm",
+             "flagged of those", "correct but flagged", "plan s"],
             rows,
         )
     )  # fmt: skip
@@ -143,14 +156,17 @@ def main() -> None:
     ap.add_argument("--plan-live", action="store_true", help="plan the campus now (minutes)")
     ap.add_argument("--no-poses", action="store_true", help="also register without poses")
     ap.add_argument("--rates", action="store_true", help="issue 11: failure rates (see top)")
-    ap.add_argument("--sites", default="campus", help="--rates: sample sites, comma-separated")
-    ap.add_argument("--overlaps", default="10,20,30", help="--rates: min_overlap_m values")
-    ap.add_argument("--ranges", default="40,50", help="--rates: max_range_m values")
-    ap.add_argument("--constraints", default="2", help="--rates: min_constraint_m values")
+    ap.add_argument(
+        "--sites", default="square,campus,block", help="--rates: sample sites, comma-separated"
+    )
+    ap.add_argument("--overlaps", default="10,20", help="--rates: min_overlap_m values")
+    ap.add_argument("--ranges", default="35,50", help="--rates: max_range_m values")
+    ap.add_argument("--constraints", default="5", help="--rates: min_constraint_m values")
+    ap.add_argument("--grounds", default="10", help="--rates: min_ground_m2 values")
     ap.add_argument("--steps", default="1.0", help="--rates: angular steps, deg")
     ap.add_argument("--noise-mm", default="2", help="--rates: range noise values, mm")
     ap.add_argument("--seeds", type=int, default=10, help="--rates: seeds per plan")
-    ap.add_argument("--time-limit", type=float, default=60.0, help="--rates: MILP limit, s")
+    ap.add_argument("--time-limit", type=float, default=20.0, help="--rates: MILP limit, s")
     args = ap.parse_args()
     if args.rates:
         rates(args)

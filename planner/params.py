@@ -48,6 +48,10 @@ class PlanParameters:
         With ``geometry``: smallest eigenvalue of ``sum l_i n_i n_i^T`` over the shared wall
         pieces (the shared length in the weaker direction) and the rotation equivalent at
         ``max_range_m``, metres (default 5: calibrated with the simulator, see the README).
+    min_ground_m2 : float
+        With ``geometry``: the observable ground two standpoints must share, square metres
+        (the only surface fixing the height; criterion (10) of
+        :mod:`planner.coverage.registrability`; default calibrated with the simulator).
     connectivity : bool
         Require the chosen standpoints to be connected in the overlap graph.
     closed_route : bool
@@ -76,6 +80,7 @@ class PlanParameters:
     clearance_m: float = 1.0
     registrability: str = "length"
     min_constraint_m: float = 5.0
+    min_ground_m2: float = 10.0
     connectivity: bool = True
     closed_route: bool = True
     objective: str = "count"
@@ -120,6 +125,15 @@ class PlanParameters:
                 f"walk_speed_mps must be > 0 m/s, got {self.walk_speed_mps}; a walking robot "
                 "does about 1 m/s."
             )
+        self._check_registrability()
+        if self.min_gap_m < 0:
+            raise ParameterError(f"min_gap_m must be >= 0 m (0 = exact), got {self.min_gap_m}.")
+        if self.walk_model not in WALK_MODELS:
+            raise ParameterError(
+                f"walk_model must be one of {', '.join(WALK_MODELS)}, got {self.walk_model!r}."
+            )
+
+    def _check_registrability(self) -> None:
         if self.registrability not in ("length", "geometry"):
             raise ParameterError(
                 f"registrability must be 'length' (the paper: shared wall length only) or "
@@ -128,12 +142,8 @@ class PlanParameters:
             )
         if self.min_constraint_m < 0:
             raise ParameterError(f"min_constraint_m must be >= 0 m, got {self.min_constraint_m}.")
-        if self.min_gap_m < 0:
-            raise ParameterError(f"min_gap_m must be >= 0 m (0 = exact), got {self.min_gap_m}.")
-        if self.walk_model not in WALK_MODELS:
-            raise ParameterError(
-                f"walk_model must be one of {', '.join(WALK_MODELS)}, got {self.walk_model!r}."
-            )
+        if self.min_ground_m2 < 0:
+            raise ParameterError(f"min_ground_m2 must be >= 0 m², got {self.min_ground_m2}.")
 
     @property
     def tan_incidence(self) -> float:

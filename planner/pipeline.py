@@ -253,9 +253,12 @@ def make_plan(
         if params.registrability == "geometry":
             message += (
                 f" (With registrability 'geometry' an edge also needs shared walls that fix the "
-                f"pose, min_constraint_m = {params.min_constraint_m:g} m: some wall groups are "
-                "only linkable along one straight facade, where scans slide. Lower "
-                "--min-constraint-m or --min-overlap-m, raise --max-range-m, or plan with "
+                f"pose, min_constraint_m = {params.min_constraint_m:g} m, and "
+                f"min_ground_m2 = {params.min_ground_m2:g} m² of shared ground: some wall "
+                "groups are only linkable along one straight facade, where scans slide, or "
+                "from standpoints too far apart to share ground, which leaves the height free. "
+                "Lower --min-constraint-m, --min-ground-m2 or --min-overlap-m, raise "
+                "--max-range-m, or plan with "
                 "--registrability length and check the result with `register`.)"
             )
         solver["message"] = message
@@ -342,8 +345,9 @@ def _with_registrability(
     problem: CoverProblem, prep: Prepared, params: PlanParameters
 ) -> CoverProblem:
     """The cover problem with the overlap edges the registrability rule allows: unchanged for
-    ``length``; for ``geometry`` only pairs whose shared walls fix the pose (criterion (7) of
-    :mod:`planner.coverage.registrability`). Only the edge set changes."""
+    ``length``; for ``geometry`` only pairs whose shared walls fix the pose and that share
+    observable ground (criteria (7) and (10) of :mod:`planner.coverage.registrability`). Only
+    the edge set changes."""
     if params.registrability == "length":
         return problem
     vis = prep.coverage.visibility.subset(problem.candidate)
@@ -356,6 +360,7 @@ def _with_registrability(
             registrability=params.registrability,
             min_constraint_m=params.min_constraint_m,
             max_range_m=params.max_range_m,
+            ground=(prep.site, problem.xy, params.min_range_m, params.min_ground_m2),
         ),
     )
 

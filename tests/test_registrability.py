@@ -197,3 +197,70 @@ def test_geometry_refuses_the_sliding_campus_plan(samples) -> None:  # type: ign
     planned = make_plan(site, geo, time_limit_s=30, route=False).plan
     assert planned["solver"]["status"] == "infeasible"
     assert "registrability 'geometry'" in planned["solver"]["message"]
+
+
+def _lens_m2(r: float, d: float) -> float:
+    """Area of the intersection of two discs of radius ``r`` whose centres are ``d`` apart."""
+    if d >= 2 * r:
+        return 0.0
+    return 2 * r * r * math.acos(d / (2 * r)) - 0.5 * d * math.sqrt(4 * r * r - d * d)
+
+
+def test_ground_annulus_known_answer() -> None:
+    """Eq. (8) by hand: 1.5 m height, 85 deg ground incidence, -60 deg lowest beam."""
+    from planner.coverage.registrability import ground_annulus
+
+    r_in, r_out = ground_annulus(1.0, 50.0)
+    assert r_out == pytest.approx(1.5 * math.tan(math.radians(85.0)))  # 17.145 m
+    assert r_in == pytest.approx(1.5 / math.tan(math.radians(60.0)))  # 0.866 m (1 m < h)
+    assert ground_annulus(1.0, 10.0)[1] == pytest.approx(math.sqrt(100 - 2.25))  # range-bound
+    assert ground_annulus(3.0, 50.0)[0] == pytest.approx(math.sqrt(9 - 2.25))  # min range
+
+
+def test_edge_without_shared_ground_is_refused_by_the_vertical_term() -> None:
+    """An L-shaped building (arms 60 m x 10 m) with the inner corner at (10, 10). Standpoints
+    (55, 20) and (20, 55) both scan the inner walls x = 10 and y = 10: by hand 14.3 m of each
+    (range 50 m bounds the far wall, incidence 70 deg the near one), so (7) passes with
+    lambda_t = 14.3 m and lambda_r = 2 l^3 / 12 / 25^2 = 0.775 m (two perpendicular pieces:
+    the translations absorb their midpoints' lever arms), min_constraint_m 0.5 -- but they
+    are 49.5 m apart, more than 2 r_out = 34.3 m, so they share
+    no ground (eq. (9): A = 0) and nothing fixes their relative height: (10) refuses the edge.
+    (45, 25) and (25, 45), 28.3 m apart in the open corner, share the lens of their ground
+    discs, A = 2 r^2 acos(d / 2r) - d/2 sqrt(4 r^2 - d^2) = 79.1 m^2 (no occluder in it, the
+    r_in holes lie outside it)."""
+    from shapely.geometry import box
+
+    from planner.coverage.registrability import ground_annulus, shared_ground_m2
+    from planner.coverage.visibility import compute_visibility
+    from planner.pipeline import prepare
+    from planner.plan.evaluate import evaluate_standpoints
+    from planner.site.model import site_from_metric
+
+    site = site_from_metric(
+        [box(0, 0, 60, 10).union(box(0, 0, 10, 60))], boundary=box(-5, -5, 70, 70)
+    )
+    far = np.array([[55.0, 20.0], [20.0, 55.0]])
+    near = np.array([[45.0, 25.0], [25.0, 45.0]])
+    base = PlanParameters(min_overlap_m=20.0, registrability="geometry", min_constraint_m=0.5)
+    g = pair_geometry(compute_visibility(site, far, base), site.walls, max_range_m=50.0)
+    assert g.shared_m == pytest.approx([2 * (20 + 21.794 - 27.5)], abs=0.05)
+    assert g.translation_m == pytest.approx([20 + 21.794 - 27.5], abs=0.05)  # 14.3 m
+    piece = 20 + 21.794 - 27.5
+    assert g.rotation_m == pytest.approx([2 * piece**3 / 12 / 25.0**2], rel=0.01)
+    assert g.passes(20.0, 0.5).all()  # the planar criterion (7) alone accepts it
+    _, r_out = ground_annulus(base.min_range_m, base.max_range_m)
+    ab = (np.array([0]), np.array([1]))
+    assert shared_ground_m2(site, far, *ab, min_range_m=1.0, max_range_m=50.0) == [0.0]
+    lens = _lens_m2(r_out, math.hypot(20.0, 20.0))
+    assert lens == pytest.approx(79.1, abs=0.05)
+    got = shared_ground_m2(site, near, *ab, min_range_m=1.0, max_range_m=50.0)
+    assert got == pytest.approx([lens], abs=2.0)  # 0.5 m raster of the visible ground
+    prep = prepare(site, base)
+    assert len(evaluate_standpoints(site, base, prep.coverage, far).edges) == 0  # (10)
+    no_ground = base.replace(min_ground_m2=0.0)
+    assert len(evaluate_standpoints(site, no_ground, prep.coverage, far).edges) == 1
+    assert len(evaluate_standpoints(site, base, prep.coverage, near).edges) == 1
+    strict = base.replace(min_ground_m2=100.0)  # more than the lens: refused as well
+    assert len(evaluate_standpoints(site, strict, prep.coverage, near).edges) == 0
+    with pytest.raises(ParameterError, match="min_ground_m2"):
+        PlanParameters(min_ground_m2=-1.0)

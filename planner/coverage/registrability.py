@@ -4,7 +4,8 @@ The paper's criterion is the shared scanned wall **length** ``L_uv >= min_overla
 alone does not say whether ICP can align the two scans: 50 m of one straight facade lets the
 scans slide along it, while 15 m split over two perpendicular walls fixes them. With
 ``registrability: geometry`` an overlap edge also needs the shared walls to constrain the
-three planar degrees of freedom (x, y and heading; the ground fixes z, roll and pitch).
+three planar degrees of freedom (x, y and heading, eqs. (1)-(7)) and to share observable
+*ground*, the only surface that fixes the height z (eqs. (8)-(10)).
 
 Derivation
 ----------
@@ -50,21 +51,62 @@ Every term of (1) is a sum of positive semi-definite contributions of the shared
 inequality; the Schur complement is monotone in the Loewner order): dropping dominated
 candidates (:mod:`planner.coverage.overlap`) stays exact under (7).
 
+The vertical
+------------
+Walls are vertical, so their normals ``(n_x, n_y, 0)`` give every wall point the 6-DoF row
+``[n_x, n_y, 0, -z n_y, z n_x, m]`` (``xi = (t, omega)``): the column of ``t_z`` is zero --
+**no amount of wall fixes the height**. Only surfaces with a vertical normal component do;
+from the ground a levelled scanner sees only the ground plane (roofs are above it). A ground
+point ``(x, y, 0)``, normal ``e_z``, contributes ``[0, 0, 1, y, -x, 0]``, so the
+information in ``t_z`` is the number of shared ground points, ``rho A`` for a shared ground
+region of area ``A`` (``rho`` points per square metre), and ``sigma_z = sigma / sqrt(rho A)``.
+A scanner at height ``h`` sees the ground where its beam meets it at an incidence of at most
+``theta_g`` and within its elevation limit ``e_min`` (below the horizon) and range:
+
+``r_out = min(h tan theta_g, sqrt(max_range_m^2 - h^2))``,
+``r_in = max(h / tan|e_min|, sqrt(max(min_range_m^2 - h^2, 0)))``                        (8)
+
+and occlusion by buildings and obstacles: its visible ground ``G_u`` is the 2D viewshed of the
+standpoint clipped to the annulus ``[r_in, r_out]``. Two standpoints share the ground
+
+``A_uv = area(G_u  intersect  G_v)``  (square metres; 0 when ``|u - v| >= 2 r_out``)      (9)
+
+and under ``geometry`` an edge needs, besides (7),
+
+``A_uv >= min_ground_m2``                                                                (10)
+
+(``h``, ``theta_g``, ``e_min`` are :data:`GROUND_INSTRUMENT_HEIGHT_M`,
+:data:`GROUND_MAX_INCIDENCE_DEG`, :data:`GROUND_ELEVATION_MIN_DEG`, the defaults of the
+simulated scanner :class:`planner.rehearsal.scanner.ScannerModel`: 1.5 m and 85 deg give
+``r_out = 17.1 m``). Roll and pitch are not a separate term: the shared ground's extent (its
+second moment) and the height spread of the shared walls (``-z n_y``, ``z n_x``) fix them, and
+an edge passing (7) and (10) has both in the simulator's calibration (README). Unlike (7),
+(10) is **not** monotone in the scanned walls (a dominated candidate may share more ground
+than its dominator), so under ``geometry`` the dominance reduction of the candidates is a
+heuristic: a network it misses is reported as infeasible, never as a wrong edge.
+
 Computation: one sweep per wall over the intervals sorted by start (as
 :func:`planner.coverage.overlap.pairwise_overlap`) lists every intersecting interval pair
 with its wall; the six sums of (2)-(3) are accumulated per viewer pair by sparse
 (``bincount``) reductions -- only pairs that share a wall are ever touched. Coordinates are
 taken relative to the walls' mean start point (``m`` is a lever arm: CRS coordinates would
 cancel catastrophically in (5); ``S`` does not depend on that origin).
+Computation of (9): one viewshed per standpoint that appears in a pair passing (7), clipped
+to the annulus (8) and rasterised on 0.5 m cells, and one merge of two sorted cell lists per
+such pair whose discs overlap by at least ``min_ground_m2`` (the unoccluded lens is an upper
+bound of (9), so the others fail (10) without rasterising).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from typing import Any
 
 import numba
 import numpy as np
 import scipy.sparse as sp
+import shapely
 from numpy.typing import NDArray
 
 from planner.coverage.visibility import Visibility
@@ -73,6 +115,133 @@ from planner.site.walls import Walls
 
 #: Registrability criteria (``parameters.registrability``).
 REGISTRABILITY = ("length", "geometry")
+#: Height of the scanner's optical centre above the ground assumed by eq. (8), metres.
+GROUND_INSTRUMENT_HEIGHT_M = 1.5
+#: Largest incidence of a ground return assumed by eq. (8), degrees (0 = head-on).
+GROUND_MAX_INCIDENCE_DEG = 85.0
+#: Lowest beam elevation assumed by eq. (8), degrees above the horizon.
+GROUND_ELEVATION_MIN_DEG = -60.0
+#: Raster cell of the visible ground in eq. (9), metres.
+GROUND_CELL_M = 0.5
+
+
+def ground_annulus(min_range_m: float, max_range_m: float) -> tuple[float, float]:
+    """``(r_in, r_out)`` of eq. (8): the horizontal distances, metres, between which a
+    levelled scanner at :data:`GROUND_INSTRUMENT_HEIGHT_M` returns points of the ground."""
+    h = GROUND_INSTRUMENT_HEIGHT_M
+    r_out = h * math.tan(math.radians(GROUND_MAX_INCIDENCE_DEG))
+    r_out = min(r_out, math.sqrt(max(max_range_m**2 - h**2, 0.0)))
+    r_in = h / math.tan(math.radians(-GROUND_ELEVATION_MIN_DEG))
+    r_in = max(r_in, math.sqrt(max(min_range_m**2 - h**2, 0.0)))
+    return r_in, r_out
+
+
+@numba.njit(cache=True)
+def _common_counts(
+    cells: NDArray[np.int64], ptr: NDArray[np.int64], a: NDArray[np.int64], b: NDArray[np.int64]
+) -> NDArray[np.int64]:
+    """Size of the intersection of the sorted cell lists ``cells[ptr[a]:ptr[a+1]]`` and the
+    same of ``b``, per pair (one merge each)."""
+    out = np.zeros(len(a), np.int64)
+    for k in range(len(a)):
+        i, i1 = ptr[a[k]], ptr[a[k] + 1]
+        j, j1 = ptr[b[k]], ptr[b[k] + 1]
+        c = 0
+        while i < i1 and j < j1:
+            if cells[i] < cells[j]:
+                i += 1
+            elif cells[i] > cells[j]:
+                j += 1
+            else:
+                c += 1
+                i += 1
+                j += 1
+        out[k] = c
+    return out
+
+
+def _lens_m2(r: float, d: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Area of the intersection of two discs of radius ``r`` whose centres are ``d`` apart."""
+    q = np.clip(d / (2.0 * r), 0.0, 1.0)
+    return 2.0 * r * r * np.arccos(q) - 0.5 * d * np.sqrt(np.clip(4.0 * r * r - d * d, 0.0, None))
+
+
+def shared_ground_m2(
+    site: Any,
+    xy: NDArray[np.float64],
+    a: NDArray[np.int64],
+    b: NDArray[np.int64],
+    *,
+    min_range_m: float,
+    max_range_m: float,
+    at_least_m2: float = 0.0,
+) -> NDArray[np.float64]:
+    """Eq. (9): shared observable ground ``A_ab`` of the viewer pairs ``(a[p], b[p])``.
+
+    Each viewer's visible ground (its viewshed clipped to the annulus (8)) is rasterised on one
+    grid of :data:`GROUND_CELL_M` cells (a cell counts when its centre is visible), and
+    ``A_ab`` is the number of cells both see times the cell area (one sorted merge per pair):
+    the error is of the order of the region's perimeter times a cell, well under a square
+    metre per metre of boundary at 0.5 m cells.
+
+    Parameters
+    ----------
+    site : Site
+        The site (its buildings and obstacles occlude the ground).
+    xy : ndarray, shape (n, 2)
+        Viewer positions, site CRS metres.
+    a, b : ndarray, shape (P,), int64
+        Pairs of viewer indices.
+    min_range_m, max_range_m : float
+        The scanner's range, metres (eq. (8)).
+    at_least_m2 : float
+        Pairs whose ground discs overlap by less than this without any occlusion (the lens of
+        two discs of radius ``r_out``, an upper bound of ``A_ab``) are given 0 without
+        rasterising, square metres.
+
+    Returns
+    -------
+    ndarray, shape (P,)
+        Square metres.
+    """
+    from planner.coverage.viewshed import occluder_index, viewshed
+
+    r_in, r_out = ground_annulus(min_range_m, max_range_m)
+    out = np.zeros(len(a))
+    if r_out <= r_in or len(a) == 0:
+        return out
+    d = np.hypot(*(xy[a] - xy[b]).T)
+    # two discs of radius r_out farther apart than 2 r_out share nothing (9)
+    near = (d < 2.0 * r_out) & (_lens_m2(r_out, d) >= at_least_m2 - 1e-9)
+    used = np.unique(np.concatenate([a[near], b[near]]))
+    if len(used) == 0:
+        return out
+    c = GROUND_CELL_M
+    lo = xy[used].min(axis=0) - r_out - c
+    ny = int(math.ceil((xy[used, 1].max() + r_out + c - lo[1]) / c)) + 1
+    idx = occluder_index(site)
+    lists: list[NDArray[np.int64]] = [np.zeros(0, np.int64)] * len(xy)
+    half = int(math.ceil(r_out / c)) + 1
+    for i in used:
+        poly = viewshed(site, xy[i], max_range_m=r_out, min_range_m=r_in, index=idx)
+        if poly.is_empty:
+            continue
+        i0, j0 = np.floor((xy[i] - lo) / c).astype(np.int64)
+        mi, mj = np.meshgrid(
+            np.arange(i0 - half, i0 + half + 1), np.arange(j0 - half, j0 + half + 1)
+        )
+        gi, gj = mi.ravel(), mj.ravel()
+        cx, cy = lo[0] + (gi + 0.5) * c, lo[1] + (gj + 0.5) * c
+        rr = np.hypot(cx - xy[i, 0], cy - xy[i, 1])
+        keep = (rr <= r_out) & (rr >= r_in)
+        shapely.prepare(poly)
+        keep[keep] = shapely.contains_xy(poly, cx[keep], cy[keep])
+        lists[i] = np.sort(gi[keep] * ny + gj[keep])
+    ptr = np.zeros(len(xy) + 1, np.int64)
+    np.cumsum([len(v) for v in lists], out=ptr[1:])
+    cells = np.concatenate(lists) if ptr[-1] else np.zeros(0, np.int64)
+    out[near] = _common_counts(cells, ptr, a[near], b[near]) * (c * c)
+    return out
 
 
 @numba.njit(cache=True)
@@ -217,6 +386,7 @@ def registrable_overlap(
     registrability: str,
     min_constraint_m: float,
     max_range_m: float,
+    ground: tuple[Any, NDArray[np.float64], float, float] | None = None,
 ) -> sp.csr_matrix:
     """The overlap matrix the network consumes, with pairs failing (7) removed.
 
@@ -227,6 +397,10 @@ def registrable_overlap(
     scanned length) is kept. ``CoverProblem.edges`` (``overlap_m >= min_overlap_m``) then
     yields exactly the edges of (7), and the MILP, greedy, presolve and connectivity analysis
     run unchanged on it.
+
+    ``ground = (site, xy, min_range_m, min_ground_m2)`` (``xy`` the viewers' positions, shape
+    (n, 2)) also drops the pairs that pass (7) but share less than ``min_ground_m2`` of
+    observable ground, eq. (10); ``None`` checks (7) only.
     """
     if registrability not in REGISTRABILITY:
         raise ParameterError(
@@ -236,6 +410,19 @@ def registrable_overlap(
         return overlap_m
     geo = pair_geometry(vis, walls, max_range_m=max_range_m)
     bad = ~geo.constrained(min_constraint_m)  # the length half is CoverProblem.edges' job
+    if ground is not None:
+        site, xy, min_range_m, min_ground_m2 = ground
+        ok = np.flatnonzero(~bad)
+        area = shared_ground_m2(
+            site,
+            xy,
+            geo.a[ok],
+            geo.b[ok],
+            min_range_m=min_range_m,
+            max_range_m=max_range_m,
+            at_least_m2=min_ground_m2,
+        )
+        bad[ok[area < min_ground_m2 - 1e-9]] = True  # (10)
     coo = overlap_m.tocoo()
     nv = overlap_m.shape[0]
     lo_, hi_ = np.minimum(coo.row, coo.col), np.maximum(coo.row, coo.col)

@@ -230,7 +230,7 @@ def evaluate_standpoints(
     overlap = pairwise_overlap(vis).toarray() if k else np.zeros((0, 0))
     iu, ju = np.triu_indices(k, 1)
     keep = overlap[iu, ju] >= params.min_overlap_m - 1e-9
-    if k and params.registrability != "length":  # registrability criterion (7)
+    if k and params.registrability != "length":  # registrability criteria (7), (10)
         geo = registrable_overlap(
             sp.csr_matrix(overlap),
             vis,
@@ -238,6 +238,7 @@ def evaluate_standpoints(
             registrability=params.registrability,
             min_constraint_m=params.min_constraint_m,
             max_range_m=params.max_range_m,
+            ground=(site, xy, params.min_range_m, params.min_ground_m2),
         ).toarray()
         keep &= geo[iu, ju] > 0
     edges = np.stack([iu[keep], ju[keep]], axis=1).astype(np.int64)

@@ -138,6 +138,14 @@ def add_param_args(p: argparse.ArgumentParser) -> None:
         "(smallest eigenvalue of sum l n n^T) and its rotation equivalent at --max-range-m "
         f"must be at least this, m; default {defaults.min_constraint_m}",
     )
+    g.add_argument(
+        "--min-ground-m2",
+        type=float,
+        default=defaults.min_ground_m2,
+        metavar="V",
+        help="with --registrability geometry: observable ground two neighbours must share "
+        f"(it alone fixes the height), m²; default {defaults.min_ground_m2}",
+    )
 
 
 def check_outputs(args: argparse.Namespace, *names: str) -> None:
@@ -158,7 +166,7 @@ def add_output_args(p: argparse.ArgumentParser, what: str) -> None:
 
 def params_from_args(args: argparse.Namespace, **overrides: Any) -> PlanParameters:
     values: dict[str, Any] = {name: getattr(args, name) for name in NUMERIC_PARAMETERS}
-    for name in ("registrability", "min_constraint_m"):
+    for name in ("registrability", "min_constraint_m", "min_ground_m2"):
         if getattr(args, name, None) is not None:
             values[name] = getattr(args, name)
     values.update(overrides)
