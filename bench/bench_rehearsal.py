@@ -84,11 +84,11 @@ def rates(args: argparse.Namespace) -> None:
         mesh = extrude_site(site)
         for overlap in _floats(args.overlaps):
             for rng in _floats(args.ranges):
-                settings = [("length", 0.0, 0.0)] + [
+                settings = [("length", 0.0, 0.0)] * ("length" in args.criteria) + [
                     ("geometry", c, g)
                     for c in _floats(args.constraints)
                     for g in _floats(args.grounds)
-                ]
+                ] * ("geometry" in args.criteria)
                 for crit, mc, mg in settings:
                     p = PlanParameters(min_overlap_m=overlap, max_range_m=rng,
                                        registrability=crit, min_constraint_m=mc or 5.0,
@@ -149,6 +149,59 @@ def rates(args: argparse.Namespace) -> None:
     print(f"\n{args.seeds} seeds per row")
 
 
+def gicp_reference() -> None:
+    """``--gicp``: how far open3d's generalized ICP lands from the small_gicp pair's published
+    reference (and from fast_gicp's), over settings, started from our point-to-plane pose."""
+    import open3d as o3d
+
+    from planner.rehearsal.cloud_io import read_cloud
+    from planner.rehearsal.registration import register_pair
+    from planner.rehearsal.registration.se3 import pose_difference
+
+    data = ROOT.parent / "shared" / "data" / "pointclouds"
+    src = read_cloud(data / "small_gicp_source.ply").xyz
+    tgt = read_cloud(data / "small_gicp_target.ply").xyz
+    ref = np.loadtxt(data / "small_gicp_T_target_source.txt")
+    ref2 = np.loadtxt(data / "fast_gicp_relative.txt")
+    reg = o3d.pipelines.registration
+    ours = register_pair(src, tgt).transform
+
+    def cloud(x, voxel, knn):  # type: ignore[no-untyped-def]
+        pc = o3d.geometry.PointCloud()
+        pc.points = o3d.utility.Vector3dVector(x)
+        pc = pc.voxel_down_sample(voxel)
+        pc.estimate_covariances(o3d.geometry.KDTreeSearchParamKNN(knn))
+        return pc
+
+    def cells(t):  # type: ignore[no-untyped-def]
+        a, b = pose_difference(ref, t), pose_difference(ref2, t)
+        return f"{a[0] * 1000:.1f} / {a[1]:.3f}", f"{b[0] * 1000:.1f} / {b[1]:.3f}"
+
+    rows = [("ours (point-to-plane ICP)", "-", *cells(ours), "-")]
+    for voxel in (0.1, 0.25):
+        for knn in (10, 20):
+            for dmax in (0.5, 1.0):
+                for kernel in ("none", "Tukey"):
+                    est = reg.TransformationEstimationForGeneralizedICP(
+                        *([reg.TukeyLoss(k=dmax / 2)] if kernel == "Tukey" else [])
+                    )
+                    t0 = time.perf_counter()
+                    r = reg.registration_generalized_icp(
+                        cloud(src, voxel, knn), cloud(tgt, voxel, knn), dmax, ours, est,
+                        reg.ICPConvergenceCriteria(1e-8, 1e-8, 200),
+                    )  # fmt: skip
+                    rows.append((
+                        f"GICP voxel {voxel} m, {knn} nn, {dmax} m, kernel {kernel}",
+                        f"{r.fitness:.3f}", *cells(r.transformation),
+                        f"{time.perf_counter() - t0:.1f}",
+                    ))  # fmt: skip
+                    print(rows[-1], flush=True)
+    print(table(["estimate", "fitness", "vs small_gicp mm / deg", "vs fast_gicp mm / deg",
+                 "s"], rows))  # fmt: skip
+    dt, da = pose_difference(ref, ref2)
+    print(f"published references differ by {dt * 1000:.1f} mm / {da:.3f} deg")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--step", type=float, default=0.2, help="angular step, deg (default 0.2)")
@@ -156,6 +209,7 @@ def main() -> None:
     ap.add_argument("--plan-live", action="store_true", help="plan the campus now (minutes)")
     ap.add_argument("--no-poses", action="store_true", help="also register without poses")
     ap.add_argument("--rates", action="store_true", help="issue 11: failure rates (see top)")
+    ap.add_argument("--gicp", action="store_true", help="open3d GICP vs the small_gicp reference")
     ap.add_argument(
         "--sites", default="square,campus,block", help="--rates: sample sites, comma-separated"
     )
@@ -163,6 +217,7 @@ def main() -> None:
     ap.add_argument("--ranges", default="35,50", help="--rates: max_range_m values")
     ap.add_argument("--constraints", default="5", help="--rates: min_constraint_m values")
     ap.add_argument("--grounds", default="10", help="--rates: min_ground_m2 values")
+    ap.add_argument("--criteria", default="length,geometry", help="--rates: criteria to run")
     ap.add_argument("--steps", default="1.0", help="--rates: angular steps, deg")
     ap.add_argument("--noise-mm", default="2", help="--rates: range noise values, mm")
     ap.add_argument("--seeds", type=int, default=10, help="--rates: seeds per plan")
@@ -170,6 +225,9 @@ def main() -> None:
     args = ap.parse_args()
     if args.rates:
         rates(args)
+        return
+    if args.gicp:
+        gicp_reference()
         return
 
     site = load_site(SAMPLES / "campus.geojson")

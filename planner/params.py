@@ -80,7 +80,7 @@ class PlanParameters:
     clearance_m: float = 1.0
     registrability: str = "length"
     min_constraint_m: float = 5.0
-    min_ground_m2: float = 10.0
+    min_ground_m2: float = 50.0
     connectivity: bool = True
     closed_route: bool = True
     objective: str = "count"

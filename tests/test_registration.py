@@ -179,9 +179,13 @@ def test_small_gicp_reference_transform() -> None:
     fast_gicp's, both GICP) that differ by 0.23 deg / 19 mm -- more than this test's limits.
     Our ICP converges to the same pose from either start (identity: 0.5 deg / 0.71 m off;
     features), 0.184 deg from small_gicp's and 0.11 deg from fast_gicp's. The reference is
-    their consensus (mean rotation and translation), held to the original 2 cm / 0.2 deg;
-    and our pose must fit the target at least as well as either estimate (independent
-    normals)."""
+    their consensus (mean rotation and translation), held to the original 2 cm / 0.2 deg,
+    as is small_gicp's reference file itself; and our pose must fit the target at least as
+    well as either estimate (independent normals). open3d's generalized ICP started at our
+    pose does not land closer to the reference (0.13-0.44 deg over 16 settings,
+    ``bench_rehearsal.py --gicp``), and small_gicp's own tests hold its estimate to the file
+    only within 0.05 rad / 5 cm (Python) and 2.5 deg / 0.2 m (C++): the file is an estimate,
+    not ground truth."""
     from scipy.spatial.transform import Rotation
 
     src = read_cloud(data_path("pointclouds", "small_gicp_source.ply"))
@@ -198,6 +202,8 @@ def test_small_gicp_reference_transform() -> None:
     for init in ("identity", "features"):
         r = register_pair(src, tgt, init=init)
         dt, da = pose_difference(consensus, r.transform)
+        assert dt < 0.02 and da < 0.2, (init, dt, da)
+        dt, da = pose_difference(refs[0], r.transform)  # the published file, directly
         assert dt < 0.02 and da < 0.2, (init, dt, da)
         assert _p2pl_median_m(src.xyz, tgt.xyz, r.transform) <= worst_ref
         assert r.fitness > 0.5 and r.inlier_rmse_m < 0.03 and r.status == EDGE_OK
