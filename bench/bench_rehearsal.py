@@ -211,7 +211,9 @@ def main() -> None:
     ap.add_argument("--rates", action="store_true", help="issue 11: failure rates (see top)")
     ap.add_argument("--gicp", action="store_true", help="open3d GICP vs the small_gicp reference")
     ap.add_argument(
-        "--sites", default="square,campus,block", help="--rates: sample sites, comma-separated"
+        "--sites",
+        default="square,campus",
+        help="--rates: sample sites, comma-separated (add block: about 30 min more, loaded)",
     )
     ap.add_argument("--overlaps", default="10,20", help="--rates: min_overlap_m values")
     ap.add_argument("--ranges", default="35,50", help="--rates: max_range_m values")
