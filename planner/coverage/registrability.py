@@ -1,4 +1,5 @@
-"""Geometric registrability of two standpoints: do their shared walls fix the planar pose?
+"""Geometric registrability of two standpoints: do their shared walls fix the planar pose, and
+do they share the ground that fixes the height?
 
 The paper's criterion is the shared scanned wall **length** ``L_uv >= min_overlap_m``. Length
 alone does not say whether ICP can align the two scans: 50 m of one straight facade lets the
