@@ -182,10 +182,10 @@ def test_small_gicp_reference_transform() -> None:
     their consensus (mean rotation and translation), held to the original 2 cm / 0.2 deg,
     as is small_gicp's reference file itself; and our pose must fit the target at least as
     well as either estimate (independent normals). open3d's generalized ICP started at our
-    pose does not land closer to the reference (0.13-0.44 deg over 16 settings,
-    ``bench_rehearsal.py --gicp``), and small_gicp's own tests hold its estimate to the file
-    only within 0.05 rad / 5 cm (Python) and 2.5 deg / 0.2 m (C++): the file is an estimate,
-    not ground truth."""
+    pose does not land closer to the reference (0.13-0.44 deg over the 14 of 16 settings that
+    converged, ``bench_rehearsal.py --gicp``), and small_gicp's own tests hold its estimate
+    to the file only within 0.05 rad / 5 cm (Python) and 2.5 deg / 0.2 m (C++): the file is
+    an estimate, not ground truth."""
     from scipy.spatial.transform import Rotation
 
     src = read_cloud(data_path("pointclouds", "small_gicp_source.ply"))
