@@ -16,7 +16,11 @@ global bound, gap, covered share and connectivity of the re-checked plan; second
 complete plan (grid + tiles; without connectivity the union of the tile plans is already a
 complete cover, with it the seam repair is included), to the final plan (wall clock), of the
 seam windows (on Dask) / seam repair, of the serial stitch (union, prune, re-check on the whole
-site); the sum and the largest of the tile seconds; the peak RSS of the busiest worker (MiB).
+site); the sum and the largest of the tile seconds; an estimate for 16 workers from this run's
+parts (grid + tiling + LPT schedule of the tile seconds + LPT schedule of each seam-window round
++ stitch); the peak RSS of the busiest worker while running a tile and of the driver process
+during the run (Linux ``VmHWM``, reset at the start, MiB); the load average (1/5/15 min) before
+and after. ``--whole`` plans the whole extracts (Helsinki; Munich with ``--munich``).
 Every tiled run uses no cache (``use_cache=False``).
 """
 
@@ -31,6 +35,7 @@ import time
 from _common import DATA, HELSINKI, helsinki_bbox, table
 
 from planner.district import DistrictOptions, plan_district
+from planner.district.task import peak_rss_mb, reset_peak_rss
 from planner.params import PlanParameters
 from planner.pipeline import make_plan
 from planner.site.model import load_site
@@ -39,8 +44,33 @@ MUNICH = DATA / "osm" / "munich_altstadt_valhalla.osm.bz2"
 HEADERS = (
     "site", "run", "candidates", "walls", "tiles", "workers", "standpoints", "bound", "gap %",
     "covered %", "connected", "first plan s", "final s", "seams s", "stitch s", "sum tile s",
-    "max tile s", "peak RSS MiB",
+    "max tile s", "16-worker est s", "worker peak MiB", "driver peak MiB", "load",
 )  # fmt: skip
+
+
+def lpt(seconds: list[float], workers: int) -> float:
+    """Makespan of the longest-processing-time-first schedule of ``seconds`` on ``workers``."""
+    load = [0.0] * workers
+    for s in sorted(seconds, reverse=True):
+        load[load.index(min(load))] += s
+    return max(load) if seconds else 0.0
+
+
+def estimate(plan: dict, workers: int) -> float:
+    """Wall clock on ``workers`` workers from this run's measured parts: grid + tiling (driver),
+    the tiles scheduled LPT, each seam-window round scheduled LPT (rounds run one after the
+    other), the serial stitch."""
+    tm, s = plan["timings_s"], plan["solver"]
+    rounds: dict[int, list[float]] = {}
+    for w in s.get("seam_windows", []):
+        rounds.setdefault(w["round"], []).append(w["seconds"])
+    windows = sum(lpt(v, workers) for v in rounds.values())
+    tiles = lpt([t["seconds"] for t in s["tiles"]], workers)
+    return tm["candidates"] + tm["tiling"] + tiles + windows + tm["stitch"]
+
+
+def _load() -> str:
+    return "/".join(f"{v:.1f}" for v in os.getloadavg())
 
 
 def bbox_around(lon: float, lat: float, size_m: float) -> tuple[float, float, float, float]:
@@ -53,13 +83,17 @@ def _progress(message: str, fraction: float | None = None) -> None:
     print("  ..", message, file=sys.stderr, flush=True)
 
 
-def run_tiled(name, site, params, tiles, workers, time_limit_s):
+def run_tiled(name, site, params, tiles, workers, time_limit_s, seam_windows=True):
+    load0 = _load()
+    reset_peak_rss()
     t = time.perf_counter()
     opts = DistrictOptions(
-        tiles=tiles, n_workers=workers, use_cache=False, route=False, time_limit_s=time_limit_s
-    )
+        tiles=tiles, n_workers=workers, use_cache=False, route=False, time_limit_s=time_limit_s,
+        seam_windows=seam_windows,
+    )  # fmt: skip
     plan = plan_district(site, params, opts, progress=_progress)
     wall = time.perf_counter() - t
+    driver = peak_rss_mb()
     s = plan["solver"]
     tl = s["tiles"]
     tm = plan["timings_s"]
@@ -72,24 +106,24 @@ def run_tiled(name, site, params, tiles, workers, time_limit_s):
         plan["network"]["connected"], round(first, 1), round(wall, 1), round(windows, 1),
         round(tm["stitch"], 2),
         round(sum(x["seconds"] for x in tl), 1), round(max(x["seconds"] for x in tl), 1),
-        max(x["peak_rss_mb"] for x in tl),
+        round(estimate(plan, 16), 1), max(x["peak_rss_mb"] for x in tl), round(driver),
+        f"{load0} -> {_load()}",
     ]  # fmt: skip
 
 
 def run_untiled(name, site, params, time_limit_s):
+    load0 = _load()
+    reset_peak_rss()
     t = time.perf_counter()
     res = make_plan(site, params, route=False, time_limit_s=time_limit_s, force=True)
     wall = time.perf_counter() - t
     p, s = res.plan, res.plan["solver"]
-    import resource
-
-    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    rss = peak_rss_mb()
     return [
         name, "untiled", len(res.prepared.candidates), int(site.walls.target.sum()), 1, 1,
         len(p["standpoints"]), s["bound"], None if s["gap"] is None else round(100 * s["gap"], 1),
         p["coverage"]["coverage_pct"], p["network"]["connected"], round(wall, 1), round(wall, 1),
-        "", "", "", "",
-        round(rss, 1),
+        "", "", "", "", "", "", round(rss), f"{load0} -> {_load()}",
     ]  # fmt: skip
 
 
@@ -102,6 +136,8 @@ def main() -> None:
     ap.add_argument("--min-overlap-m", type=float, default=0.0)
     ap.add_argument("--untiled", action="store_true", help="also plan untiled (slow)")
     ap.add_argument("--time-limit-s", type=float, default=120.0)
+    ap.add_argument("--whole", action="store_true", help="the whole extracts instead of cuts")
+    ap.add_argument("--no-seam-windows", action="store_true")
     args = ap.parse_args()
     if not HELSINKI.exists():
         raise SystemExit(f"real data not available: {HELSINKI}")
@@ -109,7 +145,11 @@ def main() -> None:
     params = PlanParameters(min_overlap_m=args.min_overlap_m or 50.0, connectivity=conn)
     tiles = args.tiles if args.tiles == "auto" else float(args.tiles)
     sites = []
-    for size in (float(v) for v in args.sizes.split(",")):
+    if args.whole:
+        sites.append(("Helsinki whole", HELSINKI, None))
+        if args.munich:
+            sites.append(("Munich whole", MUNICH, None))
+    for size in (float(v) for v in ([] if args.whole else args.sizes.split(","))):
         sites.append((f"Helsinki {size:g} m", HELSINKI, helsinki_bbox(size)))
         if args.munich:
             sites.append((f"Munich {size:g} m", MUNICH, bbox_around(11.5755, 48.1374, size)))
@@ -118,7 +158,9 @@ def main() -> None:
     for name, path, bbox in sites:
         site = load_site(path, bbox=bbox, max_range_m=params.max_range_m)
         for w in (int(v) for v in args.workers.split(",")):
-            rows.append(run_tiled(name, site, params, tiles, w, args.time_limit_s))
+            rows.append(
+                run_tiled(name, site, params, tiles, w, args.time_limit_s, not args.no_seam_windows)
+            )
             print(table(HEADERS, rows[-1:]), file=sys.stderr)
         if args.untiled:
             rows.append(run_untiled(name, site, params, args.time_limit_s))

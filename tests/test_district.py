@@ -10,12 +10,14 @@ windows recover the untiled optimum exactly here (8).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
 import signal
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -41,6 +43,7 @@ CRS = "EPSG:32632"
 TILE_M = 100.0
 PARAMS = PlanParameters(grid_step_m=2.0, max_range_m=30.0, min_overlap_m=10.0)
 TILED_MARGIN = 0.2
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def _lonlat_ring(poly):
@@ -286,3 +289,38 @@ def test_killed_worker_reruns_its_tile(row, client):
     assert plan["coverage"]["coverage_pct"] == 100.0 and plan["network"]["connected"]
     workers = {t["worker"].rsplit(":", 1)[1] for t in plan["solver"]["tiles"]}
     assert str(killed["pid"]) not in workers  # its tile was re-run on a live worker
+
+
+@pytest.mark.parametrize("site_name", ["row", "block"])
+def test_wall_accounting_matches_the_pieces(site_name, row):
+    """The accounting from raw intervals equals the one from build_coverage's pieces."""
+    from planner.coverage.grid import build_candidates
+    from planner.coverage.pieces import build_coverage, merge_runs
+    from planner.district.task import wall_accounting
+
+    if site_name == "row":
+        site, params = row, PARAMS
+    else:
+        site = load_site(ROOT / "sample_sites" / "block.geojson")
+        params = PlanParameters()
+    cands = build_candidates(site, params, force=True)
+    # some unreachable candidates, so that all three sets are non-empty somewhere
+    reach = cands.reachable & (np.arange(len(cands)) % 3 != 0)
+    cands = dataclasses.replace(cands, reachable=reach)
+    cov = build_coverage(site, params, cands)
+    ours = wall_accounting(cov.visibility, site.walls, reach)
+
+    def runs(mask):
+        return merge_runs(cov.piece_wall[mask], cov.piece_t0[mask], cov.piece_t1[mask])
+
+    ref = (
+        runs(cov.piece_target & cov.piece_reachable),
+        runs(cov.piece_target & (cov.piece_count == 0)),
+        runs(cov.piece_target & (cov.piece_count > 0) & ~cov.piece_reachable),
+    )
+    for a, b in zip(ours, ref, strict=True):
+        keep_a, keep_b = a[2] - a[1] > 1e-5, b[2] - b[1] > 1e-5  # tick-rounding crumbs
+        np.testing.assert_array_equal(a[0][keep_a], b[0][keep_b])
+        np.testing.assert_allclose(a[1][keep_a], b[1][keep_b], atol=2e-6)
+        np.testing.assert_allclose(a[2][keep_a], b[2][keep_b], atol=2e-6)
+    assert sum(len(x[0]) for x in ours) > 0

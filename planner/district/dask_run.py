@@ -122,9 +122,12 @@ def _submit_and_collect(client, inputs, keys, todo, results, cache, progress) ->
         for i in todo
     ]
     index = {f.key: i for f, i in zip(futs, todo, strict=True)}
-    for done, fut in enumerate(as_completed(futs), start=1):
+    pending = as_completed(futs)
+    del futs  # the driver holds a tile's future only until its result is in
+    for done, fut in enumerate(pending, start=1):
         i = index[fut.key]
         res = fut.result()
+        fut.release()  # the worker may drop the result now (the driver keeps the compact one)
         results[i] = res
         cache.store(keys[i], res)
         progress(
@@ -160,4 +163,7 @@ def map_tasks(client, fn: Callable, inputs: Sequence, prefix: str) -> list:
     futs = [
         client.submit(fn, inp, key=f"{prefix}-{uuid.uuid4().hex}", pure=False) for inp in inputs
     ]
-    return client.gather(futs)
+    out = client.gather(futs)
+    for f in futs:
+        f.release()
+    return out

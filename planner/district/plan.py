@@ -213,7 +213,7 @@ def improve_seams(
     log: list[dict[str, Any]] = []
     groups = [g for sh in SHIFTS for g in windows(site, params, size_m, tiles, sh)]
     wid = 0
-    for group in groups:
+    for g, group in enumerate(groups):
         inputs = []
         for w in group:
             inputs.append(
@@ -227,8 +227,9 @@ def improve_seams(
         for inp, res in zip(todo, results, strict=True):
             xy = apply(xy, inp.site.boundary, res)
             after = len(res.chosen_xy) if res.improved else res.current
-            log.append({"id": res.window_id, "status": res.status, "before": res.current,
-                        "after": after, "seconds": round(res.seconds, 3)})  # fmt: skip
+            log.append({"id": res.window_id, "round": g, "status": res.status,
+                        "before": res.current, "after": after,
+                        "seconds": round(res.seconds, 3)})  # fmt: skip
             if after < res.current:
                 progress(f"seam window {res.window_id}: {res.current} -> {after} standpoints", None)
     return xy, log

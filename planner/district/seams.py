@@ -36,7 +36,10 @@ from numpy.typing import NDArray
 from shapely.geometry import Polygon, box
 
 from planner.coverage.grid import Candidates
+from planner.coverage.overlap import dominated_viewers
 from planner.coverage.pieces import build_coverage, cover_problem
+from planner.coverage.visibility import compute_visibility
+from planner.district.task import no_overlap_coverage
 from planner.district.tiles import Tile, grow, tile_origin
 from planner.params import PlanParameters
 from planner.site.model import Site
@@ -175,20 +178,32 @@ def solve_window(inp: WindowInput) -> WindowResult:
 
     t0 = time.perf_counter()
     n = len(inp.cand_xy)
+    pins = inp.pins_xy
+    viewers = np.concatenate([inp.cand_xy, pins]) if len(pins) else inp.cand_xy
+    # memory and time: dominated candidates are dropped before the coverage matrix is built
+    # (what cover_problem's reduction would drop: pins count as reachable and stay), and the
+    # plain cover gets no overlap graph (see planner.district.task.no_overlap_coverage)
+    vis_all = compute_visibility(inp.site, viewers, inp.params)
+    allowed = np.concatenate([np.asarray(inp.cand_reachable, bool), np.ones(len(pins), bool)])
+    keep = allowed & ~dominated_viewers(vis_all, len(inp.site.walls), allowed=allowed)
+    keep[n:] = True
+    grid_rows = np.flatnonzero(keep[:n])
+    vis = vis_all.subset(np.concatenate([grid_rows, np.arange(n, n + len(pins))]))
+    del vis_all
+    k = len(grid_rows)
     cands = Candidates(
-        inp.cand_xy,
-        np.zeros((n, 2), np.int64),
-        inp.params.grid_step_m,
-        np.zeros((0, 2), np.int64),
-        np.zeros(0),
-        np.zeros(n, np.int64),
-        inp.cand_reachable,
+        inp.cand_xy[grid_rows], np.zeros((k, 2), np.int64), inp.params.grid_step_m,
+        np.zeros((0, 2), np.int64), np.zeros(0), np.zeros(k, np.int64), np.ones(k, bool),
         Polygon(),
-    )
-    pins = inp.pins_xy if len(inp.pins_xy) else None
-    cov = build_coverage(inp.site, inp.params, cands, extra_xy=pins)
-    pinned = np.arange(n, n + len(inp.pins_xy), dtype=np.int64)
-    problem = cover_problem(cov, inp.params, n_walls=len(inp.site.walls), pinned=pinned)
+    )  # fmt: skip
+    cov = build_coverage(inp.site, inp.params, cands, extra_xy=pins if len(pins) else None,
+                         visibility=vis)  # fmt: skip
+    pinned = np.arange(k, k + len(pins), dtype=np.int64)
+    problem = cover_problem(
+        no_overlap_coverage(cov), inp.params, n_walls=len(inp.site.walls), pinned=pinned,
+        reduce=False,
+    )  # fmt: skip
+    del cov, vis
     empty = np.zeros((0, 2))
     if len(problem.targets) == 0:
         return WindowResult(
@@ -200,8 +215,7 @@ def solve_window(inp: WindowInput) -> WindowResult:
             inp.window_id, net.status, empty, inp.current, False, time.perf_counter() - t0
         )
     rows = problem.candidate[net.chosen]
-    free = rows[rows < n]
-    chosen = inp.cand_xy[free]
+    chosen = inp.cand_xy[grid_rows[rows[rows < k]]]
     improved = len(chosen) < inp.current
     return WindowResult(
         inp.window_id, net.status, chosen, inp.current, improved, time.perf_counter() - t0

@@ -32,7 +32,15 @@ from numpy.typing import NDArray
 from shapely.geometry import Polygon
 
 from planner.coverage.grid import Candidates
-from planner.coverage.pieces import build_coverage, cover_problem, merge_runs
+from planner.coverage.overlap import dominated_viewers
+from planner.coverage.pieces import (
+    Coverage,
+    build_coverage,
+    cover_problem,
+    merge_runs,
+    subtract_intervals,
+)
+from planner.coverage.visibility import Visibility, compute_visibility
 from planner.district.tiles import Tile, grow
 from planner.params import PlanParameters
 from planner.site.model import Site
@@ -111,7 +119,10 @@ class TileResult:
     worker : str
         ``host:pid`` of the process that ran it.
     peak_rss_mb : float
-        Peak resident memory of that worker process so far, MiB.
+        Peak resident memory of that worker process while it ran this tile, MiB (Linux: the
+        process's ``VmHWM`` reset at the tile's start; elsewhere the process's lifetime peak).
+    n_rows : int
+        Candidates left in the set cover (reachable, undominated).
     """
 
     tile_id: int
@@ -129,6 +140,7 @@ class TileResult:
     message: str = ""
     worker: str = ""
     peak_rss_mb: float = 0.0
+    n_rows: int = 0
 
 
 def _walls_subset(walls: Walls, idx: NDArray[np.int64], target: NDArray[np.bool_]) -> Walls:
@@ -191,8 +203,61 @@ def _global(ids: NDArray[np.int64], iv: Intervals) -> Intervals:
     return ids[iv[0]], iv[1], iv[2]
 
 
-def _peak_rss_mb() -> float:
+def reset_peak_rss() -> None:
+    """Reset this process's peak RSS (Linux ``VmHWM``); a no-op where that is not possible."""
+    try:
+        with open("/proc/self/clear_refs", "w") as f:
+            f.write("5")
+    except OSError:
+        pass
+
+
+def peak_rss_mb() -> float:
+    """Peak RSS of this process since the last :func:`reset_peak_rss`, MiB (Linux ``VmHWM``);
+    elsewhere the lifetime peak (``ru_maxrss``)."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024.0  # kB
+    except OSError:
+        pass
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: KiB
+
+
+def wall_accounting(
+    vis: Visibility, walls: Walls, reachable: NDArray[np.bool_]
+) -> tuple[Intervals, Intervals, Intervals]:
+    """Target wall parts scanned by a reachable viewer / by no viewer / only by unreachable ones.
+
+    From the exact visibility intervals of every viewer (sub-site wall indices, metres along
+    each wall): the same three sets the pieces of :func:`build_coverage` give, without building
+    the coverage of every candidate.
+    """
+    tgt = walls.target[vis.wall]
+    reach = tgt & reachable[vis.viewer]
+    observable = merge_runs(vis.wall[reach], vis.t0[reach], vis.t1[reach])
+    scanned = merge_runs(vis.wall[tgt], vis.t0[tgt], vis.t1[tgt])
+    t_idx = np.flatnonzero(walls.target).astype(np.int64)
+    whole = (t_idx, np.zeros(len(t_idx)), walls.length[t_idx])
+    unobservable = subtract_intervals(whole, scanned)
+    unreachable = subtract_intervals(scanned, observable)
+    return observable, unobservable, unreachable
+
+
+def no_overlap_coverage(cov: Coverage) -> Coverage:
+    """``cov`` with a visibility of no intervals (same viewers), for a plain-cover problem.
+
+    :func:`cover_problem` builds the pairwise overlap of the kept viewers, the largest
+    transient of a tile (an entry per pair of intervals on a common wall, about 1.5 GiB for a
+    7 500-candidate tile); the plain set cover never reads it (only the connected network,
+    ``problem.edges()``, does), so without connectivity the problem gets an all-zero overlap.
+    Use only with ``reduce=False`` (dominance reads the visibility too).
+    """
+    n = cov.visibility.n_viewers
+    e_i, e_f = np.zeros(0, np.int64), np.zeros(0)
+    empty = Visibility(e_i, e_i, e_f, e_f, np.zeros(n + 1, np.int64))
+    return dataclasses.replace(cov, visibility=empty)
 
 
 def solve_tile(inp: TileInput) -> TileResult:
@@ -208,28 +273,34 @@ def solve_tile(inp: TileInput) -> TileResult:
     p = inp.params
     site = inp.site
     n = len(inp.cand_xy)
+    reset_peak_rss()
+    # memory: exact intervals of every candidate (compact), the accounting from them, then the
+    # coverage matrix of the reachable undominated candidates only (the rows the set cover keeps,
+    # see cover_problem): the dominated ones never enter a sparse matrix
+    vis_all = compute_visibility(site, inp.cand_xy, p)
+    accounting = wall_accounting(vis_all, site.walls, inp.cand_reachable)
+    allowed = np.asarray(inp.cand_reachable, bool)
+    rows = np.flatnonzero(allowed & ~dominated_viewers(vis_all, len(site.walls), allowed=allowed))
+    vis = vis_all.subset(rows)
+    del vis_all
+    k = len(rows)
     cands = Candidates(
-        inp.cand_xy, inp.cand_ij, p.grid_step_m, np.zeros((0, 2), np.int64), np.zeros(0),
-        np.zeros(n, np.int64), inp.cand_reachable, Polygon(),
+        inp.cand_xy[rows], inp.cand_ij[rows], p.grid_step_m, np.zeros((0, 2), np.int64),
+        np.zeros(0), np.zeros(k, np.int64), np.ones(k, bool), Polygon(),
     )  # fmt: skip
-    cov = build_coverage(site, p, cands, seed=inp.seed)
-
-    def runs(mask: NDArray[np.bool_]) -> Intervals:
-        return _global(
-            inp.wall_ids, merge_runs(cov.piece_wall[mask], cov.piece_t0[mask], cov.piece_t1[mask])
-        )
-
-    observable = runs(cov.piece_target & cov.piece_reachable)
-    unobservable = runs(cov.piece_target & (cov.piece_count == 0))
-    unreachable = runs(cov.piece_target & (cov.piece_count > 0) & ~cov.piece_reachable)
-    problem = cover_problem(cov, p, n_walls=len(site.walls))
+    cov = build_coverage(site, p, cands, visibility=vis, seed=inp.seed)
+    if not p.connectivity:
+        cov = no_overlap_coverage(cov)
+    problem = cover_problem(cov, p, n_walls=len(site.walls), reduce=False)
+    del cov, vis
+    observable, unobservable, unreachable = (_global(inp.wall_ids, iv) for iv in accounting)
     common = {"observable": observable, "unobservable": unobservable, "unreachable": unreachable}
     worker = f"{socket.gethostname()}:{os.getpid()}"
     if len(problem.targets) == 0:
         return TileResult(
             inp.tile_id, "optimal", np.zeros((0, 2)), 0, 0.0, 0.0, time.perf_counter() - t0,
             n, 0, **common, message="no observable wall", worker=worker,
-            peak_rss_mb=_peak_rss_mb(),
+            peak_rss_mb=peak_rss_mb(), n_rows=len(problem.xy),
         )  # fmt: skip
     opts: dict[str, Any] = {"time_limit_s": inp.time_limit_s, "seed": inp.seed}
     if inp.connectivity_model is not None:
@@ -261,5 +332,6 @@ def solve_tile(inp: TileInput) -> TileResult:
         **common,
         message=message,
         worker=worker,
-        peak_rss_mb=_peak_rss_mb(),
+        peak_rss_mb=peak_rss_mb(),
+        n_rows=len(problem.xy),
     )
