@@ -97,8 +97,9 @@ def run_tiled(name, site, params, tiles, workers, time_limit_s, seam_windows=Tru
     s = plan["solver"]
     tl = s["tiles"]
     tm = plan["timings_s"]
+    repair = tm.get("seam_repair", 0.0)
     windows = tm.get("seams", 0.0)
-    first = tm["candidates"] + tm["tiling"] + tm["tiles"] + (windows if params.connectivity else 0)
+    first = tm["candidates"] + tm["tiling"] + tm["tiles"] + repair
     return [
         name, f"tiled {s['tile_size_m']:g} m", s["candidates"],
         int(sum(x["walls"] for x in tl)), len(tl), workers, len(plan["standpoints"]),

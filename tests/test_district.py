@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import scipy.sparse as sp
 import shapely
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -208,6 +209,40 @@ def test_seam_windows_recover_the_untiled_plain_cover(row, client):
     assert s["bound"] <= len(untiled["standpoints"])
 
 
+def test_connected_seam_windows_keep_the_network_connected(row, client, untiled):
+    """Three 60 m tiles, connected: the windows never add standpoints, never disconnect."""
+    base = DistrictOptions(tiles=60.0, use_cache=False, route=False, time_limit_s=30)
+    plans = [
+        plan_district(row, PARAMS, dataclasses.replace(base, seam_windows=w), client=client)
+        for w in (False, True)
+    ]
+    for plan in plans:
+        assert plan["coverage"]["coverage_pct"] == 100.0 and plan["network"]["connected"]
+    without, with_w = (len(p["standpoints"]) for p in plans)
+    assert with_w <= without
+    assert with_w <= math.floor((1 + TILED_MARGIN) * len(untiled["standpoints"])) + 1
+    log = plans[1]["solver"]["seam_windows"]
+    assert log and all(w["after"] <= w["before"] for w in log)
+    assert {w["status"] for w in log} <= {"optimal", "feasible", "infeasible", "rejected"}
+
+
+def test_link_pins_joins_pins_of_one_component_only():
+    from planner.district.seams import LINK_M, link_pins
+    from planner.network.problem import CoverProblem
+
+    n = 5
+    problem = CoverProblem(
+        xy=np.zeros((n, 2)), candidate=np.arange(n), scan=sp.csr_matrix(np.eye(n, dtype=bool)),
+        piece_length_m=np.ones(n), piece_target_length_m=np.ones(n), targets=np.arange(n),
+        overlap_m=sp.csr_matrix((n, n)), min_overlap_m=1.0, pinned=np.array([1, 2, 3, 4]),
+    )  # fmt: skip
+    linked = link_pins(problem, problem.pinned, np.array([7, 3, 7, 7]))
+    edges = {tuple(e) for e in linked.edges().tolist()}
+    # pins 1, 3, 4 (component 7) form one path; pin 2 (component 3) and row 0 stay apart
+    assert len(edges) == 2 and all(u in (1, 3, 4) and v in (1, 3, 4) for u, v in edges)
+    assert linked.overlap_m.max() == LINK_M
+
+
 def test_seam_repair_links_networks_across_tiles(row):
     from planner.coverage.grid import build_candidates
     from planner.district.stitch import n_components, seam_repair
@@ -231,10 +266,12 @@ def test_seam_repair_links_networks_across_tiles(row):
 def test_cache_hit_path(row, tiled, cache_dir):
     # every tile is in the cache: no cluster is needed (client=None would start one otherwise)
     t = time.perf_counter()
-    opts = DistrictOptions(tiles=TILE_M, cache_dir=cache_dir, route=False, time_limit_s=30)
+    opts = DistrictOptions(
+        tiles=TILE_M, cache_dir=cache_dir, route=False, time_limit_s=30, seam_windows=False
+    )
     again = plan_district(row, PARAMS, opts)
     assert again["solver"]["tiles_cached"] == 2 and again["solver"]["tiles_computed"] == 0
-    assert again["standpoints"] == tiled["standpoints"]
+    assert again["solver"]["stitch"]["union"] == tiled["solver"]["stitch"]["union"]
     assert time.perf_counter() - t < 60
 
 
@@ -253,11 +290,13 @@ def test_cli_plan_tiles_from_cache(row_file, tiled, cache_dir, tmp_path, capfd):
     out = tmp_path / "plan.json"
     rc = main(["plan", str(row_file), "--crs", CRS, "--grid-step-m", "2", "--max-range-m", "30",
                "--min-overlap-m", "10", "--tiles", str(TILE_M), "--cache-dir", str(cache_dir),
-               "--time-limit-s", "30", "--no-route", "--out", str(out), "--quiet"])  # fmt: skip
+               "--time-limit-s", "30", "--no-route", "--no-seam-windows", "--out", str(out),
+               "--quiet"])  # fmt: skip
     assert rc == 0
     plan = json.loads(out.read_text())
     assert plan["format"] == "scanplan.plan/1" and plan["solver"]["tiles_cached"] == 2
-    assert plan["standpoints"] == tiled["standpoints"]
+    assert plan["solver"]["stitch"]["union"] == tiled["solver"]["stitch"]["union"]
+    assert "seam_windows" not in plan["solver"]
     assert "standpoints" in capfd.readouterr().out
     rc = main(["plan", str(row_file), "--tiles", "auto", "--pin", "1,2", "--quiet"])
     assert rc != 0 and "--pin is not supported with --tiles" in capfd.readouterr().err

@@ -10,6 +10,7 @@ tile (id, outline in WGS84, status, objective, bound, seconds).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass
@@ -27,6 +28,8 @@ from planner.district.seams import SHIFTS, apply, solve_window, window_input, wi
 from planner.district.stitch import (
     Accounting,
     evaluate_district,
+    n_components,
+    overlap_graph,
     prune_plan,
     seam_repair,
     union_standpoints,
@@ -65,7 +68,8 @@ class DistrictOptions:
     start_xy : ndarray, shape (2,), optional
         Where the robot is unloaded (picks the walkable component).
     seam_windows : bool
-        Without connectivity, re-optimise windows over the seams (:mod:`planner.district.seams`).
+        Re-optimise windows over the seams (:mod:`planner.district.seams`; with connectivity
+        after the seam repair, as connected networks anchored on the fixed standpoints).
     """
 
     tiles: str | float = "auto"
@@ -166,7 +170,8 @@ def plan_district(
         seam_log: list[dict[str, Any]] = []
         if params.connectivity:
             xy, added, message = seam_repair(site, params, cands, tiles, xy)
-        elif options.seam_windows:
+            timings["seam_repair"] = time.perf_counter() - t
+        if options.seam_windows:
             xy, seam_log = improve_seams(site, params, cands, tiles, float(size), xy, lazy.get,
                                          options.time_limit_s, progress)  # fmt: skip
         timings["seams"] = time.perf_counter() - t
@@ -209,23 +214,39 @@ def improve_seams(
     site: Site, params: PlanParameters, cands: Any, tiles: list[Tile], size_m: float,
     xy: NDArray[np.float64], get_client: Any, time_limit_s: float, progress: ProgressFn,
 ) -> tuple[NDArray[np.float64], list[dict[str, Any]]]:  # fmt: skip
-    """Re-solve the seam windows colour by colour (each colour's windows in parallel)."""
+    """Re-solve the seam windows colour by colour (each colour's windows in parallel).
+
+    With connectivity a window's result is accepted only if the whole network keeps at most
+    as many components (exact overlap graph on the whole site, see :mod:`seams`).
+    """
     log: list[dict[str, Any]] = []
     groups = [g for sh in SHIFTS for g in windows(site, params, size_m, tiles, sh)]
     wid = 0
+    conn = params.connectivity
     for g, group in enumerate(groups):
         inputs = []
+        adj = overlap_graph(site, params, xy) if conn else None
         for w in group:
             inputs.append(
-                window_input(site, cands, w, xy, params, window_id=wid, time_limit_s=time_limit_s)
-            )
+                window_input(site, cands, w, xy, params, window_id=wid,
+                             time_limit_s=time_limit_s, adjacency=adj)
+            )  # fmt: skip
             wid += 1
         todo = [inp for inp in inputs if inp.current > 0]
         if not todo:
             continue
         results = map_tasks(get_client(), solve_window, todo, "scanplan-window")
+        parts = n_components(site, params, xy) if conn else 0
         for inp, res in zip(todo, results, strict=True):
-            xy = apply(xy, inp.site.boundary, res)
+            new = apply(xy, inp.site.boundary, res)
+            if conn and res.improved:
+                k = n_components(site, params, new)
+                if k > parts:
+                    res = dataclasses.replace(res, improved=False, status="rejected")
+                    new = xy
+                else:
+                    parts = k
+            xy = new
             after = len(res.chosen_xy) if res.improved else res.current
             log.append({"id": res.window_id, "round": g, "status": res.status,
                         "before": res.current, "after": after,

@@ -18,8 +18,23 @@ replacing the standpoints in ``W`` by the window's solution keeps every observab
 Windows of the same colour (``(ix mod k, iy mod k)`` with ``(k − 1) s >= 2 max_range_m``) are
 that far apart, so they do not interact and run in parallel as Dask tasks.
 
-Plain cover only: with connectivity the stitched network is repaired and pruned instead
-(:mod:`planner.district.stitch`).
+**With connectivity** (``min_overlap_m > 0``) the window is re-solved as a connected network:
+
+* (C1) every target piece is scanned by a chosen window candidate or a pin (as above);
+* (C2) the pins are chosen (fixed);
+* (C3) the chosen window candidates and the pins form one connected overlap graph, where
+* (C4) two pins of the same component of the *outside* network (the current standpoints not in
+  ``W``, with their exact overlap graph) are joined by a virtual edge (:func:`link_pins`):
+  they are already linked through the fixed part.
+
+**Validity of (C3)–(C4)**: every component ``C`` of the current network minus the window's
+standpoints was linked to them (the network was connected), i.e. some standpoint of ``C``
+overlaps a window standpoint, so it lies within ``2 max_range_m`` of ``W``: ``C`` holds a pin.
+If the window's solution links all pins (C3 with C4), every component is linked and the whole
+network stays connected. Windows of one colour are solved at once, each assuming the others'
+current standpoints, so the driver accepts their results one by one, each only if the whole
+network (exact overlap graph on the whole site) has no more components than before
+(:func:`planner.district.plan.improve_seams`).
 """
 
 from __future__ import annotations
@@ -31,8 +46,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.sparse as sp
 import shapely
 from numpy.typing import NDArray
+from scipy.sparse.csgraph import connected_components
 from shapely.geometry import Polygon, box
 
 from planner.coverage.grid import Candidates
@@ -41,9 +58,13 @@ from planner.coverage.pieces import build_coverage, cover_problem
 from planner.coverage.visibility import compute_visibility
 from planner.district.task import no_overlap_coverage
 from planner.district.tiles import Tile, grow, tile_origin
+from planner.network.problem import CoverProblem
 from planner.params import PlanParameters
 from planner.site.model import Site
 from planner.site.walls import Segments, Walls
+
+#: Overlap (metres) given to the virtual edges between pins of one outside component.
+LINK_M = 1e6
 
 #: Window tilings, in tiles, one round each: over the corners, the tiles, the x and y seams.
 SHIFTS = ((0.5, 0.5), (0.0, 0.0), (0.5, 0.0), (0.0, 0.5))
@@ -63,6 +84,10 @@ class WindowInput:
         Global grid candidates inside the window and their global reachability.
     pins_xy : ndarray, shape (p, 2)
         Current standpoints outside the window within ``2 max_range_m`` of it (kept fixed).
+    pin_component : ndarray, shape (p,), int64
+        With connectivity: the component of each pin in the overlap graph of the current
+        standpoints *outside* the window (pins of one component are linked through the fixed
+        part of the network); empty without connectivity.
     current : int
         Current standpoints inside the window.
     params : PlanParameters
@@ -77,6 +102,9 @@ class WindowInput:
     current: int
     params: PlanParameters
     time_limit_s: float = 60.0
+    pin_component: NDArray[np.int64] = dataclasses.field(
+        default_factory=lambda: np.zeros(0, np.int64)
+    )
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -133,8 +161,13 @@ def window_input(
     *,
     window_id: int,
     time_limit_s: float,
+    adjacency: sp.csr_matrix | None = None,
 ) -> WindowInput:
-    """Cut a window's problem out of the global site, grid and current standpoints."""
+    """Cut a window's problem out of the global site, grid and current standpoints.
+
+    ``adjacency`` (with connectivity): the overlap graph of ``xy`` (``overlap >= min_overlap_m``),
+    from which the pins' components outside the window are taken.
+    """
     r = params.max_range_m
     near, far = grow(window, r), grow(window, 2 * r)
     w_hit = np.flatnonzero(shapely.intersects(near, site.walls.lines()))
@@ -160,16 +193,41 @@ def window_input(
     inside = shapely.contains_xy(window, cands.xy[:, 0], cands.xy[:, 1])
     in_w = shapely.contains_xy(window, xy[:, 0], xy[:, 1])
     in_far = shapely.contains_xy(far, xy[:, 0], xy[:, 1])
+    pin = in_far & ~in_w
+    comp = np.zeros(0, np.int64)
+    if adjacency is not None:
+        out = np.flatnonzero(~in_w)
+        labels = connected_components(adjacency[out][:, out], directed=False)[1]
+        label = np.full(len(xy), -1, np.int64)
+        label[out] = labels
+        comp = label[pin]
     return WindowInput(
         window_id,
         sub,
         cands.xy[inside],
         cands.reachable[inside],
-        xy[in_far & ~in_w],
+        xy[pin],
         int(in_w.sum()),
         params,
         float(time_limit_s),
+        comp,
     )
+
+
+def link_pins(
+    problem: CoverProblem, pinned: NDArray[np.int64], component: NDArray[np.int64]
+) -> CoverProblem:
+    """``problem`` with a virtual overlap edge between pins of one outside component (C4)."""
+    if len(pinned) < 2:
+        return problem
+    order = np.argsort(component, kind="stable")
+    a, b = pinned[order[:-1]], pinned[order[1:]]
+    same = component[order[:-1]] == component[order[1:]]  # a path through each component
+    a, b = a[same], b[same]
+    n = problem.n_candidates
+    big = np.full(len(a), LINK_M)
+    virtual = sp.csr_matrix((np.r_[big, big], (np.r_[a, b], np.r_[b, a])), shape=(n, n))
+    return dataclasses.replace(problem, overlap_m=(problem.overlap_m + virtual).tocsr())
 
 
 def solve_window(inp: WindowInput) -> WindowResult:
@@ -199,17 +257,24 @@ def solve_window(inp: WindowInput) -> WindowResult:
     cov = build_coverage(inp.site, inp.params, cands, extra_xy=pins if len(pins) else None,
                          visibility=vis)  # fmt: skip
     pinned = np.arange(k, k + len(pins), dtype=np.int64)
+    conn = inp.params.connectivity
     problem = cover_problem(
-        no_overlap_coverage(cov), inp.params, n_walls=len(inp.site.walls), pinned=pinned,
-        reduce=False,
+        cov if conn else no_overlap_coverage(cov), inp.params, n_walls=len(inp.site.walls),
+        pinned=pinned, reduce=False,
     )  # fmt: skip
     del cov, vis
     empty = np.zeros((0, 2))
     if len(problem.targets) == 0:
+        # without connectivity the window's standpoints are not needed; with it they may be
+        # the links between the pins, so the window is left as it is
+        improved = inp.current > 0 and not conn
         return WindowResult(
-            inp.window_id, "optimal", empty, inp.current, inp.current > 0, time.perf_counter() - t0
+            inp.window_id, "optimal", empty, inp.current, improved, time.perf_counter() - t0
         )
-    net = solve_network(problem, NetworkOptions(connectivity=False, time_limit_s=inp.time_limit_s))
+    if conn:
+        problem = link_pins(problem, problem.pinned, inp.pin_component)
+    opts = NetworkOptions(connectivity=conn, time_limit_s=inp.time_limit_s)
+    net = solve_network(problem, opts)
     if net.status == "infeasible":
         return WindowResult(
             inp.window_id, net.status, empty, inp.current, False, time.perf_counter() - t0

@@ -99,12 +99,18 @@ def _adjacency(overlap: sp.csr_matrix, min_overlap_m: float) -> sp.csr_matrix:
     return sp.csr_matrix((np.ones(int(keep.sum())), (m.row[keep], m.col[keep])), shape=(n, n))
 
 
+def overlap_graph(site: Site, params: PlanParameters, xy: NDArray[np.float64]) -> sp.csr_matrix:
+    """Adjacency of ``xy`` (``overlap >= min_overlap_m``, exact intervals on the whole site)."""
+    if len(xy) == 0:
+        return sp.csr_matrix((0, 0))
+    return _adjacency(pairwise_overlap(compute_visibility(site, xy, params)), params.min_overlap_m)
+
+
 def n_components(site: Site, params: PlanParameters, xy: NDArray[np.float64]) -> int:
     """Connected components of the overlap graph of ``xy`` (exact intervals)."""
     if len(xy) <= 1:
         return len(xy)
-    adj = _adjacency(pairwise_overlap(compute_visibility(site, xy, params)), params.min_overlap_m)
-    return int(connected_components(adj, directed=False)[0])
+    return int(connected_components(overlap_graph(site, params, xy), directed=False)[0])
 
 
 def _pool(

@@ -55,6 +55,9 @@ def add_district_args(p: argparse.ArgumentParser) -> None:
     )
     g.add_argument("--no-cache", action="store_true",
                    help="neither read nor write the tile cache")  # fmt: skip
+    g.add_argument("--no-seam-windows", action="store_true",
+                   help="skip re-optimising windows over the tile seams (faster, more "
+                        "standpoints)")  # fmt: skip
 
 
 def run_district(
@@ -86,6 +89,7 @@ def run_district(
         seed=args.seed,
         connectivity_model=args.connectivity_model,
         route=not args.no_route,
+        seam_windows=not args.no_seam_windows,
         start_xy=None if args.start is None else np.array(args.start, float),
     )
     plan = plan_district(site, params, options, progress=progress)
