@@ -58,12 +58,29 @@ class PlanDrawing:
 
     # ---- text -------------------------------------------------------------------------------
 
+    def _shown_plan(self: Any) -> dict[str, Any] | None:
+        """The plan dict the metrics describe: the planner's plan, or while an incumbent of the
+        running solve is drawn, its bound, gap and time (status "improving…")."""
+        r = self.provisional
+        if r is None:
+            return self.plan
+        bound = float(r.bound) if r.bound is not None and np.isfinite(r.bound) else None
+        gap = float(r.gap) if r.gap is not None and np.isfinite(r.gap) else None
+        return {
+            "solver": {
+                "status": "improving… (provisional)",
+                "bound": bound,
+                "gap": gap,
+                "seconds": float(r.seconds),
+            }
+        }
+
     def _draw_metrics(self: Any) -> None:
         self.gui.metrics.content = metrics_markdown(
             n=len(self.standpoints),
             n_pinned=int(self.standpoints.pinned.sum()),
             colouring=self.colouring,
-            plan=self.plan,
+            plan=self._shown_plan(),
             route_length_m=self.route_length_m,
             route_note=self.route_note,
             edited=self.edited,

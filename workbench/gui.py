@@ -113,6 +113,7 @@ class Gui:
     time_limit: Any = None
     progress: Any = None
     status: Any = None
+    stop: Any = None
     legend: Any = None
     metrics: Any = None
     details: Any = None
@@ -177,6 +178,14 @@ def build_gui(s: Session) -> Gui:
     gui.add_markdown("**Scan-planning workbench** — stop-and-go TLS")
     g.progress = gui.add_progress_bar(0.0, visible=False, animated=True)
     g.status = gui.add_markdown("Ready.")
+    g.stop = gui.add_button(
+        "Stop and keep best",
+        icon=viser.Icon.PLAYER_STOP,
+        color="orange",
+        visible=False,
+        hint="End the solver now and keep the best plan found so far (with its bound)",
+    )
+    g.stop.on_click(lambda _e: s.stop_solve())
     with gui.add_folder("Legend", expand_by_default=True):
         g.legend = gui.add_markdown(LEGEND_MARKDOWN)
     with gui.add_folder("Metrics"):

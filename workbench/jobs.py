@@ -167,6 +167,7 @@ def _two_stage(
     prep: Prepared,
     plan: dict[str, Any],
     progress: Callable[[str, float | None], None],
+    stop: Callable[[], bool] | None = None,
 ) -> dict[str, Any] | None:
     """For a feasible ``survey-time`` plan, re-plan with ``objective="count"`` on the same
     geometry (cached: only the network solve and the route run again) and summarise it; the
@@ -189,6 +190,7 @@ def _two_stage(
             time_limit_s=job.time_limit_s,
             prepared=dataclasses.replace(prep, params=count),
             progress=progress,
+            stop=stop,
         )
     except PlannerError:
         return None
@@ -240,9 +242,19 @@ def run_job(
     job: PlanJob | SiteJob,
     cache: dict[tuple[Any, ...], Prepared],
     progress: Callable[[str, float | None], None],
+    *,
+    on_network: Callable[[Any], None] | None = None,
+    stop: Callable[[], bool] | None = None,
 ) -> PlanOutcome | SiteOutcome:
     """Prepare (cached per site/geometry/pins) and solve, or read a site file; never raises for
-    planner errors."""
+    planner errors.
+
+    ``on_network(report)`` receives first the :func:`display_copy` of the geometry (a
+    :class:`~planner.pipeline.Prepared`: wall classes and candidates to draw the incumbents
+    with), then the network solve's :class:`~planner.network.options.NetworkProgress` reports
+    (the first plan, then each better plan and bound); ``stop() -> True`` ends the network
+    search with the best plan so far (the job then finishes normally: route, evaluation, status
+    ``feasible`` with its bound)."""
     from planner.pipeline import make_plan, prepare
 
     if isinstance(job, SiteJob):
@@ -262,6 +274,8 @@ def run_job(
             cache[key] = prep
         elif prep.params != job.params:
             prep = dataclasses.replace(prep, params=job.params)
+        if on_network is not None:  # the wall classes and candidates, to draw the incumbents
+            on_network(display_copy(prep))
         res = make_plan(
             job.site,
             job.params,
@@ -269,8 +283,10 @@ def run_job(
             time_limit_s=job.time_limit_s,
             prepared=prep,
             progress=progress,
+            on_network_progress=on_network,
+            stop=stop,
         )
-        two = _two_stage(job, prep, res.plan, progress)
+        two = _two_stage(job, prep, res.plan, progress, stop)
         return PlanOutcome(
             res.plan, display_copy(prep), seconds=time.perf_counter() - t0, two_stage=two
         )

@@ -24,6 +24,11 @@ file never blocks the server; bounded by its own time limit). Two backends
 * ``"thread"`` (tests, notebooks): the job runs in a daemon thread of this process; a stale run
   is abandoned (its progress callback raises at the next report) and its result dropped.
 
+While the network solve of the newest job runs, each of its reports (the first plan, every
+better plan and bound: :class:`planner.network.options.NetworkProgress`) goes to
+``on_network``; :meth:`PlanRunner.stop` asks that solve to stop and keep its best plan (the job
+then finishes normally and is delivered to ``on_done`` like any other).
+
 All state is guarded by one lock; callbacks are called from the runner's dispatcher thread
 without that lock held.
 """
@@ -73,6 +78,7 @@ __all__ = [
 
 DoneFn = Callable[[int, Any, Any], None]
 ProgressFn = Callable[[int, str, "float | None"], None]
+NetworkFn = Callable[[int, Any], None]
 
 
 class PlanRunner:
@@ -84,6 +90,9 @@ class PlanRunner:
         Called (from the dispatcher thread) with the newest job's outcome only.
     on_progress : callable(generation, message, fraction), optional
         Progress of the running job (fraction in [0, 1] or None).
+    on_network : callable(generation, report), optional
+        The running job's network-solve reports (newest generation only), from the dispatcher
+        thread.
     debounce_s : float
         Quiet time after the last :meth:`submit` before the job starts, seconds.
     backend : {"process", "thread"}
@@ -100,6 +109,7 @@ class PlanRunner:
         *,
         on_done: DoneFn,
         on_progress: ProgressFn | None = None,
+        on_network: NetworkFn | None = None,
         debounce_s: float = 0.35,
         backend: str = "process",
         hard_timeout_s: Callable[[Any], float] | None = None,
@@ -111,6 +121,7 @@ class PlanRunner:
             raise ParameterError(f"debounce_s must be >= 0, got {debounce_s}.")
         self._on_done = on_done
         self._on_progress = on_progress
+        self._on_network = on_network
         self._debounce_s = float(debounce_s)
         self._timeout = hard_timeout_s or job_timeout_s
         self._lock = threading.Condition()
@@ -158,6 +169,26 @@ class PlanRunner:
             self._pending = (self._generation, job, time.monotonic() + wait)
             self._lock.notify_all()
             return self._generation
+
+    def stop(self, generation: int | None = None) -> bool:
+        """Stop the running job's network search; it finishes with the best plan so far.
+
+        Only when that job is the newest (``generation``, if given, must be it) and no newer
+        request is waiting; returns whether a stop was sent. Cooperative: the solver polls the
+        flag between stages and in its callbacks (the geometry stage before it is not cut
+        short, the network search then returns its first plan at once).
+        """
+        with self._lock:
+            run = self._running
+            if run is None or self._pending is not None or run[0] != self._generation:
+                return False
+            if generation is not None and generation != run[0]:
+                return False
+            worker = self._worker
+        if worker is None:
+            return False
+        worker.stop()
+        return True
 
     def wait_idle(self, timeout: float = 60.0) -> bool:
         """Block until nothing is pending or running (and the newest result was delivered)."""
@@ -277,6 +308,13 @@ class PlanRunner:
             _, gen, text, frac = msg
             if gen == self.generation and self._on_progress is not None:
                 self._on_progress(gen, text, frac)
+        elif kind == "network":
+            _, gen, report = msg
+            if gen == self.generation and gen == running[0] and self._on_network is not None:
+                try:
+                    self._on_network(gen, report)
+                except Exception:  # the app's handler must not kill the dispatcher
+                    traceback.print_exc()
         elif kind == "done":
             _, gen, outcome = msg
             if gen == running[0]:

@@ -16,6 +16,14 @@ State flow:
   plan drawn and says why (with the largest feasible overlap in words); a hand-edited plan
   says "edited by hand — check or re-optimise"; a simulated cloud is marked stale as soon as
   the standpoints it was simulated from change;
+* **streaming** (issue 10): while the network solve runs, each better plan it finds
+  (:class:`planner.network.options.NetworkProgress` with ``xy``) is drawn at once, marked
+  provisional ("improving… 28 standpoints, bound 18, gap 36 %, 12 s"), and each better bound
+  updates that line and the metrics; **Stop and keep best** (:meth:`Session.stop_solve`) ends
+  the search and the job finishes with the best plan so far (connected, with its bound). A
+  report reaches only the session whose runner ran the job, and only while that job is the
+  newest; a hand edit made meanwhile is not overwritten by the next incumbent (only by the
+  final plan, as before);
 * edits: :mod:`workbench.editing`; drawing: :mod:`workbench.draw`; the OSM area picker:
   :mod:`workbench.area`; sites and their default parameters: :mod:`workbench.sites`.
 """
@@ -104,6 +112,19 @@ class Session(Editing, PlanDrawing):
         self.check_report: dict[str, Any] | None = None
         #: With a survey-time plan: its two-stage (count) counterpart, see PlanOutcome.
         self.two_stage: dict[str, Any] | None = None
+        #: While an incumbent of the running solve is drawn: its report (else ``None``).
+        self.provisional: Any = None
+        #: Network reports received for the newest job: (monotonic time, report, drawn?).
+        self.stream_log: list[tuple[float, Any, bool]] = []
+        #: When the newest plan request was made (monotonic seconds) and its parameters.
+        self._stream_gen = 0
+        self._stream_params: PlanParameters | None = None
+        self._stream_version = -1
+        self._stream_pins: NDArray[np.float64] = np.zeros((0, 2))
+        self._provisional_params: PlanParameters = self.params
+        self._stream_prepared: Prepared | None = None
+        self._before_stream: tuple[Prepared | None, WallClasses] = (None, self._classes)
+        self._stop_requested = False
         self._edit_version = 0
         self._syncing = False
         self._reading = False
@@ -143,6 +164,7 @@ class Session(Editing, PlanDrawing):
         self.runner = PlanRunner(
             on_done=self._on_done,
             on_progress=self._on_progress,
+            on_network=self._on_network,
             debounce_s=self.options.debounce_s,
             pool=app.pool,
         )
@@ -238,6 +260,78 @@ class Session(Editing, PlanDrawing):
             with contextlib.suppress(Exception):
                 note.body = text
 
+    # ---- streaming the network solve ---------------------------------------------------------
+
+    def _on_network(self, gen: int, report: Any) -> None:
+        """A report of the running solve: draw a better plan (provisional), or update the
+        bound and gap in the status line and the metrics."""
+        with self._lock:
+            if self._closed or gen != self._stream_gen or gen != self.runner.generation:
+                return
+            if isinstance(report, Prepared):  # the job's geometry, sent before the solve
+                self._stream_prepared = report
+                return
+            xy = getattr(report, "xy", None)
+            draw = (
+                xy is not None
+                and len(xy) > 0
+                and getattr(report, "stage", "") != "done"
+                and (self.provisional is None or self._edit_version == self._stream_version)
+            )
+            self.stream_log.append((_now(), report, draw))
+            if draw:
+                self._draw_incumbent(np.asarray(xy, float).reshape(-1, 2), report)
+            elif self.provisional is not None:
+                self.provisional = _merged(self.provisional, report)
+                self._draw_metrics()
+            text = improving_text(report if self.provisional is None else self.provisional)
+            if self._stop_requested:
+                text = "Stopping — keeping the best plan… " + text
+            self.gui.status.content = text
+            for note in list(self._busy_notes.values()):
+                with contextlib.suppress(Exception):
+                    note.body = text
+
+    def _draw_incumbent(self, xy: NDArray[np.float64], report: Any) -> None:
+        """Show the solver's incumbent as the (provisional) standpoints (lock held)."""
+        params = self._stream_params or self.params
+        pins = self._stream_pins
+        pinned = np.zeros(len(xy), bool)
+        if len(pins):
+            d = np.hypot(*(xy[:, None, :] - pins[None, :, :]).transpose(2, 0, 1))
+            pinned = d.min(axis=1) < 1e-2
+        if self.provisional is None:  # what to go back to if the run fails after all
+            self._before_stream = (self.prepared, self._classes)
+        prep = self._stream_prepared
+        if prep is not None and prep is not self.prepared:
+            self.prepared = prep
+            self._classes = wall_classes(self.site, prep.coverage)
+        self.provisional = report
+        self._provisional_params = params
+        self.standpoints = Standpoints(xy, pinned, self._split_vis(xy, params))
+        self.route_polyline = self.route_length_m = self.route_json = None
+        self.route_note = "(planned when the solver finishes)"
+        self.edited = False
+        self.selected = None
+        self._viewsheds.clear()
+        self._bump()
+        self._stream_version = self._edit_version
+        with self.target.atomic():
+            self._recolour()
+            self._draw_all_plan_layers()
+
+    def stop_solve(self) -> bool:
+        """**Stop and keep best**: end the running network search; the job finishes with the best
+        plan found so far (a valid connected plan with its proven bound). Returns whether a
+        running solve was asked to stop."""
+        with self._lock:
+            sent = self.runner.stop(self._stream_gen)
+            if sent:
+                self._stop_requested = True
+                self.gui.status.content = "Stopping — keeping the best plan…"
+                self.gui.stop.disabled = True
+            return sent
+
     def _show_busy(self, text: str) -> None:
         self.gui.progress.visible = True
         self.gui.progress.value = 100.0
@@ -252,6 +346,7 @@ class Session(Editing, PlanDrawing):
 
     def _hide_busy(self) -> None:
         self.gui.progress.visible = False
+        self.gui.stop.visible = False
         for note in list(self._busy_notes.values()):
             with contextlib.suppress(Exception):
                 note.remove()
@@ -345,8 +440,14 @@ class Session(Editing, PlanDrawing):
                 float(self.gui.time_limit.value),
             )
             gen = self.runner.submit(job, debounce_s=debounce_s)
+            self._stream_gen, self._stream_params, self._stream_pins = gen, job.params, job.pins_xy
+            self._stop_requested = False
+            self._stream_prepared = None
+            self.stream_log = []
             self._set_pending(self.plan_params is None or self.params != self.plan_params)
             self._show_busy(f"Planning {self.site.name}…")
+            self.gui.stop.visible = True
+            self.gui.stop.disabled = False
         return gen
 
     def wait_idle(self, timeout: float = 120.0) -> bool:
@@ -372,6 +473,9 @@ class Session(Editing, PlanDrawing):
             if self._closed or job.site_token != self.site_token:
                 return  # closed, or planned for a site that has been replaced meanwhile
             self._hide_busy()
+            if self.provisional is not None and not outcome.ok:
+                self._restore_drawn_plan()  # the incumbents shown are not a plan any more
+            self.provisional = None
             if outcome.error is not None:
                 self.gui.details.content = f"**Planner message**  \n{plain(outcome.error)}"
                 back = self._revert_controls()
@@ -383,6 +487,25 @@ class Session(Editing, PlanDrawing):
                 self._infeasible(job, solver)
                 return
             self._adopt_plan(gen, job, outcome, plan)
+
+    def _restore_drawn_plan(self) -> None:
+        """Back to the last plan adopted (after incumbents were shown for a failed run)."""
+        self.provisional = None
+        self.prepared, self._classes = self._before_stream
+        plan = self.plan or {}
+        xy = np.array([[s["x"], s["y"]] for s in plan.get("standpoints", [])], float)
+        xy = xy.reshape(-1, 2)
+        params = self.live_params
+        self.standpoints = Standpoints(xy, np.zeros(len(xy), bool), self._split_vis(xy, params))
+        self.route_json = plan.get("route")
+        self._set_route_from_json(self.route_json)
+        self.edited = False
+        self.selected = 0 if len(xy) else None
+        self._viewsheds.clear()
+        self._bump()
+        with self.target.atomic():
+            self._recolour()
+            self._draw_all_plan_layers()
 
     def _infeasible(self, job: PlanJob, solver: dict[str, Any]) -> None:
         message = plain(str(solver.get("message", "The plan is infeasible.")))
@@ -442,6 +565,8 @@ class Session(Editing, PlanDrawing):
         self.sync_controls(job.params)
         self._show_plan_status()
         self.gui.status.content += f", {outcome.seconds:.1f} s."
+        if self._stop_requested and solver_status(plan) == "feasible":
+            self.gui.status.content += " Stopped early: the best plan found is kept."
         self.gui.check_report.content = ""
 
     def _set_route_from_json(self, route: Any) -> None:
@@ -457,6 +582,8 @@ class Session(Editing, PlanDrawing):
     @property
     def live_params(self) -> PlanParameters:
         """Parameters the shown plan (and its live evaluation) use."""
+        if self.provisional is not None:
+            return self._provisional_params
         return self.plan_params or self.params
 
     # ---- sites ------------------------------------------------------------------------------
@@ -474,6 +601,7 @@ class Session(Editing, PlanDrawing):
             self.frame = sc.Frame.for_site(site)
             self._occ = occluder_index(site)
             self.plan = self.plan_params = self.prepared = self.two_stage = None
+            self.provisional = None
             self._classes = wall_classes(site, None)
             self.standpoints = empty_standpoints()
             self.selected = None
@@ -559,3 +687,40 @@ class Session(Editing, PlanDrawing):
         g = self.gui
         for h in (g.upload, g.upload_standpoints, g.area_boundary, self.inspect.upload):
             self.app.guard.unlimit(h)
+
+
+def _now() -> float:
+    import time
+
+    return time.monotonic()
+
+
+def solver_status(plan: dict[str, Any] | None) -> str:
+    """``plan["solver"]["status"]`` (``""`` when absent)."""
+    return str(((plan or {}).get("solver") or {}).get("status", ""))
+
+
+def _merged(shown: Any, report: Any) -> Any:
+    """The incumbent shown with the newer bound, gap and time of a bound-only ``report``."""
+    import dataclasses
+
+    try:
+        return dataclasses.replace(
+            shown, bound=report.bound, gap=report.gap, seconds=report.seconds
+        )
+    except (TypeError, AttributeError):
+        return shown
+
+
+def improving_text(report: Any) -> str:
+    """The provisional line: "Improving… 28 standpoints, bound 18, gap 36 %, 12 s"."""
+    k = getattr(report, "objective", None)
+    bound = float(getattr(report, "bound", 0.0) or 0.0)
+    gap = getattr(report, "gap", None)
+    secs = float(getattr(report, "seconds", 0.0) or 0.0)
+    parts = [f"{k} standpoints" if k is not None else "no plan yet"]
+    parts.append(f"bound {bound:.0f}" if np.isfinite(bound) else "bound —")
+    if gap is not None and np.isfinite(gap):
+        parts.append(f"gap {100 * gap:.0f} %")
+    parts.append(f"{secs:.0f} s")
+    return "**Improving…** " + ", ".join(parts) + " (provisional: the solver is still running)"

@@ -3,9 +3,16 @@
 * :class:`WorkerPool` — at most ``size`` workers shared by all sessions of an app;
 * ``_ProcessBackend`` — one warm worker process (``spawn`` context, so nothing of the
   server's threads is forked); cancelling **terminates** it, whatever it is doing, and starts a
-  fresh one;
+  fresh one; :meth:`~_ProcessBackend.stop` sets a shared ``multiprocessing.Event`` that the
+  network solver polls ("stop and keep the best": the job still finishes, with the best plan);
 * ``_ThreadBackend`` — jobs in daemon threads of this process (tests, notebooks); a stale job is
-  abandoned at its next progress report.
+  abandoned at its next progress report; :meth:`~_ThreadBackend.stop` sets the job's
+  ``threading.Event``.
+
+Messages from a worker: ``("progress", gen, text, fraction)``, ``("network", gen, report)``
+(a :class:`planner.network.options.NetworkProgress`: each better plan and bound of the
+network solve), ``("done", gen, outcome)``, ``("cancelled", gen)`` (thread backend) and
+``("died",)``.
 """
 
 from __future__ import annotations
@@ -21,8 +28,10 @@ from planner.pipeline import Prepared
 from workbench.jobs import BACKENDS, DEFAULT_WORKERS, Cancelled, PlanJob, PlanOutcome, run_job
 
 
-def _worker_main(conn: Any) -> None:
-    """Worker process loop: receive ``(generation, job)``, send progress and the outcome."""
+def _worker_main(conn: Any, stop_event: Any = None) -> None:
+    """Worker process loop: receive ``(generation, job)``, send progress, the network solve's
+    reports and the outcome; ``stop_event`` (set by the server, cleared before each job is
+    sent) ends the network search with the best plan so far."""
     import numba
 
     from planner._stderr import filter_native_stderr
@@ -43,7 +52,11 @@ def _worker_main(conn: Any) -> None:
         def progress(message: str, fraction: float | None = None, _gen: int = gen) -> None:
             conn.send(("progress", _gen, str(message), fraction))
 
-        outcome = run_job(job, cache, progress)
+        def network(report: Any, _gen: int = gen) -> None:
+            conn.send(("network", _gen, report))
+
+        stop = None if stop_event is None else stop_event.is_set
+        outcome = run_job(job, cache, progress, on_network=network, stop=stop)
         try:
             conn.send(("done", gen, outcome))
         except Exception as exc:  # an unpicklable result: report instead of dying silently
@@ -57,12 +70,17 @@ class _ProcessBackend:
         self._ctx = mp.get_context("spawn")
         self._proc: Any = None
         self._conn: Any = None
+        self._stop: Any = None
         self._spawn()
 
     def _spawn(self) -> None:
         parent, child = self._ctx.Pipe(duplex=True)
+        self._stop = self._ctx.Event()
         proc = self._ctx.Process(
-            target=_worker_main, args=(child,), daemon=True, name="workbench-planner"
+            target=_worker_main,
+            args=(child, self._stop),
+            daemon=True,
+            name="workbench-planner",
         )
         proc.start()
         child.close()
@@ -71,7 +89,13 @@ class _ProcessBackend:
     def send(self, gen: int, job: PlanJob) -> None:
         if self._proc is None or not self._proc.is_alive():
             self._spawn()
+        self._stop.clear()  # before the job is sent: a stop can only be meant for this job
         self._conn.send((gen, job))
+
+    def stop(self) -> None:
+        """Ask the running job's network search to stop and keep its best plan."""
+        if self._stop is not None:
+            self._stop.set()
 
     def poll(self, timeout: float) -> tuple[Any, ...] | None:
         try:
@@ -119,17 +143,25 @@ class _ThreadBackend:
         self._queue: queue.Queue[tuple[Any, ...]] = queue.Queue()
         self._cache: dict[tuple[Any, ...], Prepared] = {}
         self._cache_lock = threading.Lock()
+        self._stop = threading.Event()
 
     def send(self, gen: int, job: PlanJob) -> None:
+        stop = self._stop = threading.Event()  # this job's own: an old job's stop stays set
+
         def work() -> None:
             def progress(message: str, fraction: float | None = None) -> None:
                 if self._latest() != gen:
                     raise Cancelled
                 self._queue.put(("progress", gen, str(message), fraction))
 
+            def network(report: Any) -> None:
+                self._queue.put(("network", gen, report))
+
             try:
                 with self._cache_lock:
-                    outcome = run_job(job, self._cache, progress)
+                    outcome = run_job(
+                        job, self._cache, progress, on_network=network, stop=stop.is_set
+                    )
             except Cancelled:
                 self._queue.put(("cancelled", gen))
                 return
@@ -143,8 +175,12 @@ class _ThreadBackend:
         except queue.Empty:
             return None
 
+    def stop(self) -> None:
+        """Ask the newest job's network search to stop and keep its best plan."""
+        self._stop.set()
+
     def cancel(self) -> None:
-        return None  # the job notices at its next progress report; its result is dropped
+        self._stop.set()  # ends a network search at once; the job's result is dropped
 
     def close(self) -> None:
         return None
