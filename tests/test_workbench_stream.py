@@ -48,7 +48,7 @@ def test_improving_text_in_words():
     from planner.network.options import NetworkProgress
 
     r = NetworkProgress("lns", 12.4, 28, 18.0, 10 / 28)
-    assert improving_text(r).startswith("**Improving…** 28 standpoints, bound 18, gap 36 %, 12 s")
+    assert improving_text(r).startswith("Improving… 28 standpoints, bound 18, gap 36 %, 12 s")
     assert "no plan yet" in improving_text(NetworkProgress("presolve", 1.0, None, 0.0, None))
 
 

@@ -176,8 +176,6 @@ def build_gui(s: Session) -> Gui:
         control_width="large", dark_mode=False, show_logo=False, show_share_button=False
     )
     gui.add_markdown("**Scan-planning workbench** — stop-and-go TLS")
-    g.progress = gui.add_progress_bar(0.0, visible=False, animated=True)
-    g.status = gui.add_markdown("Ready.")
     g.stop = gui.add_button(
         "Stop and keep best",
         icon=viser.Icon.PLAYER_STOP,
@@ -186,6 +184,8 @@ def build_gui(s: Session) -> Gui:
         hint="End the solver now and keep the best plan found so far (with its bound)",
     )
     g.stop.on_click(lambda _e: s.stop_solve())
+    g.progress = gui.add_progress_bar(0.0, visible=False, animated=True)
+    g.status = gui.add_markdown("Ready.")
     with gui.add_folder("Legend", expand_by_default=True):
         g.legend = gui.add_markdown(LEGEND_MARKDOWN)
     with gui.add_folder("Metrics"):

@@ -61,6 +61,10 @@ if TYPE_CHECKING:
     from workbench.app import App
 
 
+#: Shortest time between two progress texts shown (seconds).
+PROGRESS_EVERY_S = 0.5
+
+
 class Session(Editing, PlanDrawing):
     """The state and controls of one tab (or of everyone, in shared mode).
 
@@ -125,6 +129,7 @@ class Session(Editing, PlanDrawing):
         self._stream_prepared: Prepared | None = None
         self._before_stream: tuple[Prepared | None, WallClasses] = (None, self._classes)
         self._stop_requested = False
+        self._last_progress_s = 0.0
         self._edit_version = 0
         self._syncing = False
         self._reading = False
@@ -252,8 +257,24 @@ class Session(Editing, PlanDrawing):
         self.notify(title, body, color="red", seconds=15.0)
 
     def _on_progress(self, gen: int, message: str, fraction: float | None) -> None:
+        now = _now()
+        if (
+            fraction is None
+            and not message.startswith("waiting")
+            and now - self._last_progress_s < PROGRESS_EVERY_S
+        ):
+            return  # the solver reports many steps a second: the page needs two at most
+        self._last_progress_s = now
         text = plain(message)
-        self.gui.status.content = f"Working… {text}"
+        with self._lock:
+            shown = self.provisional
+        if shown is not None:  # keep the provisional plan's line; the stage after it
+            text = f"{improving_text(shown)} — {text}"
+            if self._stop_requested:
+                text = "Stopping — keeping the best plan… " + text
+            self.gui.status.content = text
+        else:
+            self.gui.status.content = f"Working… {text}"
         if fraction is not None:
             self.gui.progress.value = float(100 * fraction)
         for note in list(self._busy_notes.values()):
@@ -723,4 +744,4 @@ def improving_text(report: Any) -> str:
     if gap is not None and np.isfinite(gap):
         parts.append(f"gap {100 * gap:.0f} %")
     parts.append(f"{secs:.0f} s")
-    return "**Improving…** " + ", ".join(parts) + " (provisional: the solver is still running)"
+    return "Improving… " + ", ".join(parts) + " (provisional: the solver is still running)"
