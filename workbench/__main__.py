@@ -1,4 +1,4 @@
-"""``python -m workbench [SITE] [--bbox ...] [--port 8080] [--host 127.0.0.1] [--shared]``.
+"""``python -m workbench [SITE] [--bbox ...] [--plan plan.json] [--port 8080] [--shared] ...``.
 
 Serves the workbench for SITE (default: the campus sample) and prints its URL. Every browser
 tab gets its own session unless ``--shared`` (one state for everyone). It binds to 127.0.0.1
@@ -17,7 +17,7 @@ import socket
 import sys
 import time
 from pathlib import Path
-from typing import NoReturn
+from typing import Any, NoReturn
 
 from workbench.sites import SAMPLES_DIR
 
@@ -109,6 +109,12 @@ def build_parser() -> argparse.ArgumentParser:
         "has its own site, parameters and plan",
     )
     p.add_argument(
+        "--plan",
+        default=None,
+        help="open this plan.json instead of planning (a district plan from `planner plan "
+        "SITE --tiles auto` opens tile by tile)",
+    )
+    p.add_argument(
         "--workers",
         type=int,
         default=None,
@@ -148,6 +154,25 @@ def check_address(host: str, port: int) -> str | None:
     return None
 
 
+def _read_plan(path: str | None, crs: str) -> tuple[dict[str, Any] | None, str | None]:
+    """The ``--plan`` file (``None`` without one) and why it cannot be opened (or ``None``)."""
+    if path is None:
+        return None, None
+    from planner.errors import PlannerError
+    from planner.plan.planfile import read_plan
+
+    try:
+        plan = read_plan(path)
+    except PlannerError as exc:
+        return None, str(exc)
+    if plan.get("crs") != crs:
+        return None, (
+            f"the plan is in {plan.get('crs')} but the site in {crs}: give the site the plan "
+            "was made for (or its --crs)."
+        )
+    return plan, None
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from planner._stderr import filter_native_stderr
@@ -178,6 +203,10 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as exc:  # a malformed file the readers do not catch yet: still one line
         print(f"error: cannot read {args.site} as a site: {exc}", file=sys.stderr)
         return 2
+    plan, why = _read_plan(args.plan, site.crs)
+    if why is not None:
+        print(f"error: {why}", file=sys.stderr)
+        return 2
     filter_native_stderr()  # SCIP's harmless event-handler lines (workers inherit the filter)
     import viser
 
@@ -198,9 +227,10 @@ def main(argv: list[str] | None = None) -> int:
         time_limit_s=args.time_limit_s,
         shared=args.shared,
         workers=args.workers or DEFAULT_WORKERS,
+        plan_on_start=plan is None,
     )
     try:
-        app = build_app(server, site, options=opts)
+        app = build_app(server, site, options=opts, plan=plan)
     except PlannerError as exc:
         server.stop()
         print(f"error: {exc}", file=sys.stderr)

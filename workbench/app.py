@@ -110,7 +110,8 @@ class AppOptions:
 
 #: Attributes the app answers itself (never delegated to a session).
 _OWN = frozenset(
-    {"server", "options", "initial_site", "initial_params", "pool", "guard", "sessions"}
+    {"server", "options", "initial_site", "initial_params", "initial_plan", "pool", "guard"}
+    | {"sessions"}
     | {"shared_session", "_lock", "_closed"}
 )
 
@@ -126,6 +127,9 @@ class App:
         The site new sessions open with.
     initial_params : PlanParameters or None
         Their parameters (``None``: the site's defaults).
+    initial_plan : dict or None
+        A plan file every new session opens instead of planning (``--plan``; a district plan
+        opens in the district view, :mod:`workbench.district`).
     pool : WorkerPool
     guard : UploadGuard
     sessions : dict of int to Session
@@ -141,6 +145,7 @@ class App:
         *,
         params: PlanParameters | None = None,
         options: AppOptions | None = None,
+        plan: dict[str, Any] | None = None,
     ) -> None:
         bounds = np.asarray(site.boundary.bounds, float)
         if bounds.shape != (4,) or not np.isfinite(bounds).all():
@@ -152,6 +157,7 @@ class App:
         self.options = options or AppOptions()
         self.initial_site = site
         self.initial_params = params
+        self.initial_plan = plan
         self._lock = threading.Lock()
         self._tokens = itertools.count(1)
         self._site_tokens: dict[int, tuple[Site, int]] = {}
@@ -274,9 +280,11 @@ def build_app(
     *,
     params: PlanParameters | None = None,
     options: AppOptions | None = None,
+    plan: dict[str, Any] | None = None,
 ) -> App:
-    """Build the workbench on ``server`` for ``site`` (plans it at once unless told not to)."""
-    return App(server, site, params=params, options=options)
+    """Build the workbench on ``server`` for ``site`` (plans it at once unless told not to, or
+    opens ``plan``, a plan dict as :func:`planner.plan.planfile.read_plan` returns)."""
+    return App(server, site, params=params, options=options, plan=plan)
 
 
 @contextlib.contextmanager
@@ -287,11 +295,12 @@ def running_app(
     options: AppOptions | None = None,
     host: str = "127.0.0.1",
     port: int = 0,
+    plan: dict[str, Any] | None = None,
 ) -> Iterator[App]:
     """A server and app for tests and notebooks; both stopped on exit."""
     server = viser.ViserServer(host=host, port=port or _free_port(), verbose=False)
     try:
-        app = build_app(server, site, params=params, options=options)
+        app = build_app(server, site, params=params, options=options, plan=plan)
     except BaseException:
         server.stop()
         raise

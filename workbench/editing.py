@@ -282,6 +282,8 @@ class Editing:
             with tempfile.TemporaryDirectory() as tmp:
                 path = Path(tmp) / (shown or "standpoints.csv")
                 path.write_bytes(content)
+                if self._open_if_district(path, shown):
+                    return True
                 try:
                     xy = read_standpoints(path, self.site)
                 except PlannerError as exc:
@@ -298,6 +300,24 @@ class Editing:
             "Standpoints loaded",
             f"{len(xy)} standpoints from {shown}; press “Check my plan” to evaluate them.",
         )
+        return True
+
+    def _open_if_district(self: Any, path: Path, shown: str) -> bool:
+        """A district plan.json (``solver.tiles``) opens in the district view; anything else
+        (or a file that is not a plan) is left to :func:`read_standpoints`."""
+        from planner.plan.planfile import read_plan
+        from workbench.district import is_district
+
+        if not shown.lower().endswith(".json"):
+            return False
+        try:
+            plan = read_plan(path, max_input_bytes=self.options.upload_limit_bytes)
+        except PlannerError:
+            return False
+        if not is_district(plan):
+            return False
+        self.open_plan(plan)
+        self.notify("District plan opened", f"{shown}: click a tile to see its standpoints.")
         return True
 
     def on_upload_standpoints(self: Any, event: Any) -> None:

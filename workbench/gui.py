@@ -117,6 +117,8 @@ class Gui:
     legend: Any = None
     metrics: Any = None
     details: Any = None
+    district: Any = None
+    tile_info: Any = None
     add_mode: Any = None
     selected: Any = None
     pin: Any = None
@@ -192,6 +194,9 @@ def build_gui(s: Session) -> Gui:
         g.metrics = gui.add_markdown("")
     with gui.add_folder("Details", expand_by_default=False):
         g.details = gui.add_markdown("No messages.")
+    g.district = gui.add_folder("District tile", visible=False)
+    with g.district:
+        g.tile_info = gui.add_markdown("")
     _site_folder(s, g)
     _parameter_folder(s, g)
     _edit_folder(s, g)

@@ -46,6 +46,7 @@ from planner.pipeline import Prepared
 from planner.site.model import Site
 from workbench import scene as sc
 from workbench.area import AreaPicker
+from workbench.district import DistrictView, district_summary, is_district
 from workbench.drag import DragCoalescer, gizmo_scale_m
 from workbench.draw import PlanDrawing
 from workbench.editing import Editing
@@ -128,6 +129,7 @@ class Session(Editing, PlanDrawing):
         self._provisional_params: PlanParameters = self.params
         self._stream_prepared: Prepared | None = None
         self._before_stream: tuple[Prepared | None, WallClasses] = (None, self._classes)
+        self._before_stream_xy: NDArray[np.float64] = np.zeros((0, 2))
         self._stop_requested = False
         self._last_progress_s = 0.0
         self._edit_version = 0
@@ -159,6 +161,7 @@ class Session(Editing, PlanDrawing):
         self.area = AreaPicker(self)
         self.gui = build_gui(self)
         self.inspect = InspectPanel(self)
+        self.district = DistrictView(self)
         app.guard.limit(self.inspect.upload, CLOUD_UPLOAD_LIMIT_BYTES)
         self.gui.site_info.content = self._site_text()
         self.set_camera()
@@ -173,7 +176,10 @@ class Session(Editing, PlanDrawing):
             debounce_s=self.options.debounce_s,
             pool=app.pool,
         )
-        if plan_on_start:
+        plan = getattr(app, "initial_plan", None)
+        if plan is not None:
+            self.open_plan(plan)
+        elif plan_on_start:
             self.request_plan(debounce_s=0.0)
 
     # ---- InspectHost ------------------------------------------------------------------------
@@ -323,6 +329,9 @@ class Session(Editing, PlanDrawing):
             pinned = d.min(axis=1) < 1e-2
         if self.provisional is None:  # what to go back to if the run fails after all
             self._before_stream = (self.prepared, self._classes)
+            self._before_stream_xy = self.standpoints.xy.copy()
+        if len(pins):  # re-optimise: standpoints that stay keep their index, as in the plan
+            xy = xy[keep_numbering(self._before_stream_xy, xy)]
         prep = self._stream_prepared
         if prep is not None and prep is not self.prepared:
             self.prepared = prep
@@ -494,9 +503,12 @@ class Session(Editing, PlanDrawing):
             if self._closed or job.site_token != self.site_token:
                 return  # closed, or planned for a site that has been replaced meanwhile
             self._hide_busy()
-            if self.provisional is not None and not outcome.ok:
+            streamed = self.provisional is not None
+            if streamed and not outcome.ok:
                 self._restore_drawn_plan()  # the incumbents shown are not a plan any more
             self.provisional = None
+            if not streamed:  # the standpoints drawn are the ones numbered before the run
+                self._before_stream_xy = self.standpoints.xy.copy()
             if outcome.error is not None:
                 self.gui.details.content = f"**Planner message**  \n{plain(outcome.error)}"
                 back = self._revert_controls()
@@ -554,7 +566,7 @@ class Session(Editing, PlanDrawing):
 
     def _adopt_plan(self, gen: int, job: PlanJob, outcome: PlanOutcome, plan: dict) -> None:
         self.last_error = None
-        old_xy = self.standpoints.xy
+        old_xy = self._before_stream_xy
         xy = np.array([[s["x"], s["y"]] for s in plan.get("standpoints", [])], float).reshape(-1, 2)
         route = plan.get("route")
         pins = np.asarray(job.pins_xy, float).reshape(-1, 2)
@@ -566,6 +578,10 @@ class Session(Editing, PlanDrawing):
         if len(pins) and len(xy):
             d = np.hypot(*(xy[:, None, :] - pins[None, :, :]).transpose(2, 0, 1))
             pinned = d.min(axis=1) < 1e-2
+        if self.district.active:
+            self.district.clear()
+            self.gui.district.visible = False
+            self.layers["walls"].visible = bool(self.gui.layers["walls"].value)
         self.plan, self.plan_params, self.plan_generation = plan, job.params, gen
         self.two_stage = outcome.two_stage
         self.prepared = outcome.prepared
@@ -589,6 +605,45 @@ class Session(Editing, PlanDrawing):
         if self._stop_requested and solver_status(plan) == "feasible":
             self.gui.status.content += " Stopped early: the best plan found is kept."
         self.gui.check_report.content = ""
+
+    def open_plan(self, plan: dict[str, Any]) -> None:
+        """Show a plan file: a district (tiled) plan in the district view, level of detail
+        (:mod:`workbench.district`); any other plan as the standpoints to check and edit.
+
+        Raises
+        ------
+        InputFileError
+            When the plan's CRS is not the site's (it was planned for another site).
+        """
+        from planner.errors import InputFileError
+
+        if plan.get("crs") != self.site.crs:
+            raise InputFileError(
+                f"The plan is in {plan.get('crs')!r} but the site {self.site.name!r} is in "
+                f"{self.site.crs!r}: open the plan with the site it was planned for."
+            )
+        if not is_district(plan):
+            xy = np.array([[q["x"], q["y"]] for q in plan.get("standpoints", [])], float)
+            self.set_standpoints(xy.reshape(-1, 2))
+            return
+        with self._lock:
+            self.provisional = None
+            self.standpoints = empty_standpoints()
+            self.selected = None
+            self.route_polyline = self.route_length_m = self.route_json = None
+            with self.target.atomic():
+                self._recolour()
+                self._draw_all_plan_layers()
+                self.layers["walls"].visible = False  # the district draws its own walls
+                tiles = self.district.show(plan)
+            self.gui.metrics.content = district_summary(plan, tiles)
+            self.gui.district.visible = True
+            self.gui.tile_info.content = "Click a tile to see its standpoints and numbers."
+            solver = plan.get("solver") or {}
+            self.gui.status.content = (
+                f"District plan: {len(tiles)} tiles, {len(tiles.xy):,} standpoints "
+                f"({solver.get('status', '?')}), drawn in {self.district.draw_seconds:.1f} s."
+            )
 
     def _set_route_from_json(self, route: Any) -> None:
         if isinstance(route, dict) and route.get("polyline"):
@@ -623,6 +678,10 @@ class Session(Editing, PlanDrawing):
             self._occ = occluder_index(site)
             self.plan = self.plan_params = self.prepared = self.two_stage = None
             self.provisional = None
+            if self.district.active:
+                self.district.clear()
+                self.gui.district.visible = False
+                self.layers["walls"].visible = bool(self.gui.layers["walls"].value)
             self._classes = wall_classes(site, None)
             self.standpoints = empty_standpoints()
             self.selected = None
