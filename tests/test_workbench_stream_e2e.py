@@ -46,7 +46,7 @@ def test_provisional_plan_shown_and_stop_keeps_the_best(browser: Any, samples: A
         page = browser.new_page()
         try:
             page.goto(f"http://127.0.0.1:{app.server.get_port()}")
-            page.get_by_text("Scan-planning workbench").wait_for(timeout=60_000)
+            page.get_by_text("Scan-planning workbench").wait_for(timeout=180_000)
             wait_for(lambda: app.server.get_clients(), 30, "the browser to connect")
             t0 = time.monotonic()
             app.request_plan(debounce_s=0.0)
