@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import shapely
 from test_workbench_district import OPTS, PARAMS, row, row_file, tiled  # noqa: F401 (fixtures)
-from test_workbench_e2e import VIEWPORT, canvas_pixels, look_at, project, screenshot, wait_for
+from test_workbench_e2e import ARTIFACTS, VIEWPORT, look_at, project, wait_for
 
 from workbench.app import App, running_app
 from workbench.screenshot import CHROMIUM, FLAGS
@@ -34,6 +34,17 @@ def browser() -> Iterator[Any]:
             yield ctx
         finally:
             ctx.close()
+
+
+def _pixels(page: Any, name: str) -> np.ndarray:
+    """The page as an RGB array, saved to ``artifacts/`` (software WebGL on a loaded machine can
+    take a minute for one screenshot)."""
+    from PIL import Image
+
+    ARTIFACTS.mkdir(exist_ok=True)
+    path = ARTIFACTS / f"e2e_{name}.png"
+    page.screenshot(path=str(path), timeout=180_000)
+    return np.asarray(Image.open(path).convert("RGB"), dtype=float)
 
 
 def _free_point(app: App, i: int) -> np.ndarray:
@@ -66,14 +77,14 @@ def test_tile_outlines_render_and_a_click_selects(browser: Any, row: Any, tiled:
             page.wait_for_timeout(4000)
             page.evaluate("() => 1")
             # the outlines are drawn: hiding them (nothing else) changes the canvas
-            shown = canvas_pixels(page, "district_tiles")
+            shown = _pixels(page, "district_tiles")
             handles = app.server.scene._handle_from_node_name
             outlines = [handles[f"/district/tiles/{t}"] for t in range(len(tiles))]
             for h in outlines:
                 h.visible = False
             page.wait_for_timeout(4000)
             page.evaluate("() => 1")
-            hidden = canvas_pixels(page, "district_tiles_hidden")
+            hidden = _pixels(page, "district_tiles_hidden")
             for h in outlines:
                 h.visible = True
             w = VIEWPORT["width"] - 420  # left of the panel
@@ -88,6 +99,6 @@ def test_tile_outlines_render_and_a_click_selects(browser: Any, row: Any, tiled:
             n_marks = sum(n.startswith("/district/selected/standpoints/") for n in names)
             assert n_marks == len(tiles.members(i))
             page.get_by_text("Standpoints here (stitched plan)").first.wait_for(timeout=30_000)
-            screenshot(page, "district_tile_selected")
+            _pixels(page, "district_tile_selected")
         finally:
             page.close()

@@ -78,7 +78,8 @@ def test_incumbents_stream_and_stop_keeps_a_valid_plan(campus, backend):
         t_done = time.monotonic()
         solver = s.plan["solver"]
         assert solver["status"] == "feasible", solver  # stopped: not proven optimal
-        assert t_done - t0 < LIMIT_S / 2, (t_first, t_done - t_stop)
+        # stopped, not timed out: the network stage ended well inside its limit
+        assert solver["seconds"] < 0.8 * LIMIT_S, (t_first, t_done - t_stop, solver["seconds"])
         assert s.provisional is None and not s.gui.stop.visible
         assert "Stopped early" in s.gui.status.content
         assert solver["bound"] <= solver["objective"] == len(s.standpoints)

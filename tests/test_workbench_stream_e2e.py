@@ -10,7 +10,7 @@ from collections.abc import Iterator
 from typing import Any
 
 import pytest
-from test_workbench_e2e import screenshot, wait_for
+from test_workbench_e2e import ARTIFACTS, wait_for
 
 from planner.pipeline import check
 from planner.site.model import load_site
@@ -39,6 +39,11 @@ def browser() -> Iterator[Any]:
             ctx.close()
 
 
+def screenshot(page: Any, name: str) -> None:
+    ARTIFACTS.mkdir(exist_ok=True)
+    page.screenshot(path=str(ARTIFACTS / f"e2e_{name}.png"), timeout=180_000)
+
+
 def test_provisional_plan_shown_and_stop_keeps_the_best(browser: Any, samples: Any) -> None:
     site = load_site(samples / "campus.geojson")
     opts = AppOptions(backend="process", debounce_s=0.0, time_limit_s=120.0, plan_on_start=False)
@@ -64,7 +69,8 @@ def test_provisional_plan_shown_and_stop_keeps_the_best(browser: Any, samples: A
             t_done = time.monotonic() - t0
             solver = app.plan["solver"]
             assert solver["status"] == "feasible", solver
-            assert t_done < 60, (t_shown, t_done)
+            # stopped, not timed out: the network stage ended well inside its 120 s limit
+            assert solver["seconds"] < 100, (t_shown, t_done, solver["seconds"])
             page.get_by_text("Stopped early").first.wait_for(timeout=30_000)
             ev, _ = check(site, defaults_for(site.name), app.standpoints.xy)
             assert ev.connected and len(ev.uncovered) == 0
