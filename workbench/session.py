@@ -121,7 +121,7 @@ class Session(Editing, PlanDrawing):
         self.provisional: Any = None
         #: Network reports received for the newest job: (monotonic time, report, drawn?).
         self.stream_log: list[tuple[float, Any, bool]] = []
-        #: When the newest plan request was made (monotonic seconds) and its parameters.
+        #: The newest plan request's generation, parameters and pins (what incumbents belong to).
         self._stream_gen = 0
         self._stream_params: PlanParameters | None = None
         self._stream_version = -1
@@ -322,16 +322,15 @@ class Session(Editing, PlanDrawing):
     def _draw_incumbent(self, xy: NDArray[np.float64], report: Any) -> None:
         """Show the solver's incumbent as the (provisional) standpoints (lock held)."""
         params = self._stream_params or self.params
-        pins = self._stream_pins
-        pinned = np.zeros(len(xy), bool)
-        if len(pins):
-            d = np.hypot(*(xy[:, None, :] - pins[None, :, :]).transpose(2, 0, 1))
-            pinned = d.min(axis=1) < 1e-2
+        pins = np.asarray(self._stream_pins, float).reshape(-1, 2)
         if self.provisional is None:  # what to go back to if the run fails after all
             self._before_stream = (self.prepared, self._classes)
             self._before_stream_xy = self.standpoints.xy.copy()
+        pinned = np.zeros(len(xy), bool)
         if len(pins):  # re-optimise: standpoints that stay keep their index, as in the plan
             xy = xy[keep_numbering(self._before_stream_xy, xy)]
+            d = np.hypot(*(xy[:, None, :] - pins[None, :, :]).transpose(2, 0, 1))
+            pinned = d.min(axis=1) < 1e-2
         prep = self._stream_prepared
         if prep is not None and prep is not self.prepared:
             self.prepared = prep
