@@ -113,9 +113,12 @@ class Gui:
     time_limit: Any = None
     progress: Any = None
     status: Any = None
+    stop: Any = None
     legend: Any = None
     metrics: Any = None
     details: Any = None
+    district: Any = None
+    tile_info: Any = None
     add_mode: Any = None
     selected: Any = None
     pin: Any = None
@@ -175,6 +178,14 @@ def build_gui(s: Session) -> Gui:
         control_width="large", dark_mode=False, show_logo=False, show_share_button=False
     )
     gui.add_markdown("**Scan-planning workbench** — stop-and-go TLS")
+    g.stop = gui.add_button(
+        "Stop and keep best",
+        icon=viser.Icon.PLAYER_STOP,
+        color="orange",
+        visible=False,
+        hint="End the solver now and keep the best plan found so far (with its bound)",
+    )
+    g.stop.on_click(lambda _e: s.stop_solve())
     g.progress = gui.add_progress_bar(0.0, visible=False, animated=True)
     g.status = gui.add_markdown("Ready.")
     with gui.add_folder("Legend", expand_by_default=True):
@@ -183,6 +194,9 @@ def build_gui(s: Session) -> Gui:
         g.metrics = gui.add_markdown("")
     with gui.add_folder("Details", expand_by_default=False):
         g.details = gui.add_markdown("No messages.")
+    g.district = gui.add_folder("District tile", visible=False)
+    with g.district:
+        g.tile_info = gui.add_markdown("")
     _site_folder(s, g)
     _parameter_folder(s, g)
     _edit_folder(s, g)
