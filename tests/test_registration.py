@@ -533,3 +533,19 @@ def test_rotation_weak_edges_are_flagged() -> None:
                   np.array([0.3, 0.3, 0.4]), np.zeros(3), wr, axis, np.array([0.5, 0.5]),
                   np.zeros(3), np.eye(6), 2000.0, 0.0)  # fmt: skip
     assert not fit.failed(opts) and fit.weak(opts) and fit.status(opts) == EDGE_WEAK
+
+
+def test_a_station_held_only_through_weak_edges_is_weakly_held() -> None:
+    # Worked by hand: 0 (anchor) -ok- 1 -weak- 2 -ok- 3, and 4 joined to 0 both by a weak edge
+    # and through 1 by an ok edge; 5 is off the network (component 1); edge 3-5 not in the graph.
+    from planner.rehearsal.registration.assess import weakly_held
+
+    ia = np.array([0, 1, 2, 0, 1, 3])
+    ib = np.array([1, 2, 3, 4, 4, 5])
+    in_graph = np.array([True, True, True, True, True, False])
+    weak = np.array([False, True, False, True, False, False])
+    component = np.array([0, 0, 0, 0, 0, 1])
+    held = weakly_held(6, ia, ib, in_graph, weak, component, 0)
+    assert held.tolist() == [False, False, True, True, False, False]
+    # with no weak edge nothing is weakly held
+    assert not weakly_held(6, ia, ib, in_graph, np.zeros(6, bool), component, 0).any()

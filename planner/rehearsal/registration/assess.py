@@ -5,7 +5,8 @@ A station is, in this order of precedence:
 ``not registered``
     Not in the anchor's component of the working edges (no pose in the registered cloud).
 ``weakly constrained``
-    Its pose is barely fixed by the network in some direction (a), whatever else is known.
+    Its pose is barely fixed by the network in some direction (a), or (a') every path of
+    working edges from it to the anchor crosses an edge rated ``weak`` (whatever else is known).
 ``inconsistent``
     Well conditioned, but the evidence contradicts its pose: (b) a loop of edges through it
     disagreed and no verified loop remains, (c) its points lie off the model, or (d) in
@@ -33,6 +34,13 @@ adds up its links' uncertainties, and a station held only through one shared fla
 the facade's free slide: on the campus plan of ``tests/test_registration.py`` the predicted
 sigmas (0.04-0.5 mm) match the true errors (0.1-0.6 mm); a station behind a one-facade bridge
 is predicted 23 mm (and was 1.3 m off).
+
+(a') The covariance (2) is a noise model: it assumes ICP found the right minimum. Along a slide
+that an edge barely fixes, ICP can stop in a wrong one, and at the wrong pose the edge's own
+information may look strong (measured: a weak bridge on the campus plan slid 0.67 m with a
+predicted sigma of 0.6 mm). So a station is also ``weakly constrained`` when it is cut off from
+the anchor by deleting the edges rated ``weak`` (R3) -- it has no chain of well-constrained
+edges to the anchor.
 """
 
 from __future__ import annotations
@@ -137,6 +145,26 @@ def network_conditioning(
     return Conditioning(sig_t, dir_t, sig_r, axis_r, rho)
 
 
+def weakly_held(
+    k: int,
+    ia: NDArray[np.int64],
+    ib: NDArray[np.int64],
+    in_graph: NDArray[np.bool_],
+    weak_edge: NDArray[np.bool_],
+    component: NDArray[np.int64],
+    anchor: int,
+) -> NDArray[np.bool_]:
+    """(a') Stations of the anchor's component (``component == 0``) that the working edges not
+    rated weak do not join to ``anchor``."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    strong = np.flatnonzero(in_graph & ~weak_edge)
+    adj = coo_matrix((np.ones(len(strong)), (ia[strong], ib[strong])), shape=(k, k))
+    labels = connected_components(adj, directed=False)[1]
+    return np.asarray((component == 0) & (labels != labels[anchor]), dtype=bool)
+
+
 def cycle_checked(
     k: int, ia: NDArray[np.int64], ib: NDArray[np.int64], in_graph: NDArray[np.bool_]
 ) -> NDArray[np.bool_]:
@@ -180,6 +208,7 @@ def station_status(
     registered: NDArray[np.bool_],
     cond: Conditioning,
     loop_conflict: NDArray[np.bool_],
+    weak_link: NDArray[np.bool_] | None = None,
     model_p95_m: NDArray[np.float64],
     error_m: NDArray[np.float64],
     error_deg: NDArray[np.float64],
@@ -187,13 +216,14 @@ def station_status(
 ) -> tuple[tuple[str, ...], tuple[str, ...]]:
     """Status and a one-line reason per station (module docstring's precedence)."""
     status, reasons = [], []
+    held = np.zeros(len(registered), bool) if weak_link is None else weak_link
     for i in range(len(registered)):
         why: list[str] = []
         k_, st, sr = opts.sigma_factor, cond.sigma_translation_m[i], cond.sigma_rotation_deg[i]
         weak_t = k_ * st > opts.max_error_m
         at_range = k_ * cond.range_m[i] * np.radians(sr)
         weak_r = at_range > opts.max_error_m or k_ * sr > opts.max_error_deg
-        weak = bool(registered[i] and (weak_t or weak_r))
+        weak = bool(registered[i] and (weak_t or weak_r or held[i]))
         if weak and weak_t:
             d = cond.weak_translation_world[i]
             why.append(
@@ -206,6 +236,8 @@ def station_status(
                 f"rotation about ({d[0]:+.2f}, {d[1]:+.2f}, {d[2]:+.2f}) barely fixed (sigma "
                 f"{sr:.4f} deg, {at_range / k_ * 1000:.1f} mm at its range)"
             )
+        if registered[i] and held[i]:
+            why.append("every path to the anchor crosses an edge rated weak (a')")
         if loop_conflict[i]:
             why.append("a loop through it disagreed and no consistent loop remains")
         if model_p95_m[i] > opts.model_tolerance_m:

@@ -20,6 +20,7 @@ from planner.rehearsal.registration.assess import (
     network_conditioning,
     station_status,
     true_errors,
+    weakly_held,
 )
 from planner.rehearsal.registration.edges import EdgeFit, fit_edges
 from planner.rehearsal.registration.global_init import _global_init
@@ -236,6 +237,15 @@ def _station_results(
         registered=registered,
         cond=cond,
         loop_conflict=touched & ~loops,
+        weak_link=weakly_held(
+            k,
+            ia,
+            ib,
+            net.in_graph,
+            np.array([f.weak(opts) for f in fits], dtype=bool),
+            net.component,
+            net.anchor,
+        ),
         model_p95_m=p95,
         error_m=err_m,
         error_deg=err_deg,
