@@ -43,6 +43,7 @@ from planner.network.greedy import greedy_cover
 from planner.network.milp import NetworkOptions, check_solution, solve_network
 from planner.network.problem import problem_from_matrix
 from planner.params import PlanParameters
+from planner.plan import Plan
 from planner.pipeline import make_plan, prepare
 from planner.site.model import load_site
 
@@ -200,7 +201,7 @@ print(f"walls {c['wall_length_m']} m, unobservable {c['unobservable_length_m']} 
       f"covered {c['covered_length_m']} m = {c['coverage_pct']} % of the observable wall")
 
 # %%
-xy = np.array([[sp["x"], sp["y"]] for sp in plan["standpoints"]])
+xy = Plan.from_dict(plan).xy  # the typed plan: standpoints as a (k, 2) array
 vis = compute_visibility(campus, xy, params)
 fig, ax = plt.subplots(figsize=(10, 6.5))
 draw_site(ax, campus, o3)

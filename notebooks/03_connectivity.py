@@ -38,6 +38,7 @@ from shapely.geometry import box
 from planner.coverage.pieces import cover_problem
 from planner.network.milp import NetworkOptions, check_solution, solve_network
 from planner.params import PlanParameters
+from planner.plan import Plan
 from planner.pipeline import make_plan, prepare
 from planner.plan.evaluate import evaluate_standpoints
 from planner.site.model import load_site, site_from_metric
@@ -60,7 +61,7 @@ base = PlanParameters(min_overlap_m=10.0)
 prep = prepare(square, base)  # geometry does not depend on min_overlap_m: reuse it below
 
 plain = make_plan(square, base.replace(connectivity=False), prepared=prep, route=False)
-xy_plain = np.array([[s["x"], s["y"]] for s in plain.plan["standpoints"]])
+xy_plain = Plan.from_dict(plain.plan).xy
 ev = evaluate_standpoints(square, base, prep.coverage, xy_plain)
 print(f"plain cover: {len(xy_plain)} standpoints, shared wall length "
       f"{ev.overlap_m[0, 1]:.2f} m, {len(ev.components)} separate groups in the overlap graph")
@@ -76,7 +77,7 @@ assert len(xy_plain) == 2 and len(ev.components) == 2
 # %%
 conn10 = make_plan(square, base, prepared=prep, route=False)
 p10 = conn10.plan
-xy10 = np.array([[s["x"], s["y"]] for s in p10["standpoints"]])
+xy10 = Plan.from_dict(p10).xy
 print(f"status {p10['solver']['status']}: {p10['solver']['objective']} standpoints, "
       f"overlap edges {[(e['a'], e['b'], e['overlap_m']) for e in p10['overlap_edges']]}")
 print(f"largest min_overlap_m that still links every wall: "

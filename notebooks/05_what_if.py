@@ -34,6 +34,7 @@ import numpy as np
 from nbplot import draw_plan, use_style
 
 from planner.errors import InfeasibleError
+from planner.plan import Plan
 from workbench import Workbench
 
 use_style()
@@ -61,9 +62,9 @@ print(wb.url)
 # %%
 def summary(plan):
     """One line per plan: standpoints, route, solver status."""
-    route = plan.get("route") or {}
-    return (f"{len(plan['standpoints'])} standpoints, route {route.get('length_m', 0):.1f} m, "
-            f"{plan['solver']['status']}")
+    p = Plan.from_dict(plan)  # the typed, validated plan
+    route_m = sum(r.length_m for r in p.routes)
+    return f"{p.n_standpoints} standpoints, route {route_m:.1f} m, {p.status}"
 
 
 site = wb.site

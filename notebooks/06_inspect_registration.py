@@ -37,6 +37,7 @@ import numpy as np
 from nbplot import SAMPLES, draw_site, use_style
 
 from planner.params import PlanParameters
+from planner.plan import Plan
 from planner.pipeline import make_plan
 from planner.rehearsal.compare import compare
 from planner.rehearsal.mesh3d import extrude_site
@@ -63,9 +64,8 @@ use_style()
 campus = load_site(SAMPLES / "campus.geojson")
 params = PlanParameters()
 plan = make_plan(campus, params, time_limit_s=60).plan
-xy = np.array([[s["x"], s["y"]] for s in plan["standpoints"]])
-edges = np.array([[e["a"], e["b"]] for e in plan["overlap_edges"]])
-overlap = np.array([e["overlap_m"] for e in plan["overlap_edges"]])
+model = Plan.from_dict(plan)  # the typed plan: arrays of standpoints and edges
+xy, edges, overlap = model.xy, model.edge_ids(), model.overlap_m
 print(f"{len(xy)} standpoints ({plan['solver']['status']}), {len(edges)} overlap edges, "
       f"shared wall {overlap.min():.1f}–{overlap.max():.1f} m")
 assert plan["solver"]["status"] == "optimal" and len(xy) == 6
@@ -81,7 +81,7 @@ assert plan["solver"]["status"] == "optimal" and len(xy) == 6
 # %%
 mesh = extrude_site(campus)
 scanner = ScannerModel.from_parameters(params, angular_step_deg=0.5)
-ids = [s["id"] for s in plan["standpoints"]]
+ids = model.ids.tolist()
 sim = simulate_scans(mesh, xy, station_ids=ids, scanner=scanner, seed=1)
 scans = scan_set_from_simulation(sim)
 points = [len(c) for c in scans.clouds]
@@ -181,12 +181,12 @@ assert st.p99_m < 0.02
 square = load_site(SAMPLES / "square.geojson")
 sq_params = PlanParameters(min_overlap_m=10.0)
 sq_plan = make_plan(square, sq_params, time_limit_s=60).plan
-sq_xy = np.array([[p["x"], p["y"]] for p in sq_plan["standpoints"]])
-sq_edges = np.array([[q["a"], q["b"]] for q in sq_plan["overlap_edges"]])
+sq_model = Plan.from_dict(sq_plan)
+sq_xy, sq_edges = sq_model.xy, sq_model.edge_ids()
 sq_sim = simulate_scans(
     extrude_site(square),
     sq_xy,
-    station_ids=[p["id"] for p in sq_plan["standpoints"]],
+    station_ids=sq_model.ids.tolist(),
     scanner=ScannerModel.from_parameters(sq_params, angular_step_deg=0.5),
     seed=1,
 )

@@ -20,6 +20,8 @@ from matplotlib.patches import PathPatch
 from matplotlib.path import Path as MplPath
 from numpy.typing import NDArray
 
+from planner.plan import Plan
+
 #: The repository and its sample sites.
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLES = ROOT / "sample_sites"
@@ -106,25 +108,27 @@ def draw_network(
 
 
 def draw_plan(
-    ax: Axes, site: Any, plan: dict[str, Any], origin: NDArray[np.float64], *, title: str = ""
+    ax: Axes,
+    site: Any,
+    plan: Plan | dict[str, Any],
+    origin: NDArray[np.float64],
+    *,
+    title: str = "",
 ) -> None:
-    """A plan (plan format) over its site: route (blue), overlap edges, standpoints numbered by
-    their position in the plan's ``standpoints`` list, uncovered wall (red)."""
+    """A plan (a :class:`~planner.plan.Plan` or plan dict) over its site: routes (blue),
+    overlap edges, standpoints numbered by their position in the plan, uncovered wall (red)."""
     draw_site(ax, site, origin)
-    sps = plan.get("standpoints") or []
-    xy = np.array([[s["x"], s["y"]] for s in sps], float).reshape(-1, 2)
-    row = {s["id"]: k for k, s in enumerate(sps)}
-    route = plan.get("route") or {}
-    if route.get("polyline"):
-        poly = np.asarray(route["polyline"], float) - origin
-        ax.plot(*poly.T, "-", color="tab:blue", lw=1.8, alpha=0.8)
+    p = plan if isinstance(plan, Plan) else Plan.from_dict(plan)
+    for route in p.routes:
+        ax.plot(*(route.polyline - origin).T, "-", color="tab:blue", lw=1.8, alpha=0.8)
     edges = [
-        {"a": row[e["a"]], "b": row[e["b"]], "overlap_m": e["overlap_m"]}
-        for e in plan.get("overlap_edges") or []
-        if e["a"] in row and e["b"] in row
+        {"a": int(a), "b": int(b), "overlap_m": float(ov)}
+        for (a, b), ov in zip(p.edges, p.overlap_m, strict=True)
     ]
-    draw_network(ax, xy, edges, origin, labels=False)
-    unc = np.asarray((plan.get("coverage") or {}).get("uncovered") or [], float).reshape(-1, 2, 2)
+    draw_network(ax, p.xy, edges, origin, labels=False)
+    cov = p.coverage
+    unc = np.zeros((0, 2, 2)) if cov is None or cov.uncovered is None else cov.uncovered
+    unc = unc.reshape(-1, 2, 2)
     if len(unc):
         ax.add_collection(LineCollection(unc - origin, colors="tab:red", linewidths=4))
     if title:

@@ -257,7 +257,7 @@ CLI_CASES: list[tuple[str, Callable[[Path, dict[str, Any]], list[str]], str]] = 
     # boundaries, bbox, forbid
     ("bbox-negative-out-of-range", _argv("plan", SITE, "--bbox", "-200,50,7.2,50.8"), "bbox"),
     ("bbox-nan", _argv("plan", SITE, "--bbox", "nan,50,7.2,50.8"), "finite"),
-    ("bbox-3-numbers", _argv("plan", SITE, "--bbox", "7,50,7.2"), "4 numbers"),
+    ("bbox-3-numbers", _argv("plan", SITE, "--bbox", "7,50,7.2"), "four numbers"),
     ("boundary-nan", _argv("plan", SITE, "--boundary", text("b.geojson", NAN_VERTEX)), "NaN"),
     (
         "boundary-missing",

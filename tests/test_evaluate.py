@@ -103,7 +103,7 @@ def test_read_standpoints_formats(tmp_path, square):
         ("c.csv", "x,y\n", "lists no standpoint"),
         ("d.json", "{", "not valid JSON"),
         ("e.geojson", '{"type": "FeatureCollection", "features": []}', "no Point"),
-        ("f.json", '{"format": "scanplan.plan/1"}', "needs 'crs'"),
+        ("f.json", '{"format": "scanplan.plan/1"}', "crs must be a string"),
     ],
 )
 def test_bad_standpoint_files(tmp_path, square, name, content, words):

@@ -281,7 +281,7 @@ def test_bad_plans_are_clear_errors(tmp_path: Path) -> None:
     wrong = dict(plan, route=dict(plan["route"], polyline=[[0.0, 0.0], [1.0, 1.0]]))
     with pytest.raises(SiteFileError, match="does not pass through standpoint"):
         export_plan(wrong, csv_path=tmp_path / "x.csv")
-    with pytest.raises(SiteFileError, match="'crs'"):
+    with pytest.raises(SiteFileError, match="crs must be a string"):
         export_plan({"format": "scanplan.plan/1", "standpoints": []}, csv_path=tmp_path / "x.csv")
     with pytest.raises(SiteFileError, match="format"):
         export_plan({"crs": "EPSG:32632", "standpoints": []}, csv_path=tmp_path / "x.csv")

@@ -19,24 +19,10 @@ import time
 from pathlib import Path
 from typing import NoReturn
 
+from planner.cli.commands._common import bbox_arg as parse_bbox  # the planner's --bbox parser
 from workbench.sites import SAMPLES_DIR
 
 DEFAULT_SITE = SAMPLES_DIR / "campus.geojson"
-
-
-def parse_bbox(text: str) -> tuple[float, float, float, float]:
-    """``minlon,minlat,maxlon,maxlat`` -> four floats (argparse type)."""
-    try:
-        vals = tuple(float(v) for v in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"--bbox must be four numbers minlon,minlat,maxlon,maxlat, got {text!r}"
-        ) from None
-    if len(vals) != 4:
-        raise argparse.ArgumentTypeError(
-            f"--bbox must be four numbers minlon,minlat,maxlon,maxlat, got {text!r}"
-        )
-    return vals  # type: ignore[return-value]
 
 
 def parse_port(text: str) -> int:

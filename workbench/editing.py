@@ -22,6 +22,7 @@ from numpy.typing import NDArray
 
 from planner.errors import ParameterError, PlannerError, SiteFileError
 from planner.params import PlanParameters
+from planner.plan.model import Plan
 from workbench import scene as sc
 from workbench.edits import Standpoints
 from workbench.gui import EXPORT_KINDS
@@ -310,9 +311,7 @@ class Editing:
         with self._lock:
             if self.plan is None:
                 return
-            xy = np.array([[s["x"], s["y"]] for s in self.plan["standpoints"]], float).reshape(
-                -1, 2
-            )
+            xy = np.array(Plan.from_dict(self.plan).xy)
             self.standpoints = Standpoints(
                 xy, np.zeros(len(xy), bool), self._split_vis(xy, self.live_params)
             )
@@ -385,7 +384,7 @@ class Editing:
 
     def export_bytes(self: Any, kind: str) -> tuple[str, bytes]:
         """``(filename, content)`` of an export: ``plan.json``, ``geojson``, ``csv``, ``gpx``."""
-        from planner.plan.export import plan_to_csv, plan_to_geojson, plan_to_gpx, plan_view
+        from planner.plan.export import plan_to_csv, plan_to_geojson, plan_to_gpx
 
         if kind not in EXPORT_KINDS:
             raise ParameterError(f"Unknown export {kind!r}; use one of {', '.join(EXPORT_KINDS)}.")
@@ -394,13 +393,13 @@ class Editing:
         if kind == "plan.json":
             text = json.dumps(plan, indent=1, allow_nan=False)
             return f"{stem}.json", (text + "\n").encode()
-        view = plan_view(plan, name=stem)
+        model = Plan.from_dict(plan, f"Plan {stem!r}")
         if kind == "geojson":
-            text = json.dumps(plan_to_geojson(view), indent=1, allow_nan=False)
+            text = json.dumps(plan_to_geojson(model, name=stem), indent=1, allow_nan=False)
             return f"{stem}.geojson", (text + "\n").encode()
         if kind == "csv":
-            return f"{stem}.csv", plan_to_csv(view).encode()
-        return f"{stem}.gpx", plan_to_gpx(view).encode()
+            return f"{stem}.csv", plan_to_csv(model).encode()
+        return f"{stem}.gpx", plan_to_gpx(model, name=stem).encode()
 
     def on_export(self: Any, event: Any, kind: str) -> None:
         try:

@@ -35,6 +35,7 @@ from planner.coverage.viewshed import OccluderIndex, occluder_index
 from planner.errors import ParameterError, PlannerError
 from planner.params import PlanParameters
 from planner.pipeline import Prepared
+from planner.plan.model import Plan
 from planner.site.model import Site
 from workbench import scene as sc
 from workbench.area import AreaPicker
@@ -411,7 +412,7 @@ class Session(Editing, PlanDrawing):
     def _adopt_plan(self, gen: int, job: PlanJob, outcome: PlanOutcome, plan: dict) -> None:
         self.last_error = None
         old_xy = self.standpoints.xy
-        xy = np.array([[s["x"], s["y"]] for s in plan.get("standpoints", [])], float).reshape(-1, 2)
+        xy = np.array(Plan.from_dict(plan).xy)
         route = plan.get("route")
         pins = np.asarray(job.pins_xy, float).reshape(-1, 2)
         if len(pins):  # re-optimise: standpoints that stayed keep their index

@@ -12,7 +12,6 @@ largest connectable overlap is 34.5 m).
 from __future__ import annotations
 
 import dataclasses
-import math
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -137,23 +136,9 @@ def parse_bbox_text(text: str) -> tuple[float, float, float, float]:
     ParameterError
         Not four finite numbers, or not a WGS84 box with min < max.
     """
-    parts = [p for p in text.replace(",", " ").split() if p]
-    try:
-        vals = tuple(float(p) for p in parts)
-    except ValueError:
-        vals = ()
-    if len(vals) != 4 or not all(math.isfinite(v) for v in vals):
-        raise ParameterError(
-            "Type the area as four numbers: west longitude, south latitude, east longitude, "
-            "north latitude (for example 7.10, 50.73, 7.11, 50.74)."
-        )
-    w, s, e, n = vals
-    if not (-180 <= w < e <= 180 and -90 <= s < n <= 90):
-        raise ParameterError(
-            "The area must have west < east (longitudes between -180 and 180) and south < north "
-            "(latitudes between -90 and 90)."
-        )
-    return (w, s, e, n)
+    from planner.site.readers import check_bbox, parse_bbox
+
+    return check_bbox(parse_bbox(text, what="The area"), what="The area", error=ParameterError)
 
 
 def lonlat_of(site: Site, xy: Any) -> np.ndarray:

@@ -15,7 +15,9 @@ independently of the piece runs the cover model exempts (:mod:`planner.coverage.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import scipy.sparse as sp
@@ -30,6 +32,9 @@ from planner.coverage.registrability import registrable_overlap
 from planner.coverage.visibility import compute_visibility
 from planner.params import PlanParameters
 from planner.site.model import Site
+
+if TYPE_CHECKING:
+    from planner.plan.model import Plan
 
 #: A standpoint closer than ``clearance_m - CLEARANCE_TOL_M`` to a building breaks clearance.
 CLEARANCE_TOL_M = 1e-3
@@ -119,33 +124,154 @@ class Evaluation:
     def connected(self) -> bool:
         return len(self.components) <= 1
 
-    def summary(self, crs: str, *, max_stretches: int = 10) -> str:
+    def summary(self, crs: str, *, max_stretches: int = 10, more_hint: str = "") -> str:
         """A short human summary (lines of text; coordinates in ``crs``, lengths in metres).
 
-        At most ``max_stretches`` uncovered stretches are listed (the rest are counted).
+        At most ``max_stretches`` uncovered stretches are listed (the rest are counted, followed
+        by ``more_hint``, e.g. where the full list is).
         """
-        lines = [
-            f"{len(self.xy)} standpoints ({crs})",
-            f"coverage of observable walls: {self.coverage_pct:.1f} % "
-            f"({self.covered_length_m:.1f} of {self.observable_length_m:.1f} m; "
-            f"unobservable {self.unobservable_length_m:.1f} m, unreachable "
-            f"{self.unreachable_length_m:.1f} m)",
-            f"uncovered stretches: {len(self.uncovered)} ({self.uncovered_length_m:.1f} m)",
-        ]
-        for x0, y0, x1, y1 in self.uncovered[:max_stretches]:
-            lines.append(f"  ({x0:.2f}, {y0:.2f}) -> ({x1:.2f}, {y1:.2f})")
-        if len(self.uncovered) > max_stretches:
-            lines.append(f"  ... {len(self.uncovered) - max_stretches} more")
-        lines.append(
-            f"overlap graph: {len(self.edges)} edges, {len(self.components)} component(s)"
-            + ("" if self.connected else " — NOT registrable as one network")
+        return "\n".join(
+            [f"{len(self.xy)} standpoints ({crs})"]
+            + coverage_lines(
+                coverage_pct=self.coverage_pct,
+                covered_length_m=self.covered_length_m,
+                observable_length_m=self.observable_length_m,
+                unobservable_length_m=self.unobservable_length_m,
+                unreachable_length_m=self.unreachable_length_m,
+                sliver_count=self.sliver_count,
+                sliver_length_m=self.sliver_length_m,
+                coverage_pct_ignoring_slivers=self.coverage_pct_ignoring_slivers,
+                uncovered=self.uncovered,
+                uncovered_length_m=self.uncovered_length_m,
+                n_edges=len(self.edges),
+                components=[c.tolist() for c in self.components],
+                clearance_violations=self.clearance_violations,
+                max_stretches=max_stretches,
+                more_hint=more_hint,
+            )
         )
-        if not self.connected:
-            for c in self.components:
-                lines.append(f"  component: standpoints {c.tolist()}")
-        for i, why in self.clearance_violations:
-            lines.append(f"standpoint {i} {why}")
+
+
+def coverage_lines(
+    *,
+    coverage_pct: float,
+    covered_length_m: float,
+    observable_length_m: float,
+    unobservable_length_m: float,
+    unreachable_length_m: float,
+    sliver_count: int,
+    sliver_length_m: float,
+    coverage_pct_ignoring_slivers: float,
+    uncovered: NDArray[np.float64],
+    uncovered_length_m: float,
+    n_edges: int,
+    components: Sequence[Sequence[int]],
+    clearance_violations: Sequence[tuple[int, str]],
+    max_stretches: int = 10,
+    more_hint: str = "",
+) -> list[str]:
+    """The coverage and overlap-graph lines of :meth:`Evaluation.summary` (and of a plan's
+    summary, :func:`plan_summary`): one wording for ``planner check`` and ``planner plan``."""
+    lines = [
+        f"coverage of observable walls: {coverage_pct:.1f} % "
+        f"({covered_length_m:.1f} of {observable_length_m:.1f} m; "
+        f"unobservable {unobservable_length_m:.1f} m, unreachable "
+        f"{unreachable_length_m:.1f} m)",
+        f"ignoring slivers (stretches < min_gap_m: {sliver_count}, "
+        f"{1000 * sliver_length_m:.0f} mm): {coverage_pct_ignoring_slivers:.2f} %",
+        f"uncovered stretches: {len(uncovered)} ({uncovered_length_m:.1f} m)",
+    ]
+    for x0, y0, x1, y1 in np.asarray(uncovered, float).reshape(-1, 4)[:max_stretches]:
+        lines.append(f"  ({x0:.2f}, {y0:.2f}) -> ({x1:.2f}, {y1:.2f})")
+    if len(uncovered) > max_stretches:
+        lines.append(f"  ... {len(uncovered) - max_stretches} more{more_hint}")
+    connected = len(components) <= 1
+    lines.append(
+        f"overlap graph: {n_edges} edges, {len(components)} component(s)"
+        + ("" if connected else " — NOT registrable as one network")
+    )
+    if not connected:
+        for c in components:
+            lines.append(f"  component: standpoints {list(c)}")
+    for i, why in clearance_violations:
+        lines.append(f"standpoint {i} {why}")
+    return lines
+
+
+def plan_summary(plan: Plan) -> str:
+    """A short human summary of a plan (``planner plan`` prints it): the solver's line, then
+    the coverage lines of :meth:`Evaluation.summary` from the plan's own ``coverage`` and
+    ``network`` objects, the route, the survey time and the seconds per stage."""
+    s = plan.solver
+    if s is not None and s.status == "infeasible":
+        lines = [f"INFEASIBLE: {s.message or ''}"]
+        if s.max_connectable_overlap_m is not None:
+            lines.append(
+                f"largest min_overlap_m that links the site: {s.max_connectable_overlap_m} m"
+            )
         return "\n".join(lines)
+    extra = {} if s is None else s.extra
+    gap = None if s is None else s.gap
+    lines = [
+        f"{plan.n_standpoints} standpoints ({s.status if s else 'no solver'}; lower bound "
+        f"{s.bound if s else None}, gap {'-' if gap is None else f'{100 * gap:.1f} %'}; "
+        f"greedy {extra.get('greedy_count')}) in {plan.crs}"
+    ]
+    c, net = plan.coverage, plan.network
+    if c is None:
+        lines.append("no coverage summary in the plan (check it with `planner check`)")
+    else:
+        sl = c.ignored_slivers
+        pct = c.coverage_pct or 0.0
+        comps = (net.components if net and net.components is not None else None) or ()
+        lines += coverage_lines(
+            coverage_pct=pct,
+            covered_length_m=c.covered_length_m or 0.0,
+            observable_length_m=c.observable_length_m or 0.0,
+            unobservable_length_m=c.unobservable_length_m or 0.0,
+            unreachable_length_m=c.unreachable_length_m or 0.0,
+            sliver_count=(sl.count if sl else None) or 0,
+            sliver_length_m=(sl.length_m if sl else None) or 0.0,
+            coverage_pct_ignoring_slivers=(
+                pct if c.coverage_pct_ignoring_slivers is None else c.coverage_pct_ignoring_slivers
+            ),
+            uncovered=np.zeros((0, 4)) if c.uncovered is None else c.uncovered,
+            uncovered_length_m=c.uncovered_length_m,
+            n_edges=len(plan.edges),
+            components=[comp.tolist() for comp in comps],
+            clearance_violations=(net.clearance_violations if net else None) or (),
+            more_hint=" (see --out / --json)",
+        )
+    lines += _plan_tail(plan)
+    return "\n".join(lines)
+
+
+def _plan_tail(plan: Plan) -> list[str]:
+    """Route, survey time, survey-time objective and timing lines of :func:`plan_summary`."""
+    lines = []
+    for j, r in enumerate(plan.routes):
+        name = "route" if len(plan.routes) == 1 else f"route {j + 1}"
+        lines.append(
+            f"{name}: {'closed loop' if r.closed else 'open path'} of {r.length_m:.1f} m, "
+            f"order {r.order.tolist()}"
+        )
+    st = plan.survey_time_s or {}
+    total = st.get("total")
+    if total is not None:
+        lines.append(
+            f"survey time: {total / 60:.1f} min ({(st.get('scans') or 0) / 60:.1f} min "
+            f"scanning, {(st.get('walking') or 0) / 60:.1f} min walking)"
+        )
+    sv = plan.solver.extra.get("survey_time") if plan.solver else None
+    if sv:
+        lines.append(
+            f"survey-time objective: {sv['status']} by {sv['method']} "
+            f"(lower bound {sv['bound_s'] / 60:.1f} min, gap {100 * sv['gap']:.1f} %; "
+            f"the count plan had {sv['count_plan_stations']} stations)"
+        )
+    if plan.timings_s:
+        lines.append("seconds: " + ", ".join(f"{k} {v:.2f}" for k, v in plan.timings_s.items()))
+    return lines
 
 
 def clearance_violations(

@@ -30,7 +30,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from planner.errors import InputFileError, InputNotFoundError
-from planner.plan.export import PlanView, plan_view, read_plan
+from planner.plan.model import Plan
+from planner.plan.planfile import read_plan
 from planner.site.model import Site, load_site
 
 #: Height of the scanner head (standpoint markers, overlap edges), metres.
@@ -67,8 +68,8 @@ def _quiet() -> Iterator[None]:
         console.quiet = was
 
 
-def find_plan_site(plan: dict[str, Any], plan_path: str | Path | None = None) -> Path:
-    """The site file a plan was made from (``plan["site"]["source"]``).
+def find_plan_site(plan: Plan, plan_path: str | Path | None = None) -> Path:
+    """The site file a plan was made from (``site.source`` of the plan).
 
     A relative source is looked up from the working directory, then from the plan's folder.
 
@@ -77,7 +78,7 @@ def find_plan_site(plan: dict[str, Any], plan_path: str | Path | None = None) ->
     InputNotFoundError
         The plan names no site file, or the file is not there.
     """
-    source = str(((plan.get("site") or {}).get("source")) or "")
+    source = str((plan.site.source if plan.site is not None else None) or "")
     tries = [Path(source)] if source else []
     if source and plan_path is not None and not Path(source).is_absolute():
         tries.append(Path(plan_path).resolve().parent / source)
@@ -143,10 +144,9 @@ def _draw_site(scene: Any, site: Site, origin: NDArray[np.float64]) -> None:
         )
 
 
-def _draw_plan(
-    scene: Any, plan: dict[str, Any], view: PlanView, origin: NDArray[np.float64]
-) -> None:
-    uncovered = np.asarray((plan.get("coverage") or {}).get("uncovered") or [], float)
+def _draw_plan(scene: Any, view: Plan, origin: NDArray[np.float64]) -> None:
+    cov = view.coverage
+    uncovered = np.zeros((0, 4)) if cov is None or cov.uncovered is None else cov.uncovered
     if uncovered.size:
         segs = uncovered.reshape(-1, 2, 2)
         scene.add_line_segments(
@@ -155,9 +155,8 @@ def _draw_plan(
             colors=UNCOVERED_RGB,
             thickness=0.3,
         )
-    row = {int(i): r for r, i in enumerate(view.ids.tolist())}
-    if view.edges:
-        ends = np.array([[view.xy[row[a]], view.xy[row[b]]] for a, b, _ in view.edges])
+    if len(view.edges):
+        ends = view.xy[view.edges]  # (m, 2 ends, 2)
         scene.add_line_segments(
             "/plan/overlap",
             _segments(list(ends), origin, SCANNER_Z_M),
@@ -165,10 +164,10 @@ def _draw_plan(
             thickness=0.18,
         )
     for k, part in enumerate(view.routes):
-        if len(part.polyline_xy) >= 2:
+        if len(part.polyline) >= 2:
             scene.add_line_segments(
                 f"/plan/route/{k}",
-                _segments([part.polyline_xy], origin, LINE_Z_M),
+                _segments([part.polyline], origin, LINE_Z_M),
                 colors=ROUTE_RGB,
                 thickness=0.3,
             )
@@ -182,17 +181,20 @@ def _draw_plan(
         scene.add_label(f"/plan/labels/{sid}", text, position=(pos[0], pos[1], pos[2] + 1.2))
 
 
-def plan_to_html(plan: dict[str, Any], *, site: Site | None = None, name: str = "plan") -> str:
+def plan_to_html(
+    plan: Plan | dict[str, Any], *, site: Site | None = None, name: str = "plan"
+) -> str:
     """The self-contained HTML page of a plan (and of its site, when given).
 
     Parameters
     ----------
-    plan : dict
-        A plan in the plan format (``planner plan`` / ``check`` / the workbench).
+    plan : Plan or dict
+        A plan, or a plan dict (``planner plan`` / ``check`` / the workbench; validated with
+        :meth:`Plan.from_dict`).
     site : Site, optional
         The site it was planned on, in the plan's CRS: buildings, boundary, restricted areas.
     name : str
-        Used in error messages.
+        Used in error messages (a dict is validated as ``Plan {name!r}``).
 
     Returns
     -------
@@ -204,7 +206,7 @@ def plan_to_html(plan: dict[str, Any], *, site: Site | None = None, name: str = 
     InputFileError
         The plan is malformed, the site's CRS differs from the plan's, or viser is missing.
     """
-    view = plan_view(plan, name=name)
+    view = plan if isinstance(plan, Plan) else Plan.from_dict(plan, f"Plan {name!r}")
     if site is not None and site.crs != view.crs:
         raise InputFileError(
             f"The site is in {site.crs} but the plan in {view.crs}: load it with crs={view.crs!r}."
@@ -232,7 +234,7 @@ def plan_to_html(plan: dict[str, Any], *, site: Site | None = None, name: str = 
         scene = server.scene
         if site is not None:
             _draw_site(scene, site, origin)
-        _draw_plan(scene, plan, view, origin)
+        _draw_plan(scene, view, origin)
         extent = 40.0
         if site is not None:
             minx, miny, maxx, maxy = site.boundary.bounds
@@ -246,7 +248,7 @@ def plan_to_html(plan: dict[str, Any], *, site: Site | None = None, name: str = 
 
 
 def export_html(
-    plan: dict[str, Any] | str | Path,
+    plan: Plan | dict[str, Any] | str | Path,
     out: str | Path,
     *,
     site: Site | str | Path | None = None,
@@ -255,8 +257,8 @@ def export_html(
 
     Parameters
     ----------
-    plan : dict or path
-        The plan, or the path of ``plan.json``.
+    plan : Plan, dict or path
+        The plan, a plan dict, or the path of ``plan.json``.
     out : path
         The HTML file to write.
     site : Site or path, optional
@@ -264,19 +266,20 @@ def export_html(
 
     Raises
     ------
-    InputNotFoundError, InputFileError, OutputFileError, CRSError
+    InputNotFoundError, InputFileError, OutputFileError
     """
     from planner._files import check_writable, write_text
 
     target = check_writable(out, what="HTML file")  # before any work
     plan_path = None
     name = "plan"
-    if not isinstance(plan, dict):
+    if isinstance(plan, (str, Path)):
         plan_path = Path(plan)
         name = plan_path.stem
         plan = read_plan(plan_path)
-    crs = plan.get("crs") if isinstance(plan.get("crs"), str) else None
+    elif not isinstance(plan, Plan):
+        plan = Plan.from_dict(plan)
     where = find_plan_site(plan, plan_path) if site is None else site
-    the_site = where if isinstance(where, Site) else load_site(Path(where), crs=crs)
+    the_site = where if isinstance(where, Site) else load_site(Path(where), crs=plan.crs)
     text = plan_to_html(plan, site=the_site, name=name)
     return write_text(target, text, what="HTML file")  # atomic (planner._files)

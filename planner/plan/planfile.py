@@ -1,8 +1,9 @@
 """The plan format (``scanplan.plan/1``, see ``shared/spec/plan-format.md``) and standpoint files.
 
-:func:`plan_dict` assembles a plan from its parts, :func:`write_plan` / :func:`read_plan` store
-and load it, :func:`read_standpoints` reads standpoints from CSV (``x,y`` in the site CRS or
-``lon,lat``), GeoJSON points or a plan.json.
+:func:`plan_dict` assembles a plan document (a dict) from its parts, :func:`write_plan` /
+:func:`read_plan` store and load it (:func:`read_plan` returns the typed, validated
+:class:`~planner.plan.model.Plan`), :func:`read_standpoints` reads standpoints from CSV
+(``x,y`` in the site CRS or ``lon,lat``), GeoJSON points or a plan.json.
 """
 
 from __future__ import annotations
@@ -18,22 +19,28 @@ from numpy.typing import NDArray
 
 from planner._files import MAX_INPUT_BYTES, read_limited, write_json
 from planner._validate import (
-    MAX_METRIC_ABS_M,
     check_lonlat,
     check_metric,
     coords_array,
     expect_dict,
-    finite_number,
-    json_int,
     loads_json,
     read_json,
 )
 from planner.errors import InputFileError, InputNotFoundError
 from planner.params import PlanParameters
 from planner.plan.evaluate import Evaluation
+from planner.plan.model import FORMAT, Plan
 from planner.site.model import Site
 
-FORMAT = "scanplan.plan/1"
+__all__ = [
+    "FORMAT",
+    "Plan",
+    "coverage_json",
+    "plan_dict",
+    "read_plan",
+    "read_standpoints",
+    "write_plan",
+]
 
 
 def _r(x: float, nd: int = 3) -> float:
@@ -115,23 +122,24 @@ def plan_dict(
     return out
 
 
-def write_plan(plan: dict[str, Any], path: str | Path) -> Path:
-    """Write a plan as strict JSON (UTF-8, indented), atomically; creates parent folders.
+def write_plan(plan: Plan | dict[str, Any], path: str | Path) -> Path:
+    """Write a plan (a :class:`Plan` or a plan dict) as strict JSON (UTF-8, indented),
+    atomically; creates parent folders. A :class:`Plan` is written as :meth:`Plan.to_dict`.
 
     Raises
     ------
     OutputFileError
         The path cannot be written, or the plan holds a NaN/infinite number (nothing written).
     """
-    return write_json(path, plan, what="plan file")
+    doc = plan.to_dict() if isinstance(plan, Plan) else plan
+    return write_json(path, doc, what="plan file")
 
 
-def read_plan(path: str | Path, *, max_input_bytes: int = MAX_INPUT_BYTES) -> dict[str, Any]:
-    """Read and validate a plan.json: the one plan reader of check, export, simulate, register.
+def read_plan(path: str | Path, *, max_input_bytes: int = MAX_INPUT_BYTES) -> Plan:
+    """Read and validate a plan.json: the one plan reader of check, export, simulate, register,
+    the HTML page, the workbench and the notebooks.
 
-    The rule: strict JSON, an object with ``"format": "scanplan.plan/1"`` (required), a string
-    ``crs`` and a ``standpoints`` list of objects with an integer ``id`` (unique) and finite
-    numbers ``x``, ``y`` (and ``lon``, ``lat`` when present).
+    Strict JSON, then :meth:`Plan.from_dict` (the validation rules are listed there).
 
     Raises
     ------
@@ -140,37 +148,8 @@ def read_plan(path: str | Path, *, max_input_bytes: int = MAX_INPUT_BYTES) -> di
     p = Path(path)
     if not p.exists():
         raise InputNotFoundError(f"Plan file {str(p)!r} does not exist. Check the path.")
-    plan = read_json(p, what="plan file", max_bytes=max_input_bytes)
-    return check_plan(plan, f"Plan {str(p)!r}")
-
-
-def check_plan(plan: Any, where: str = "Plan") -> dict[str, Any]:
-    """Validate a plan dict (see :func:`read_plan`); return it unchanged."""
-    if not isinstance(plan, dict) or plan.get("format") != FORMAT:
-        got = plan.get("format") if isinstance(plan, dict) else type(plan).__name__
-        raise InputFileError(
-            f'{where} is not a plan file (expected "format": "{FORMAT}", got {str(got)[:40]!r}).'
-        )
-    if not isinstance(plan.get("crs"), str) or not isinstance(plan.get("standpoints"), list):
-        raise InputFileError(f"{where}: a plan needs 'crs' (a string) and a 'standpoints' list.")
-    ids = set()
-    for i, s in enumerate(plan["standpoints"]):
-        at = f"{where}: standpoint {i}"
-        s = expect_dict(s, at)
-        sid = json_int(s.get("id", i), f"{at} id")
-        if sid in ids:
-            raise InputFileError(f"{where}: standpoint id {sid} appears twice; ids are unique.")
-        ids.add(sid)
-        for k in ("x", "y"):
-            v = finite_number(s.get(k), f"{at} {k}", error=InputFileError)
-            if abs(v) > MAX_METRIC_ABS_M:
-                raise InputFileError(f"{at} {k} = {v} is not a plausible coordinate, metres.")
-        if "lon" in s or "lat" in s:
-            lonlat = [
-                finite_number(s.get(k), f"{at} {k}", error=InputFileError) for k in ("lon", "lat")
-            ]
-            check_lonlat(np.array([lonlat]), at)
-    return plan
+    data = read_json(p, what="plan file", max_bytes=max_input_bytes)
+    return Plan.from_dict(data, f"Plan {str(p)!r}")
 
 
 def read_standpoints(
@@ -202,26 +181,12 @@ def read_standpoints(
     return check_metric(xy, where)
 
 
-def plan_standpoints(plan: dict[str, Any]) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
-    """Standpoint ids, shape (k,), and ``x, y``, shape (k, 2), metres, of a checked plan."""
-    sps = check_plan(plan)["standpoints"]
-    ids = np.array([s.get("id", i) for i, s in enumerate(sps)], dtype=np.int64)
-    xy = np.array([[s["x"], s["y"]] for s in sps], dtype=np.float64).reshape(-1, 2)
-    return ids, xy
-
-
 def _standpoints_json(data: Any, where: str, site: Site) -> NDArray[np.float64]:
-    if isinstance(data, dict) and "format" in data:  # a plan (check_plan says if not ours)
-        plan = check_plan(data, where)
-        sps = plan["standpoints"]
-        if plan["crs"] == site.crs or not sps:
-            return np.array([[s["x"], s["y"]] for s in sps], float).reshape(-1, 2)
-        if all("lon" in s and "lat" in s for s in sps):
-            return site.from_lonlat(np.array([[s["lon"], s["lat"]] for s in sps], float))
-        raise InputFileError(
-            f"{where} is in {plan['crs']} but the site is in {site.crs}, and the plan has "
-            "no lon/lat: re-plan with --crs or add lon/lat."
-        )
+    if isinstance(data, dict) and "format" in data:  # a plan (from_dict says if not ours)
+        plan = Plan.from_dict(data, where)
+        if plan.crs == site.crs or not plan.n_standpoints:
+            return np.array(plan.xy)
+        return site.from_lonlat(np.array(plan.lonlat))
     if isinstance(data, dict) and data.get("type") == "FeatureCollection":
         feats = data.get("features")
         if not isinstance(feats, list):

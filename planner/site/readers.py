@@ -34,7 +34,7 @@ from planner._validate import (
     loads_json,
     read_json,
 )
-from planner.errors import InputFileError, InputNotFoundError, SiteGeometryError
+from planner.errors import InputFileError, InputNotFoundError, ParameterError, SiteGeometryError
 from planner.site.model import (
     KINDS,
     LEVEL_HEIGHT_M,
@@ -157,6 +157,51 @@ def site_from_geojson(
     )
 
 
+def parse_bbox(text: str, *, what: str = "--bbox") -> tuple[float, float, float, float]:
+    """``"minlon,minlat,maxlon,maxlat"`` (commas and/or spaces) -> four finite floats.
+
+    The one bbox parser of the command line (``--bbox``) and the workbench (its ``--bbox`` and
+    the area box); the WGS84 range is checked by :func:`check_bbox`.
+
+    Raises
+    ------
+    ParameterError
+        Not four finite numbers.
+    """
+    parts = [p for p in str(text).replace(",", " ").split() if p]
+    try:
+        vals = tuple(float(p) for p in parts)
+    except ValueError:
+        vals = ()
+    if len(vals) != 4 or not all(math.isfinite(v) for v in vals):
+        raise ParameterError(
+            f"{what} must be four numbers (finite): west longitude, south latitude, east "
+            f"longitude, north latitude (minlon,minlat,maxlon,maxlat, e.g. 7.10,50.73,7.11,50.74); "
+            f"got {str(text)[:80]!r}."
+        )
+    return vals  # type: ignore[return-value]
+
+
+def check_bbox(
+    bbox: Sequence[float], *, what: str = "bbox", error: type[Exception] = InputFileError
+) -> tuple[float, float, float, float]:
+    """``bbox`` as four floats, if it is a WGS84 box ``minlon, minlat, maxlon, maxlat`` with
+    min < max; else ``error`` saying so."""
+    try:
+        minlon, minlat, maxlon, maxlat = (float(v) for v in bbox)
+    except (TypeError, ValueError):
+        raise error(
+            f"{what} must be four numbers minlon,minlat,maxlon,maxlat; got {bbox!r}."
+        ) from None
+    if not (-180 <= minlon < maxlon <= 180 and -90 <= minlat < maxlat <= 90):
+        raise error(
+            f"{what} {tuple(bbox)} is not a WGS84 box minlon,minlat,maxlon,maxlat with "
+            "min < max (west < east, longitudes in [-180, 180]; south < north, latitudes in "
+            "[-90, 90])."
+        )
+    return minlon, minlat, maxlon, maxlat
+
+
 def boundary_lonlat(
     bbox: Sequence[float] | None,
     boundary: str | Path | None,
@@ -167,18 +212,7 @@ def boundary_lonlat(
     if bbox is not None and boundary is not None:
         raise InputFileError("Give either a bbox or a boundary file, not both.")
     if bbox is not None:
-        try:
-            minlon, minlat, maxlon, maxlat = (float(v) for v in bbox)
-        except (TypeError, ValueError):
-            raise InputFileError(
-                f"bbox must be four numbers minlon,minlat,maxlon,maxlat; got {bbox!r}."
-            ) from None
-        if not (-180 <= minlon < maxlon <= 180 and -90 <= minlat < maxlat <= 90):
-            raise InputFileError(
-                f"bbox {tuple(bbox)} is not a WGS84 box minlon,minlat,maxlon,maxlat with "
-                "min < max (longitudes in [-180, 180], latitudes in [-90, 90])."
-            )
-        return box(minlon, minlat, maxlon, maxlat)
+        return box(*check_bbox(bbox))
     if boundary is not None:
         return read_polygons_lonlat(boundary, what="boundary file", max_input_bytes=max_input_bytes)
     return None

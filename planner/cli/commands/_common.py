@@ -23,17 +23,14 @@ _HELP = {
 
 
 def bbox_arg(text: str) -> tuple[float, float, float, float]:
+    """An argparse type: ``--bbox minlon,minlat,maxlon,maxlat`` (:func:`planner.site.readers.parse_bbox`;
+    the WGS84 range is checked when the site is read). The workbench's ``--bbox`` uses it too."""
+    from planner.site.readers import parse_bbox
+
     try:
-        vals = tuple(float(v) for v in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"--bbox needs minlon,minlat,maxlon,maxlat numbers, got {text!r}"
-        ) from None
-    if len(vals) != 4:
-        raise argparse.ArgumentTypeError(f"--bbox needs 4 numbers, got {len(vals)}")
-    if not all(math.isfinite(v) for v in vals):
-        raise argparse.ArgumentTypeError(f"--bbox needs finite numbers, got {text!r}")
-    return vals  # type: ignore[return-value]
+        return parse_bbox(text)
+    except ParameterError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def xy_arg(text: str) -> tuple[float, float]:

@@ -54,32 +54,5 @@ def run(args: argparse.Namespace) -> int:
     ev, report = check(site, params, xy, force=args.force, progress=progress)
     emit(args, report)
     if not args.json:
-        print(summary(ev, site.crs))
+        print(ev.summary(site.crs, more_hint=" (see --out / --json)"))
     return 0
-
-
-def summary(ev, crs: str) -> str:
-    lines = [
-        f"{len(ev.xy)} standpoints ({crs})",
-        f"coverage of observable walls: {ev.coverage_pct:.1f} % "
-        f"({ev.covered_length_m:.1f} of {ev.observable_length_m:.1f} m; "
-        f"unobservable {ev.unobservable_length_m:.1f} m, unreachable "
-        f"{ev.unreachable_length_m:.1f} m)",
-        f"ignoring slivers (stretches < min_gap_m: {ev.sliver_count}, "
-        f"{1000 * ev.sliver_length_m:.0f} mm): {ev.coverage_pct_ignoring_slivers:.2f} %",
-        f"uncovered stretches: {len(ev.uncovered)} ({ev.uncovered_length_m:.1f} m)",
-    ]
-    for x0, y0, x1, y1 in ev.uncovered[:10]:
-        lines.append(f"  ({x0:.2f}, {y0:.2f}) -> ({x1:.2f}, {y1:.2f})")
-    if len(ev.uncovered) > 10:
-        lines.append(f"  ... {len(ev.uncovered) - 10} more (see --out / --json)")
-    lines.append(
-        f"overlap graph: {len(ev.edges)} edges, {len(ev.components)} component(s)"
-        + ("" if ev.connected else " — NOT registrable as one network")
-    )
-    if not ev.connected:
-        for c in ev.components:
-            lines.append(f"  component: standpoints {c.tolist()}")
-    for i, why in ev.clearance_violations:
-        lines.append(f"standpoint {i} {why}")
-    return "\n".join(lines)

@@ -215,61 +215,10 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _emit_plan(args: argparse.Namespace, plan: dict[str, Any]) -> int:
+    from planner.plan.model import Plan
+
     emit(args, plan)
+    model = Plan.from_dict(plan)
     if not args.json:
-        print(summary(plan))
-    return 0 if plan["solver"]["status"] != "infeasible" else 3
-
-
-def _sliver_line(c: dict[str, Any]) -> str:
-    sl = c.get("ignored_slivers") or {"count": 0, "length_m": 0.0}
-    pct = c.get("coverage_pct_ignoring_slivers", c["coverage_pct"])
-    return (
-        f"ignoring {sl['count']} sliver(s) of {1000 * sl['length_m']:.0f} mm in all "
-        f"(stretches < min_gap_m): {pct:.2f} %"
-    )
-
-
-def summary(plan: dict[str, Any]) -> str:
-    s = plan["solver"]
-    c = plan["coverage"]
-    if s["status"] == "infeasible":
-        lines = [f"INFEASIBLE: {s.get('message', '')}"]
-        if s.get("max_connectable_overlap_m") is not None:
-            lines.append(
-                f"largest min_overlap_m that links the site: {s['max_connectable_overlap_m']} m"
-            )
-        return "\n".join(lines)
-    gap = s.get("gap")
-    lines = [
-        f"{len(plan['standpoints'])} standpoints ({s['status']}; lower bound {s.get('bound')}, "
-        f"gap {'-' if gap is None else f'{100 * gap:.1f} %'}; greedy {s.get('greedy_count')})",
-        f"coverage of observable walls: {c['coverage_pct']:.1f} % of "
-        f"{c['observable_length_m']:.1f} m (unobservable {c['unobservable_length_m']:.1f} m, "
-        f"unreachable {c['unreachable_length_m']:.1f} m)",
-        _sliver_line(c),
-        f"overlap edges: {len(plan['overlap_edges'])} "
-        f"(network {'connected' if plan['network']['connected'] else 'NOT connected'})",
-    ]
-    r = plan.get("route")
-    if r:
-        lines.append(
-            f"route: {'closed loop' if r['closed'] else 'open path'} of {r['length_m']:.1f} m, "
-            f"order {r['order']}"
-        )
-    st = plan.get("survey_time_s") or {}
-    if st.get("total") is not None:
-        lines.append(
-            f"survey time: {st['total'] / 60:.1f} min ({st['scans'] / 60:.1f} min scanning, "
-            f"{st['walking'] / 60:.1f} min walking)"
-        )
-    sv = s.get("survey_time")
-    if sv:
-        lines.append(
-            f"survey-time objective: {sv['status']} by {sv['method']} "
-            f"(lower bound {sv['bound_s'] / 60:.1f} min, gap {100 * sv['gap']:.1f} %; "
-            f"the count plan had {sv['count_plan_stations']} stations)"
-        )
-    t = plan["timings_s"]
-    lines.append("seconds: " + ", ".join(f"{k} {v:.2f}" for k, v in t.items()))
-    return "\n".join(lines)
+        print(model.summary())
+    return 0 if model.status != "infeasible" else 3

@@ -88,7 +88,6 @@ def run(args: argparse.Namespace) -> int:
     from planner.rehearsal.clouds import write_cloud
     from planner.rehearsal.registration import (
         RegistrationOptions,
-        edges_from_plan,
         load_scan_dir,
         register_scans,
         registered_cloud,
@@ -100,7 +99,7 @@ def run(args: argparse.Namespace) -> int:
     plan = read_plan(args.plan) if args.plan else None  # cheap checks first
     scans = load_scan_dir(args.scans, use_initial_poses=not args.no_initial_poses)
     if plan is not None:
-        edges, overlap = edges_from_plan(plan)
+        edges, overlap = plan.edge_ids(), np.array(plan.overlap_m)
         have = set(scans.station_ids.tolist())
         missing = sorted({int(x) for x in edges.ravel()} - have)
         if missing:

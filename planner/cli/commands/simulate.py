@@ -109,21 +109,20 @@ def run(args: argparse.Namespace) -> int:
     from planner.cli.commands._common import max_input_bytes
     from planner.errors import InputFileError
     from planner.params import PlanParameters
-    from planner.plan.planfile import plan_standpoints, read_plan
+    from planner.plan.planfile import read_plan
     from planner.rehearsal.mesh3d import extrude_site
     from planner.rehearsal.scanner import ScannerModel, simulate_scans, write_simulation
     from planner.site import load_site
 
     check_writable_dir(args.out, what="--out folder")  # before any work
     plan = read_plan(args.plan, max_input_bytes=max_input_bytes(args))
-    ids, xy = plan_standpoints(plan)
+    ids, xy = plan.ids, plan.xy
     if len(ids) == 0:
-        status = (plan.get("solver") or {}).get("status")
         raise InputFileError(
-            f"The plan {args.plan!r} has no standpoints (solver status {status!r}); nothing to "
-            "simulate. Plan the site again, e.g. with a smaller --min-overlap-m."
+            f"The plan {args.plan!r} has no standpoints (solver status {plan.status!r}); nothing "
+            "to simulate. Plan the site again, e.g. with a smaller --min-overlap-m."
         )
-    params = PlanParameters.from_json(plan.get("parameters") or {})
+    params = plan.parameters or PlanParameters()
     scanner = ScannerModel.from_parameters(
         params,
         angular_step_deg=args.angular_step_deg,
@@ -142,7 +141,7 @@ def run(args: argparse.Namespace) -> int:
         args.site,
         bbox=args.bbox,
         boundary=args.boundary,
-        crs=args.crs or plan.get("crs"),
+        crs=args.crs or plan.crs,
         max_range_m=scanner.max_range_m,
         max_input_bytes=max_input_bytes(args),
         simplify_m=args.simplify_m,

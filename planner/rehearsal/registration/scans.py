@@ -13,6 +13,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from planner.errors import ParameterError, SiteFileError, SiteNotFoundError
+from planner.plan.model import Plan
 from planner.rehearsal.clouds import CLOUD_SUFFIXES, read_cloud
 
 
@@ -173,8 +174,10 @@ def load_scan_dir(path: str | Path, *, use_initial_poses: bool = True) -> ScanSe
     )
 
 
-def edges_from_plan(plan: Mapping[str, Any]) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
-    """The overlap edges of a plan dict (``plan-format.md``).
+def edges_from_plan(
+    plan: Plan | Mapping[str, Any],
+) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+    """The overlap edges of a :class:`~planner.plan.model.Plan` or plan dict (``plan-format.md``).
 
     Returns
     -------
@@ -188,6 +191,8 @@ def edges_from_plan(plan: Mapping[str, Any]) -> tuple[NDArray[np.int64], NDArray
     SiteFileError
         Malformed ``overlap_edges``.
     """
+    if isinstance(plan, Plan):
+        return plan.edge_ids(), np.array(plan.overlap_m)
     raw = plan.get("overlap_edges") or []
     if not isinstance(raw, list):
         raise SiteFileError("The plan's 'overlap_edges' must be a list of {a, b, overlap_m}.")
@@ -199,8 +204,12 @@ def edges_from_plan(plan: Mapping[str, Any]) -> tuple[NDArray[np.int64], NDArray
     return edges, overlap
 
 
-def standpoints_from_plan(plan: Mapping[str, Any]) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
-    """Standpoint ids (k,) and ``x, y`` (k, 2) in the plan's CRS, metres."""
+def standpoints_from_plan(
+    plan: Plan | Mapping[str, Any],
+) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+    """Standpoint ids (k,) and ``x, y`` (k, 2) in the plan's CRS, metres (a Plan or plan dict)."""
+    if isinstance(plan, Plan):
+        return np.array(plan.ids), np.array(plan.xy)
     raw = plan.get("standpoints") or []
     try:
         ids = np.array([int(s["id"]) for s in raw], dtype=np.int64)
