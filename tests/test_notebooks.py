@@ -14,7 +14,6 @@ import importlib.util
 import json
 import re
 import sys
-import tempfile
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -191,11 +190,13 @@ def test_workbench_in_a_kernel_serves_a_page_chromium_loads(python3_kernel: str)
     as Jupyter would), the IFrame's page opened in chromium, the browser seen by the server."""
     from jupyter_client.manager import start_new_kernel
 
-    from workbench.screenshot import CHROMIUM, FLAGS
+    from workbench.screenshot import CHROMIUM
 
     if not CHROMIUM.exists():
         pytest.skip("Debian's chromium is not installed (/usr/bin/chromium)")
-    sync_api = pytest.importorskip("playwright.sync_api")
+    pytest.importorskip("playwright.sync_api")
+    from workbench_fixtures import chromium
+
     km, kc = start_new_kernel(kernel_name="python3", cwd=str(NOTEBOOKS))
     try:
         shown = _run_in_kernel(
@@ -211,32 +212,20 @@ def test_workbench_in_a_kernel_serves_a_page_chromium_loads(python3_kernel: str)
         assert n == "3"  # the square at 10 m overlap
         html = "".join(o.get("data", {}).get("text/html", "") for o in shown)
         assert re.search(rf'<iframe[^>]+src="{re.escape(url)}/?"', html), html
-        with sync_api.sync_playwright() as pw, tempfile.TemporaryDirectory() as profile:
-            ctx = pw.chromium.launch_persistent_context(
-                profile,
-                headless=True,
-                executable_path=str(CHROMIUM),
-                args=FLAGS,
-                viewport={"width": 960, "height": 600},
-            )
-            try:
-                page = ctx.new_page()
-                page.set_content(html)  # the notebook's output cell, as a browser shows it
-                frame = page.frame_locator("iframe")
-                frame.get_by_text("Scan-planning workbench").wait_for(timeout=90_000)
-                end = time.monotonic() + 30
-                clients = "0"
-                while time.monotonic() < end and clients == "0":
-                    clients = _stdout(
-                        _run_in_kernel(kc, "print(len(wb.server.get_clients()))")
-                    ).strip()
-                    time.sleep(0.3)
-                assert clients != "0", "the server never saw the browser"
-                # a change made from code reaches the page the browser shows
-                _run_in_kernel(kc, "wb.set_params(connectivity=False)")
-                frame.get_by_text(re.compile(r"\b2 standpoints")).first.wait_for(timeout=60_000)
-            finally:
-                ctx.close()
+        with chromium() as ctx:
+            page = ctx.new_page()
+            page.set_content(html)  # the notebook's output cell, as a browser shows it
+            frame = page.frame_locator("iframe")
+            frame.get_by_text("Scan-planning workbench").wait_for(timeout=90_000)
+            end = time.monotonic() + 30
+            clients = "0"
+            while time.monotonic() < end and clients == "0":
+                clients = _stdout(_run_in_kernel(kc, "print(len(wb.server.get_clients()))")).strip()
+                time.sleep(0.3)
+            assert clients != "0", "the server never saw the browser"
+            # a change made from code reaches the page the browser shows
+            _run_in_kernel(kc, "wb.set_params(connectivity=False)")
+            frame.get_by_text(re.compile(r"\b2 standpoints")).first.wait_for(timeout=60_000)
         out = _stdout(_run_in_kernel(kc, "wb.close(); print(wb.closed)"))
         assert out.strip().endswith("True")
     finally:

@@ -59,7 +59,7 @@ def with_lonlat(plan: dict[str, Any]) -> dict[str, Any]:
 
 
 @pytest.fixture(scope="module")
-def square_plans() -> dict[str, dict[str, Any]]:
+def square_plans() -> dict[str, Any]:
     """Plans the planner writes for the square sample: connected with a route, infeasible,
     a checked set (status given)."""
     site = load_site(SAMPLES / "square.geojson")
@@ -68,7 +68,8 @@ def square_plans() -> dict[str, dict[str, Any]]:
     bad = make_plan(site, FAST.replace(min_overlap_m=25.0), prepared=prep, time_limit_s=20).plan
     pts = np.array([[s["x"], s["y"]] for s in ok["standpoints"]])
     _, given = check(site, FAST, pts[:2], prepared=prep)
-    return {"connected": ok, "infeasible": bad, "given": given}
+    ev, _ = check(site, FAST, pts, prepared=prep)
+    return {"connected": ok, "infeasible": bad, "given": given, "ev": ev, "crs": site.crs}
 
 
 def dumps(d: dict[str, Any]) -> str:
@@ -84,8 +85,9 @@ def test_round_trip_of_committed_planner_output_is_byte_identical(path: Path) ->
     assert plan.n_standpoints == len(d["standpoints"]) and plan.route_layout in ("single", "null")
 
 
-def test_round_trip_of_fresh_sample_plans(square_plans: dict[str, dict[str, Any]]) -> None:
-    for name, d in square_plans.items():
+def test_round_trip_of_fresh_sample_plans(square_plans: dict[str, Any]) -> None:
+    for name in ("connected", "infeasible", "given"):
+        d = square_plans[name]
         plan = Plan.from_dict(d)
         assert dumps(plan.to_dict()) == dumps(d), name
     ok = Plan.from_dict(square_plans["connected"])
@@ -283,3 +285,16 @@ def test_consumers_accept_a_plan(tmp_path: Path) -> None:
     assert np.allclose(read_standpoints(tmp_path / "p.json", site), xy)
     text = plan.summary()
     assert text.startswith(f"{len(ids)} standpoints (optimal") and "overlap graph:" in text
+
+
+def test_plan_and_check_summaries_share_their_coverage_lines(square_plans: dict[str, Any]) -> None:
+    """``planner plan`` prints Plan.summary(), ``planner check`` Evaluation.summary(): for the
+    same standpoints the coverage and overlap-graph lines are the same text."""
+    plan_lines = Plan.from_dict(square_plans["connected"]).summary().splitlines()
+    check_lines = square_plans["ev"].summary(square_plans["crs"]).splitlines()
+    assert check_lines[0] == f"3 standpoints ({square_plans['crs']})"
+    assert plan_lines[0].startswith("3 standpoints (optimal; lower bound 3")
+    assert plan_lines[1 : len(check_lines)] == check_lines[1:]
+    assert check_lines[1].startswith("coverage of observable walls: 100.0 %")
+    assert check_lines[-1] == "overlap graph: 2 edges, 1 component(s)"
+    assert plan_lines[len(check_lines)].startswith("route: closed loop of ")

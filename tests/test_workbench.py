@@ -20,6 +20,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 import shapely
+import workbench_fixtures
+from workbench_fixtures import SQUARE
 
 from planner.params import PlanParameters
 from planner.pipeline import check, prepare
@@ -38,25 +40,13 @@ from workbench.live import (
 from workbench.runner import PlanJob, PlanRunner, display_copy
 
 ROOT = Path(__file__).resolve().parents[1]
-SQUARE = PlanParameters(min_overlap_m=10.0)
-FAST = AppOptions(backend="thread", debounce_s=0.0, time_limit_s=20.0)
-
-
-@pytest.fixture(scope="module")
-def square(samples):
-    return load_site(samples / "square.geojson")
+square = workbench_fixtures.square  # shared fixtures (tests/workbench_fixtures.py)
+app = workbench_fixtures.app
 
 
 @pytest.fixture(scope="module")
 def block(samples):
     return load_site(samples / "block.geojson")
-
-
-@pytest.fixture
-def app(square):
-    with running_app(square, params=SQUARE, options=FAST) as a:
-        assert a.wait_idle(120), "the initial plan did not arrive"
-        yield a
 
 
 def _free_point(app, wall: int = 1, t: float = 3.0, out: float = 6.0):

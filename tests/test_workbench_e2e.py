@@ -17,17 +17,17 @@ from typing import Any
 
 import numpy as np
 import pytest
+import workbench_fixtures
+from workbench_fixtures import VIEWPORT
 
-from planner.params import PlanParameters
-from planner.site.model import load_site
-from workbench.app import App, AppOptions, running_app
-from workbench.screenshot import CHROMIUM, FLAGS
+from workbench.app import App
+from workbench.screenshot import CHROMIUM
 
 pytestmark = pytest.mark.e2e
 
 ROOT = Path(__file__).resolve().parents[1]
 ARTIFACTS = ROOT / "artifacts"
-VIEWPORT = {"width": 960, "height": 600}
+
 
 if not CHROMIUM.exists():
     pytest.skip("Debian's chromium is not installed (/usr/bin/chromium)", allow_module_level=True)
@@ -44,25 +44,8 @@ def wait_for(cond: Callable[[], Any], timeout: float = 60.0, what: str = "condit
     raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
 
 
-@pytest.fixture(scope="module")
-def browser() -> Iterator[Any]:
-    with sync_api.sync_playwright() as pw, tempfile.TemporaryDirectory() as profile:
-        ctx = pw.chromium.launch_persistent_context(
-            profile, headless=True, executable_path=str(CHROMIUM), args=FLAGS, viewport=VIEWPORT
-        )
-        try:
-            yield ctx
-        finally:
-            ctx.close()
-
-
-@pytest.fixture(scope="module")
-def app(samples) -> Iterator[App]:
-    site = load_site(samples / "square.geojson")
-    opts = AppOptions(backend="process", debounce_s=0.3, time_limit_s=20.0)
-    with running_app(site, params=PlanParameters(min_overlap_m=10.0), options=opts) as a:
-        assert a.wait_idle(120), "the initial plan did not arrive"
-        yield a
+browser = workbench_fixtures.browser  # shared fixtures (tests/workbench_fixtures.py)
+app = workbench_fixtures.e2e_app
 
 
 @pytest.fixture(scope="module")

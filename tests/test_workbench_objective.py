@@ -3,11 +3,10 @@ a browser: GUI handles are set from Python (their callbacks run in the calling t
 
 from __future__ import annotations
 
-import pytest
+import workbench_fixtures
+from workbench_fixtures import SQUARE
 
 from planner.params import PlanParameters
-from planner.site.model import load_site
-from workbench.app import AppOptions, running_app
 from workbench.gui import metrics_markdown
 from workbench.survey import (
     OBJECTIVE_LABELS,
@@ -19,20 +18,8 @@ from workbench.survey import (
     two_stage_summary,
 )
 
-SQUARE = PlanParameters(min_overlap_m=10.0)
-FAST = AppOptions(backend="thread", debounce_s=0.0, time_limit_s=20.0)
-
-
-@pytest.fixture(scope="module")
-def square(samples):
-    return load_site(samples / "square.geojson")
-
-
-@pytest.fixture
-def app(square):
-    with running_app(square, params=SQUARE, options=FAST) as a:
-        assert a.wait_idle(120), "the initial plan did not arrive"
-        yield a
+square = workbench_fixtures.square  # shared fixtures (tests/workbench_fixtures.py)
+app = workbench_fixtures.app
 
 
 def test_survey_figures_by_hand():

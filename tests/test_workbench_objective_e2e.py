@@ -4,17 +4,16 @@ objective, and the page shows that plan's survey time beside the fewest-stations
 
 from __future__ import annotations
 
-import tempfile
 from collections.abc import Iterator
 from typing import Any
 
 import pytest
+import workbench_fixtures
 from test_workbench_e2e import screenshot, type_number, wait_for
+from workbench_fixtures import chromium
 
-from planner.params import PlanParameters
-from planner.site.model import load_site
-from workbench.app import App, AppOptions, running_app
-from workbench.screenshot import CHROMIUM, FLAGS
+from workbench.app import App
+from workbench.screenshot import CHROMIUM
 
 pytestmark = pytest.mark.e2e
 
@@ -23,34 +22,18 @@ if not CHROMIUM.exists():
 sync_api = pytest.importorskip("playwright.sync_api")
 
 
-@pytest.fixture(scope="module")
-def app(samples) -> Iterator[App]:
-    site = load_site(samples / "square.geojson")
-    opts = AppOptions(backend="process", debounce_s=0.3, time_limit_s=20.0)
-    with running_app(site, params=PlanParameters(min_overlap_m=10.0), options=opts) as a:
-        assert a.wait_idle(120), "the initial plan did not arrive"
-        yield a
+app = workbench_fixtures.e2e_app  # shared fixture (tests/workbench_fixtures.py)
 
 
 @pytest.fixture(scope="module")
 def page(app: App) -> Iterator[Any]:
-    with sync_api.sync_playwright() as pw, tempfile.TemporaryDirectory() as profile:
-        ctx = pw.chromium.launch_persistent_context(
-            profile,
-            headless=True,
-            executable_path=str(CHROMIUM),
-            args=FLAGS,
-            viewport={"width": 960, "height": 600},
-        )
-        try:
-            pg = ctx.new_page()
-            pg.goto(f"http://127.0.0.1:{app.server.get_port()}")
-            pg.get_by_text("Scan-planning workbench").wait_for(timeout=60_000)
-            wait_for(lambda: app.server.get_clients(), 30, "the browser to connect")
-            pg.evaluate("() => 1")
-            yield pg
-        finally:
-            ctx.close()
+    with chromium() as ctx:
+        pg = ctx.new_page()
+        pg.goto(f"http://127.0.0.1:{app.server.get_port()}")
+        pg.get_by_text("Scan-planning workbench").wait_for(timeout=60_000)
+        wait_for(lambda: app.server.get_clients(), 30, "the browser to connect")
+        pg.evaluate("() => 1")
+        yield pg
 
 
 def dropdown(page: Any, label: str) -> Any:

@@ -18,10 +18,11 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 import viser
+import workbench_fixtures
 from viser import _messages
+from workbench_fixtures import FAST, SQUARE
 
 from planner.params import PlanParameters
-from planner.site.model import load_site
 from workbench.__main__ import main
 from workbench.app import AppOptions, running_app
 from workbench.edits import keep_numbering, label_heights, visit_order
@@ -37,20 +38,8 @@ from workbench.sites import (
 )
 
 ROOT = Path(__file__).resolve().parents[1]
-SQUARE = PlanParameters(min_overlap_m=10.0)
-FAST = AppOptions(backend="thread", debounce_s=0.0, time_limit_s=20.0)
-
-
-@pytest.fixture(scope="module")
-def square(samples):
-    return load_site(samples / "square.geojson")
-
-
-@pytest.fixture
-def app(square):
-    with running_app(square, params=SQUARE, options=FAST) as a:
-        assert a.wait_idle(120), "the initial plan did not arrive"
-        yield a
+square = workbench_fixtures.square  # shared fixtures (tests/workbench_fixtures.py)
+app = workbench_fixtures.app
 
 
 def osm_town(n: int = 6, *, spacing_m: float = 60.0) -> bytes:

@@ -15,34 +15,25 @@ from typing import Any
 
 import numpy as np
 import pytest
+import workbench_fixtures
 from test_workbench_e2e import number_box, screenshot, type_number, wait_for
 from test_workbench_sessions import osm_town
 
 from planner.params import PlanParameters
 from planner.site.model import load_site
 from workbench.app import App, AppOptions, running_app
-from workbench.screenshot import CHROMIUM, FLAGS
+from workbench.screenshot import CHROMIUM
 from workbench.session import Session
 
 pytestmark = pytest.mark.e2e
 
-VIEWPORT = {"width": 960, "height": 600}
 
 if not CHROMIUM.exists():
     pytest.skip("Debian's chromium is not installed (/usr/bin/chromium)", allow_module_level=True)
 sync_api = pytest.importorskip("playwright.sync_api")
 
 
-@pytest.fixture(scope="module")
-def browser() -> Iterator[Any]:
-    with sync_api.sync_playwright() as pw, tempfile.TemporaryDirectory() as profile:
-        ctx = pw.chromium.launch_persistent_context(
-            profile, headless=True, executable_path=str(CHROMIUM), args=FLAGS, viewport=VIEWPORT
-        )
-        try:
-            yield ctx
-        finally:
-            ctx.close()
+browser = workbench_fixtures.browser  # shared fixture (tests/workbench_fixtures.py)
 
 
 @pytest.fixture(scope="module")

@@ -68,8 +68,8 @@ def _quiet() -> Iterator[None]:
         console.quiet = was
 
 
-def find_plan_site(plan: Plan, plan_path: str | Path | None = None) -> Path:
-    """The site file a plan was made from (``site.source`` of the plan).
+def find_plan_site(plan: Plan | dict[str, Any], plan_path: str | Path | None = None) -> Path:
+    """The site file a plan (or a plan dict's ``site`` object) was made from (``site.source``).
 
     A relative source is looked up from the working directory, then from the plan's folder.
 
@@ -78,7 +78,10 @@ def find_plan_site(plan: Plan, plan_path: str | Path | None = None) -> Path:
     InputNotFoundError
         The plan names no site file, or the file is not there.
     """
-    source = str((plan.site.source if plan.site is not None else None) or "")
+    if isinstance(plan, Plan):
+        source = str((plan.site.source if plan.site is not None else None) or "")
+    else:
+        source = str(((plan.get("site") or {}).get("source")) or "")
     tries = [Path(source)] if source else []
     if source and plan_path is not None and not Path(source).is_absolute():
         tries.append(Path(plan_path).resolve().parent / source)

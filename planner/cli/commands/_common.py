@@ -23,8 +23,9 @@ _HELP = {
 
 
 def bbox_arg(text: str) -> tuple[float, float, float, float]:
-    """An argparse type: ``--bbox minlon,minlat,maxlon,maxlat`` (:func:`planner.site.readers.parse_bbox`;
-    the WGS84 range is checked when the site is read). The workbench's ``--bbox`` uses it too."""
+    """An argparse type: ``--bbox minlon,minlat,maxlon,maxlat``, parsed by
+    :func:`planner.site.readers.parse_bbox` (the WGS84 range is checked when the site is read).
+    The workbench's ``--bbox`` uses it too."""
     from planner.site.readers import parse_bbox
 
     try:
