@@ -14,7 +14,7 @@ from planner.errors import InputFileError
 from planner.params import PlanParameters
 from planner.pipeline import check, make_plan, prepare
 from planner.plan import Plan, read_plan, write_plan
-from planner.plan.export import plan_to_csv, plan_to_geojson
+from planner.plan.export import export_plan, plan_to_csv, plan_to_geojson
 from planner.plan.planfile import read_standpoints
 from planner.rehearsal.registration import edges_from_plan, standpoints_from_plan
 from planner.site.model import load_site
@@ -283,6 +283,9 @@ def test_consumers_accept_a_plan(tmp_path: Path) -> None:
     site = load_site(SAMPLES / "campus.geojson")
     (tmp_path / "p.json").write_text(json.dumps(d))
     assert np.allclose(read_standpoints(tmp_path / "p.json", site), xy)
+    a = export_plan(plan, csv_path=tmp_path / "a.csv", gpx=tmp_path / "a.gpx")
+    b = export_plan(d, csv_path=tmp_path / "b.csv", gpx=tmp_path / "b.gpx")
+    assert [p.read_bytes() for p in a] == [p.read_bytes() for p in b]
     text = plan.summary()
     assert text.startswith(f"{len(ids)} standpoints (optimal") and "overlap graph:" in text
 
