@@ -151,12 +151,12 @@ def _read_plan(path: str | None, crs: str) -> tuple[dict[str, Any] | None, str |
         plan = read_plan(path)
     except PlannerError as exc:
         return None, str(exc)
-    if plan.get("crs") != crs:
+    if plan.crs != crs:
         return None, (
-            f"the plan is in {plan.get('crs')} but the site in {crs}: give the site the plan "
+            f"the plan is in {plan.crs} but the site in {crs}: give the site the plan "
             "was made for (or its --crs)."
         )
-    return plan, None
+    return plan.to_dict(), None  # the session keeps plans as the dicts make_plan returns
 
 
 def main(argv: list[str] | None = None) -> int:

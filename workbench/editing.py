@@ -312,7 +312,7 @@ class Editing:
         if not shown.lower().endswith(".json"):
             return False
         try:
-            plan = read_plan(path, max_input_bytes=self.options.upload_limit_bytes)
+            plan = read_plan(path, max_input_bytes=self.options.upload_limit_bytes).to_dict()
         except PlannerError:
             return False
         if not is_district(plan):
