@@ -26,7 +26,9 @@
 # 3. **inspect** the registered cloud: per-station pose errors against the truth, per-edge
 #    residuals, and the distance of every point to the building model.
 #
-# The campus plan (6 standpoints, paper parameters) registers to millimetres. The square's
+# The campus plan (6 standpoints, paper parameters) registers to millimetres in this
+# rehearsal, yet the status calls half of it *weakly constrained*: it hangs on one weak edge,
+# and with another noise seed the same plan slides 0.67 m. The square's
 # 3-standpoint plan is connected too, but every edge shares only one flat facade: ICP can
 # slide along it, and the rehearsal shows it.
 
@@ -96,7 +98,10 @@ assert min(points) > 1000
 # control point). Per edge we get the ICP **fitness** (share of points with a partner), the
 # **inlier RMSE**, and a status: `weak` when the shared geometry leaves a direction nearly
 # unconstrained (a small eigenvalue of the point-to-plane normal matrix). In a network with
-# cycles the other edges can make up for a weak one: the station errors below tell.
+# cycles the other edges can make up for a weak one. A station whose *every* path to the anchor
+# crosses a weak edge is reported `weakly constrained`, whatever its error in this one
+# rehearsal: ICP along a barely fixed slide may stop in a wrong minimum where the edge looks
+# strong (on this plan, noise seed 2 leaves stations 3–5 0.67 m off).
 
 # %%
 result = register_scans(scans, edges, overlap_m=overlap, anchor_pose="true")
@@ -107,7 +112,18 @@ print(" edge   overlap  fitness  inlier RMSE  status")
 for k in range(len(e.a)):
     print(f"{e.a[k]:>2}–{e.b[k]:<2} {e.overlap_m[k]:8.1f} m {e.fitness[k]:8.2f} "
           f"{1000 * e.inlier_rmse_m[k]:9.1f} mm  {e.status[k]}")
-assert result.registrable and set(e.status) <= {"ok", "weak"}
+print(result.headline)
+for m in result.messages:
+    print(" -", m)
+weak_edges = [(int(e.a[k]), int(e.b[k])) for k in range(len(e.a)) if e.status[k] == "weak"]
+assert s.registered.all() and set(e.status) <= {"ok", "weak"}
+# the headline is "registered" only when no station hangs on weak edges alone
+assert result.registrable == (not result.ids_with_status("weakly constrained"))
+
+# %% [markdown]
+# Stations behind the weak bridge are flagged even though this rehearsal happens to register
+# them well (next cell). Planning with `--registrability geometry` (README, "Registrability
+# you can trust") asks for shared walls and ground that pin the pose in every direction.
 
 # %% [markdown]
 # ## Station errors: odometry versus registration

@@ -539,9 +539,15 @@ def gzip_bomb(path: Path, inflated_mb: int, prefix: bytes = b"") -> Path:
     return path
 
 
-def test_bombs_are_refused_past_the_limit(tmp_path: Path) -> None:
+def test_bombs_are_refused_past_the_limit(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import tempfile
+
     from planner.errors import InputTooLargeError
     from planner.site import load_site, site_from_geojson
+
+    private = tmp_path / "tmp"  # the reader's temporary files, apart from other processes'
+    private.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(private))
 
     gz = gzip_bomb(tmp_path / "bomb.osm.gz", 64, b"<?xml version='1.0'?><osm>")
     bz = tmp_path / "bomb.osm.bz2"
@@ -553,7 +559,7 @@ def test_bombs_are_refused_past_the_limit(tmp_path: Path) -> None:
         with pytest.raises(InputTooLargeError, match="32 MiB once decompressed"):
             load_site(path, max_input_bytes=32 * 2**20)
         assert time.perf_counter() - t < 30
-    assert not list(Path(os.environ.get("TMPDIR", "/tmp")).glob("tmp*/site.osm"))
+    assert not list(private.rglob("*")), "a refused input left temporary files behind"
     with pytest.raises(InputTooLargeError, match="100 bytes"):
         site_from_geojson(json.dumps(good_site()), max_input_bytes=100)
     # a gzip-compressed GeoJSON within the limit is read

@@ -549,3 +549,28 @@ def test_a_station_held_only_through_weak_edges_is_weakly_held() -> None:
     assert held.tolist() == [False, False, True, True, False, False]
     # with no weak edge nothing is weakly held
     assert not weakly_held(6, ia, ib, in_graph, np.zeros(6, bool), component, 0).any()
+
+
+def test_a_slid_weak_bridge_is_never_headlined_registered(samples: Path) -> None:
+    """Found by bench/bench_posegraph.py: on the shipped campus plan with seed 2 the edge across
+    the gap is rated weak and ICP stops 0.67 m along its slide, where the edge looks strong
+    (predicted sigma under 1 mm). Without truth or model the old status said "registered: all
+    6 stations"; rule (a') flags the stations behind the weak edge."""
+    plan = json.loads(CAMPUS_PLAN.read_text())
+    site = load_site(samples / "campus.geojson")
+    ids, xy = standpoints_from_plan(plan)
+    scanner = ScannerModel.from_parameters(
+        PlanParameters.from_json(plan["parameters"]), angular_step_deg=STEP
+    )
+    sim = simulate_scans(extrude_site(site), xy, station_ids=ids, scanner=scanner, seed=2)
+    scans = scan_set_from_simulation(sim)
+    edges, overlap = edges_from_plan(plan)
+    truth = register_scans(scans, edges, overlap_m=overlap, anchor_pose="true").stations
+    far = truth.station_id[truth.error_m > 0.10].tolist()
+    blind = ScanSet(scans.station_ids, scans.clouds, scans.initial_poses,
+                    np.full_like(scans.true_poses, np.nan), scans.origin, scans.crs)  # fmt: skip
+    res = register_scans(blind, edges, overlap_m=overlap)
+    assert far, "the regression scene no longer slides: pick another seed"
+    assert not res.registrable and "registered: all" not in res.headline
+    assert set(far) <= set(res.ids_with_status(STATION_WEAK))
+    _assert_headline_matches_table(res)
