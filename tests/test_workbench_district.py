@@ -5,51 +5,21 @@ walls, selecting a tile, the --plan option and the upload path."""
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
-from shapely.geometry import box
+import test_district
+from test_district import CRS, PARAMS
 
 from planner.district import DistrictOptions, plan_district
 from planner.district.dask_run import start_client
-from planner.params import PlanParameters
-from planner.site.model import load_site
 from workbench.__main__ import main
 from workbench.app import AppOptions, running_app
 from workbench.district import district_tiles, is_district, tile_label
 
-X0, Y0 = 500_000.0, 6_000_000.0
-CRS = "EPSG:32632"
-PARAMS = PlanParameters(grid_step_m=2.0, max_range_m=30.0, min_overlap_m=10.0)
 OPTS = AppOptions(backend="thread", debounce_s=0.0, plan_on_start=False)
-
-
-def _lonlat_ring(poly):
-    from planner.site.model import _transformer
-
-    t = _transformer(CRS, "EPSG:4326")
-    xy = np.asarray(poly.exterior.coords)
-    lon, lat = t.transform(xy[:, 0], xy[:, 1])
-    return [[float(a), float(b)] for a, b in zip(lon, lat, strict=True)]
-
-
-@pytest.fixture(scope="module")
-def row_file(tmp_path_factory) -> Path:
-    path = tmp_path_factory.mktemp("wb-district") / "row.geojson"
-    feats = [
-        {"type": "Feature", "properties": {"kind": "building", "height_m": 12},
-         "geometry": {"type": "Polygon", "coordinates": [_lonlat_ring(
-             box(X0 + 40 * i, Y0, X0 + 40 * i + 25, Y0 + 15))]}}
-        for i in range(4)
-    ]  # fmt: skip
-    path.write_text(json.dumps({"type": "FeatureCollection", "features": feats}))
-    return path
-
-
-@pytest.fixture(scope="module")
-def row(row_file):
-    return load_site(row_file, crs=CRS, max_range_m=PARAMS.max_range_m)
+row_file = test_district.row_file  # the same row of four buildings (tests/test_district.py)
+row = test_district.row
 
 
 @pytest.fixture(scope="module")

@@ -4,18 +4,17 @@ page (pixels differ where an outline is shown and hidden) and a click on a tile 
 
 from __future__ import annotations
 
-import tempfile
-from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
 import pytest
 import shapely
+import workbench_fixtures
 from test_workbench_district import OPTS, PARAMS, row, row_file, tiled  # noqa: F401 (fixtures)
 from test_workbench_e2e import ARTIFACTS, VIEWPORT, look_at, project, wait_for
 
 from workbench.app import App, running_app
-from workbench.screenshot import CHROMIUM, FLAGS
+from workbench.screenshot import CHROMIUM
 
 pytestmark = pytest.mark.e2e
 
@@ -24,16 +23,7 @@ if not CHROMIUM.exists():
 sync_api = pytest.importorskip("playwright.sync_api")
 
 
-@pytest.fixture(scope="module")
-def browser() -> Iterator[Any]:
-    with sync_api.sync_playwright() as pw, tempfile.TemporaryDirectory() as profile:
-        ctx = pw.chromium.launch_persistent_context(
-            profile, headless=True, executable_path=str(CHROMIUM), args=FLAGS, viewport=VIEWPORT
-        )
-        try:
-            yield ctx
-        finally:
-            ctx.close()
+browser = workbench_fixtures.browser  # shared fixture (tests/workbench_fixtures.py)
 
 
 def _pixels(page: Any, name: str) -> np.ndarray:

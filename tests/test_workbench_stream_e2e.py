@@ -4,39 +4,28 @@ best" button ends it with a valid plan (Playwright + chromium, process workers).
 
 from __future__ import annotations
 
-import tempfile
 import time
-from collections.abc import Iterator
 from typing import Any
 
 import pytest
+import workbench_fixtures
 from test_workbench_e2e import ARTIFACTS, wait_for
 
 from planner.pipeline import check
 from planner.site.model import load_site
 from workbench.app import AppOptions, running_app
-from workbench.screenshot import CHROMIUM, FLAGS
+from workbench.screenshot import CHROMIUM
 from workbench.sites import defaults_for
 
 pytestmark = pytest.mark.e2e
 
-VIEWPORT = {"width": 960, "height": 600}
 
 if not CHROMIUM.exists():
     pytest.skip("Debian's chromium is not installed (/usr/bin/chromium)", allow_module_level=True)
 sync_api = pytest.importorskip("playwright.sync_api")
 
 
-@pytest.fixture(scope="module")
-def browser() -> Iterator[Any]:
-    with sync_api.sync_playwright() as pw, tempfile.TemporaryDirectory() as profile:
-        ctx = pw.chromium.launch_persistent_context(
-            profile, headless=True, executable_path=str(CHROMIUM), args=FLAGS, viewport=VIEWPORT
-        )
-        try:
-            yield ctx
-        finally:
-            ctx.close()
+browser = workbench_fixtures.browser  # shared fixture (tests/workbench_fixtures.py)
 
 
 def screenshot(page: Any, name: str) -> None:

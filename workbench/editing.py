@@ -326,24 +326,35 @@ class Editing:
         self.app.guard.hide_upload_toast(getattr(event, "client", None), event.target)
         self.load_standpoints(f.name, f.content)
 
+    def show_plan_standpoints(
+        self: Any,
+        xy: NDArray[np.float64],
+        pinned: NDArray[np.bool_],
+        route: Any,
+        params: PlanParameters | None = None,
+    ) -> None:
+        """Show ``xy`` (site CRS, metres; shape (n, 2)) with ``pinned`` and ``route`` (plan
+        JSON) as the plan, unedited, and redraw every plan layer; visibility with ``params``
+        (default: the controls' values)."""
+        vis = self._split_vis(xy, self.live_params if params is None else params)
+        self.standpoints = Standpoints(xy, pinned, vis)
+        self.route_json = route
+        self._set_route_from_json(route)
+        self.edited = False
+        self.selected = 0 if len(xy) else None
+        self._viewsheds.clear()
+        self._bump()
+        with self.target.atomic():
+            self._recolour()
+            self._draw_all_plan_layers()
+
     def discard_edits(self: Any) -> None:
         """Go back to the planner's last plan."""
         with self._lock:
             if self.plan is None:
                 return
             xy = np.array(Plan.from_dict(self.plan).xy)
-            self.standpoints = Standpoints(
-                xy, np.zeros(len(xy), bool), self._split_vis(xy, self.live_params)
-            )
-            self._set_route_from_json(self.plan.get("route"))
-            self.route_json = self.plan.get("route")
-            self.edited = False
-            self.selected = 0 if len(xy) else None
-            self._viewsheds.clear()
-            self._bump()
-            with self.target.atomic():
-                self._recolour()
-                self._draw_all_plan_layers()
+            self.show_plan_standpoints(xy, np.zeros(len(xy), bool), self.plan.get("route"))
             self._show_plan_status()
 
     def check_plan(self: Any, *, announce: bool = True) -> dict[str, Any]:

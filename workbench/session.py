@@ -528,17 +528,7 @@ class Session(Editing, PlanDrawing):
         plan = self.plan or {}
         xy = np.array([[s["x"], s["y"]] for s in plan.get("standpoints", [])], float)
         xy = xy.reshape(-1, 2)
-        params = self.live_params
-        self.standpoints = Standpoints(xy, np.zeros(len(xy), bool), self._split_vis(xy, params))
-        self.route_json = plan.get("route")
-        self._set_route_from_json(self.route_json)
-        self.edited = False
-        self.selected = 0 if len(xy) else None
-        self._viewsheds.clear()
-        self._bump()
-        with self.target.atomic():
-            self._recolour()
-            self._draw_all_plan_layers()
+        self.show_plan_standpoints(xy, np.zeros(len(xy), bool), plan.get("route"))
 
     def _infeasible(self, job: PlanJob, solver: dict[str, Any]) -> None:
         message = plain(str(solver.get("message", "The plan is infeasible.")))
@@ -588,17 +578,8 @@ class Session(Editing, PlanDrawing):
         self._classes = wall_classes(
             self.site, outcome.prepared.coverage if outcome.prepared else None
         )
-        self.standpoints = Standpoints(xy, pinned, self._split_vis(xy, job.params))
-        self.route_json = route
-        self._set_route_from_json(route)
-        self.edited = False
         self.check_report = None
-        self.selected = 0 if len(xy) else None
-        self._viewsheds.clear()
-        self._bump()
-        with self.target.atomic():
-            self._recolour()
-            self._draw_all_plan_layers()
+        self.show_plan_standpoints(xy, pinned, route, job.params)
         self.sync_controls(job.params)
         self._show_plan_status()
         self.gui.status.content += f", {outcome.seconds:.1f} s."
