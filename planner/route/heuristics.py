@@ -62,17 +62,17 @@ def nearest_neighbour_tour(
     if keep_last is not None:
         order.append(keep_last)
     o = np.array(order, dtype=np.int64)
-    length = tour_length(d, o, closed=closed)
-    return TourResult(
-        o,
-        closed,
-        length,
-        "feasible",
-        0.0,
-        1.0 if length > 0 else 0.0,
-        time.perf_counter() - t0,
-        "nearest-neighbour",
-    )
+    return _heuristic_result(d, o, closed, t0, "nearest-neighbour")
+
+
+def _heuristic_result(
+    d: NDArray[np.float64], order: NDArray[np.int64], closed: bool, t0: float, method: str
+) -> TourResult:
+    """A heuristic's tour: its length under ``d`` (metres), no bound (gap 1, or 0 when the
+    length is 0), seconds since ``t0`` (``time.perf_counter()``)."""
+    length = tour_length(d, order, closed=closed)
+    gap = 1.0 if length > 0 else 0.0
+    return TourResult(order, closed, length, "feasible", 0.0, gap, time.perf_counter() - t0, method)
 
 
 def ortools_routing_tour(
@@ -140,17 +140,7 @@ def ortools_routing_tour(
     if closed:
         nodes = nodes[:-1]  # the end is the depot again
     o = np.array([v for v in nodes if v != dummy], dtype=np.int64)
-    length = tour_length(d, o, closed=closed)
-    return TourResult(
-        o,
-        closed,
-        length,
-        "feasible",
-        0.0,
-        1.0 if length > 0 else 0.0,
-        time.perf_counter() - t0,
-        "ortools-gls",
-    )
+    return _heuristic_result(d, o, closed, t0, "ortools-gls")
 
 
 def improve_tour(

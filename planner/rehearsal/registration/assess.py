@@ -156,32 +156,32 @@ def weakly_held(
 ) -> NDArray[np.bool_]:
     """(a') Stations of the anchor's component (``component == 0``) that the working edges not
     rated weak do not join to ``anchor``."""
+    labels = _components(k, ia, ib, np.flatnonzero(in_graph & ~weak_edge))[1]
+    return np.asarray((component == 0) & (labels != labels[anchor]), dtype=bool)
+
+
+def _components(
+    k: int, ia: NDArray[np.int64], ib: NDArray[np.int64], keep: NDArray[np.int64]
+) -> tuple[int, NDArray[np.int32]]:
+    """Connected components of the ``k`` stations joined by the edges ``keep``: their number
+    and each station's label."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 
-    strong = np.flatnonzero(in_graph & ~weak_edge)
-    adj = coo_matrix((np.ones(len(strong)), (ia[strong], ib[strong])), shape=(k, k))
-    labels = connected_components(adj, directed=False)[1]
-    return np.asarray((component == 0) & (labels != labels[anchor]), dtype=bool)
+    adj = coo_matrix((np.ones(len(keep)), (ia[keep], ib[keep])), shape=(k, k))
+    n, labels = connected_components(adj, directed=False)
+    return int(n), labels
 
 
 def cycle_checked(
     k: int, ia: NDArray[np.int64], ib: NDArray[np.int64], in_graph: NDArray[np.bool_]
 ) -> NDArray[np.bool_]:
     """(b) Stations on a loop of working edges: some edge of theirs is not a bridge."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
     sel = np.flatnonzero(in_graph)
-
-    def n_comp(keep: NDArray[np.int64]) -> int:
-        adj = coo_matrix((np.ones(len(keep)), (ia[keep], ib[keep])), shape=(k, k))
-        return int(connected_components(adj, directed=False)[0])
-
-    base = n_comp(sel)
+    base = _components(k, ia, ib, sel)[0]
     out = np.zeros(k, dtype=bool)
     for j in sel:
-        if n_comp(sel[sel != j]) == base:  # not a bridge: on a cycle
+        if _components(k, ia, ib, sel[sel != j])[0] == base:  # not a bridge: on a cycle
             out[ia[j]] = out[ib[j]] = True
     return out
 

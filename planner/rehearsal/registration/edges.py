@@ -36,6 +36,19 @@ from planner.rehearsal.registration.se3 import (
 )
 
 
+def barely_fixed(
+    translation_eigenvalues: NDArray[np.float64],
+    rotation_eigenvalues: NDArray[np.float64],
+    opts: RegistrationOptions,
+) -> bool:
+    """(R3) The ``weak`` rule of an ICP fit: its smallest translation or rotation eigenvalue
+    (ascending arrays, shares of points) is below ``opts.weak_eigenvalue``."""
+    return bool(
+        translation_eigenvalues[0] < opts.weak_eigenvalue
+        or rotation_eigenvalues[0] < opts.weak_eigenvalue
+    )
+
+
 @dataclass(frozen=True, slots=True, eq=False)
 class EdgeFit:
     """The pairwise ICP of one edge (station b onto station a) and its constraint analysis.
@@ -99,10 +112,7 @@ class EdgeFit:
 
     def weak(self, opts: RegistrationOptions) -> bool:
         """(R3) A translation **or** a rotation is barely fixed by the shared geometry."""
-        return bool(
-            self.translation_eigenvalues[0] < opts.weak_eigenvalue
-            or self.rotation_eigenvalues[0] < opts.weak_eigenvalue
-        )
+        return barely_fixed(self.translation_eigenvalues, self.rotation_eigenvalues, opts)
 
     def status(self, opts: RegistrationOptions) -> str:
         return EDGE_FAILED if self.failed(opts) else EDGE_WEAK if self.weak(opts) else EDGE_OK

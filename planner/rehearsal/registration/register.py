@@ -22,7 +22,7 @@ from planner.rehearsal.registration.assess import (
     true_errors,
     weakly_held,
 )
-from planner.rehearsal.registration.edges import EdgeFit, fit_edges
+from planner.rehearsal.registration.edges import EdgeFit, barely_fixed, fit_edges
 from planner.rehearsal.registration.global_init import _global_init
 from planner.rehearsal.registration.icp import _icp, _prepare
 from planner.rehearsal.registration.network import Network, solve_network
@@ -114,7 +114,7 @@ def register_pair(
     radius = float(np.sqrt(np.mean(np.einsum("ij,ij->i", centred, centred))))
     wr, _ = rotation_constraint(out.points, out.normals, radius)
     failed = out.fitness < opts.min_fitness or not out.rmse <= opts.max_rmse_m
-    weak = wt[0] < opts.weak_eigenvalue or wr[0] < opts.weak_eigenvalue
+    weak = barely_fixed(wt, wr, opts)
     return PairResult(
         transform=unshift @ out.transform @ shift,
         fitness=out.fitness,
