@@ -155,7 +155,16 @@ def read_plan(path: str | Path, *, max_input_bytes: int = MAX_INPUT_BYTES) -> Pl
 def read_standpoints(
     path: str | Path, site: Site, *, max_input_bytes: int = MAX_INPUT_BYTES
 ) -> NDArray[np.float64]:
-    """Standpoints from CSV, GeoJSON points or a plan.json, as site-CRS ``(k, 2)`` metres.
+    """Standpoints from CSV, GeoJSON points or a plan.json, as site-CRS ``(k, 2)`` metres
+    (:func:`read_standpoint_source` without the plan)."""
+    return read_standpoint_source(path, site, max_input_bytes=max_input_bytes)[0]
+
+
+def read_standpoint_source(
+    path: str | Path, site: Site, *, max_input_bytes: int = MAX_INPUT_BYTES
+) -> tuple[NDArray[np.float64], Plan | None]:
+    """Standpoints from CSV, GeoJSON points or a plan.json, as site-CRS ``(k, 2)`` metres, and
+    the :class:`Plan` when the file is one (else ``None``).
 
     CSV needs a header with ``x,y`` (site CRS metres) or ``lon,lat`` (WGS84). GeoJSON points are
     WGS84 (RFC 7946). A plan.json must be in the site's CRS (or its lon/lat are used). Every
@@ -170,23 +179,31 @@ def read_standpoints(
         raise InputNotFoundError(f"Standpoint file {str(p)!r} does not exist. Check the path.")
     raw = read_limited(p, max_bytes=max_input_bytes, what="standpoint file")
     where = f"Standpoint file {str(p)!r}"
+    plan = None
     if p.name.lower().endswith((".json", ".geojson")):
-        xy = _standpoints_json(loads_json(raw, where), where, site)
+        data = loads_json(raw, where)
+        if isinstance(data, dict) and "format" in data:  # a plan (from_dict says if not ours)
+            plan = Plan.from_dict(data, where)
+            xy = _plan_xy(plan, site)
+        else:
+            xy = _standpoints_geojson(data, where, site)
     else:
         try:
             text = raw.decode("utf-8-sig")
         except UnicodeDecodeError as exc:
             raise InputFileError(f"{where} is not UTF-8 text ({exc.reason}).") from None
         xy = _standpoints_csv(text, where, site)
-    return check_metric(xy, where)
+    return check_metric(xy, where), plan
 
 
-def _standpoints_json(data: Any, where: str, site: Site) -> NDArray[np.float64]:
-    if isinstance(data, dict) and "format" in data:  # a plan (from_dict says if not ours)
-        plan = Plan.from_dict(data, where)
-        if plan.crs == site.crs or not plan.n_standpoints:
-            return np.array(plan.xy)
-        return site.from_lonlat(np.array(plan.lonlat))
+def _plan_xy(plan: Plan, site: Site) -> NDArray[np.float64]:
+    """The plan's standpoints in the site's CRS (through ``lon, lat`` from another CRS)."""
+    if plan.crs == site.crs or not plan.n_standpoints:
+        return np.array(plan.xy)
+    return site.from_lonlat(np.array(plan.lonlat))
+
+
+def _standpoints_geojson(data: Any, where: str, site: Site) -> NDArray[np.float64]:
     if isinstance(data, dict) and data.get("type") == "FeatureCollection":
         feats = data.get("features")
         if not isinstance(feats, list):

@@ -14,6 +14,7 @@ from planner.cli.commands._common import (
     params_from_args,
 )
 from planner.cli.commands.plan import add_gap_arg
+from planner.params import PlanParameters
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -42,7 +43,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 def run(args: argparse.Namespace) -> int:
     from planner.cli.commands._common import check_outputs, max_input_bytes
     from planner.pipeline import check
-    from planner.plan.planfile import read_standpoints
+    from planner.plan.planfile import read_standpoint_source
 
     check_outputs(args, "out")
     progress = Progress(not (args.quiet or args.json))
@@ -50,9 +51,38 @@ def run(args: argparse.Namespace) -> int:
     site = load_site_from_args(args)
     for note in site.notes:
         progress(f"note: {note}")
-    xy = read_standpoints(args.standpoints, site, max_input_bytes=max_input_bytes(args))
+    xy, plan = read_standpoint_source(args.standpoints, site, max_input_bytes=max_input_bytes(args))
+    if plan is not None and plan.parameters is not None:
+        for note in planned_differently(plan.parameters, params):
+            progress(f"note: {note}")
     ev, report = check(site, params, xy, force=args.force, progress=progress)
     emit(args, report)
     if not args.json:
         print(ev.summary(site.crs, more_hint=" (see --out / --json)"))
     return 0
+
+
+#: The parameters that change what ``check`` reports for given standpoints (not the grid).
+CHECKED_PARAMETERS = (
+    "min_range_m",
+    "max_range_m",
+    "max_incidence_deg",
+    "min_overlap_m",
+    "clearance_m",
+    "registrability",
+    "min_constraint_m",
+    "min_ground_m2",
+    "min_gap_m",
+)
+
+
+def planned_differently(made: PlanParameters, checked: PlanParameters) -> list[str]:
+    """One note when a plan was ``made`` with other values of :data:`CHECKED_PARAMETERS` than
+    the ``checked`` ones (the options given, or their defaults), naming the options that check
+    it as it was made; else nothing."""
+    differ = [n for n in CHECKED_PARAMETERS if getattr(made, n) != getattr(checked, n)]
+    if not differ:
+        return []
+    now = ", ".join(f"{n} {getattr(checked, n)} (plan: {getattr(made, n)})" for n in differ)
+    flags = " ".join(f"--{n.replace('_', '-')} {getattr(made, n)}" for n in differ)
+    return [f"checked with other parameters than the plan was made with: {now}; add {flags}"]
