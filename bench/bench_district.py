@@ -139,6 +139,7 @@ def main() -> None:
     ap.add_argument("--time-limit-s", type=float, default=120.0)
     ap.add_argument("--whole", action="store_true", help="the whole extracts instead of cuts")
     ap.add_argument("--no-seam-windows", action="store_true")
+    ap.add_argument("--no-helsinki", action="store_true", help="only Munich (with --munich)")
     args = ap.parse_args()
     if not HELSINKI.exists():
         raise SystemExit(f"real data not available: {HELSINKI}")
@@ -147,11 +148,13 @@ def main() -> None:
     tiles = args.tiles if args.tiles == "auto" else float(args.tiles)
     sites = []
     if args.whole:
-        sites.append(("Helsinki whole", HELSINKI, None))
+        if not args.no_helsinki:
+            sites.append(("Helsinki whole", HELSINKI, None))
         if args.munich:
             sites.append(("Munich whole", MUNICH, None))
     for size in (float(v) for v in ([] if args.whole else args.sizes.split(","))):
-        sites.append((f"Helsinki {size:g} m", HELSINKI, helsinki_bbox(size)))
+        if not args.no_helsinki:
+            sites.append((f"Helsinki {size:g} m", HELSINKI, helsinki_bbox(size)))
         if args.munich:
             sites.append((f"Munich {size:g} m", MUNICH, bbox_around(11.5755, 48.1374, size)))
     rows = []
