@@ -299,5 +299,7 @@ def test_plan_and_check_summaries_share_their_coverage_lines(square_plans: dict[
     assert plan_lines[0].startswith("3 standpoints (optimal; lower bound 3")
     assert plan_lines[1 : len(check_lines)] == check_lines[1:]
     assert check_lines[1].startswith("coverage of observable walls: 100.0 %")
-    assert check_lines[-1] == "overlap graph: 2 edges, 1 component(s)"
+    assert "overlap graph: 2 edges, 1 component(s)" in check_lines
+    # both links of the square's plan share one straight facade: the same link lines follow
+    assert any("2 of 2 links predicted to slide; 3 rigid groups" in ln for ln in check_lines)
     assert plan_lines[len(check_lines)].startswith("route: closed loop of ")

@@ -687,3 +687,25 @@ def test_load_an_experts_standpoints_and_check_them(app, tmp_path):
     assert app.colouring.unscanned_length_m == pytest.approx(ev.uncovered_length_m, abs=1e-6)
     assert not app.load_standpoints("bad.csv", b"a,b\n1,2\n")
     assert "x,y" in app.last_error and len(app.standpoints) == 2
+
+
+def test_links_predicted_to_slide_are_red_and_named(app):
+    """The square's 3-standpoint plan at 10 m: each link shares one straight facade (the lone
+    box has no pair of standpoints seeing walls facing two ways), so both links are rated
+    sliding (planner.plan.links), drawn on /overlap/sliding and named in the metrics; under
+    ``geometry`` the same standpoints are not one network."""
+    names = app.target.scene._handle_from_node_name
+    assert app.links is not None and len(app.links.pose_fixed) == len(app.edges) == 2
+    assert not app.links.pose_fixed.any()
+    assert "/overlap/sliding" in names and "/overlap/edges" not in names
+    text = app.gui.metrics.content
+    assert "**Predicted to slide:** 2 of 2 links" in text and "3 rigid groups" in text
+    assert "all registrable as one network" in text  # by length, as the plan was made
+    app.session.plan_params = app.live_params.replace(registrability="geometry")
+    assert not app._connected()
+    # while a standpoint is dragged the links are not rated (nothing stale is shown)
+    xy = app.standpoints.xy[0] + np.array([0.5, 0.0])
+    app.move_standpoint(0, xy)
+    assert app.links is None and "Predicted to slide" not in app.gui.metrics.content
+    app.finish_move()
+    assert app.links is not None and len(app.links.pose_fixed) == len(app.edges)

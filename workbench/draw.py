@@ -13,9 +13,10 @@ import numpy as np
 
 from planner.coverage.viewshed import viewshed
 from planner.plan.evaluate import clearance_violations
+from planner.plan.links import LinkGeometry, link_geometry
 from workbench import scene as sc
 from workbench.edits import label_heights, visit_order
-from workbench.gui import metrics_markdown
+from workbench.gui import metrics_markdown, sliding_lines
 from workbench.live import WallColouring, colour_walls, join_visibility, overlap_edges
 from workbench.messages import plain
 from workbench.survey import shown_figures, sliver_lines, survey_lines
@@ -29,6 +30,8 @@ class PlanDrawing:
 
     #: Wall colours of the standpoints shown (``None`` before the first plan).
     colouring: WallColouring | None
+    #: Each overlap edge's shared-wall geometry (``None`` while not rated, e.g. during a drag).
+    links: LinkGeometry | None
 
     # ---- derived state ----------------------------------------------------------------------
 
@@ -36,10 +39,25 @@ class PlanDrawing:
         vis = join_visibility(list(self.standpoints.vis))
         self.colouring = colour_walls(self._classes, vis)
         self.edges, self.edge_overlap_m = overlap_edges(vis, self.live_params.min_overlap_m)
+        self.links = None  # rated on release (_rate_links): the ground term is too slow to drag
         self.flags = {}
         for i, why in clearance_violations(self.site, self.standpoints.xy, self.live_params):
             why = plain(why)
             self.flags[i] = why if i not in self.flags else f"{self.flags[i]}; {why}"
+
+    def _rate_links(self: Any) -> None:
+        """Rate each overlap link by its shared walls' geometry (:mod:`planner.plan.links`)."""
+        if len(self.edges) == 0:
+            self.links = None
+            return
+        vis = join_visibility(list(self.standpoints.vis))
+        self.links = link_geometry(
+            self.site, self.live_params, vis, self.standpoints.xy, self.edges
+        )
+
+    def _sliding(self: Any) -> np.ndarray | None:
+        lg = self.links
+        return None if lg is None or len(lg.pose_fixed) != len(self.edges) else ~lg.pose_fixed
 
     def _connected(self: Any) -> bool:
         k = len(self.standpoints)
@@ -49,6 +67,9 @@ class PlanDrawing:
         from scipy.sparse.csgraph import connected_components
 
         e = self.edges
+        sliding = self._sliding()
+        if self.live_params.registrability == "geometry" and sliding is not None:
+            e = e[~sliding]  # under geometry a link must fix the pose (as the planner's)
         adj = sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(k, k))
         return connected_components(adj, directed=False)[0] == 1
 
@@ -86,6 +107,7 @@ class PlanDrawing:
             edited=self.edited,
             n_edges=len(self.edges),
             connected=self._connected(),
+            sliding=sliding_lines(self.edges, self._sliding(), self.links, self.visit_numbers()),
             survey=survey_lines(
                 shown_figures(len(self.standpoints), self.route_length_m, self.live_params),
                 objective=self.live_params.objective,
@@ -198,7 +220,8 @@ class PlanDrawing:
         else:
             scene.remove_by_name("/candidates/points")
         self._draw_markers()
-        sc.draw_overlap(scene, self.standpoints.xy, self.edges, self.frame)
+        self._rate_links()
+        sc.draw_overlap(scene, self.standpoints.xy, self.edges, self.frame, self._sliding())
         sc.draw_route(scene, self.route_polyline, self.frame)
         self._draw_gizmo()
         self.redraw_viewsheds()

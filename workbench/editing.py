@@ -119,6 +119,10 @@ class Editing:
         """After a drag or an edit: flag, redraw markers and recompute the route."""
         with self._lock, self.target.atomic():
             self._draw_markers()
+            self._rate_links()
+            sc.draw_overlap(
+                self.target.scene, self.standpoints.xy, self.edges, self.frame, self._sliding()
+            )
             self._draw_gizmo()
             self._draw_metrics()
         self.recompute_route()

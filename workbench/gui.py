@@ -12,7 +12,9 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
 import viser
+from numpy.typing import NDArray
 
 from planner.params import NUMERIC_PARAMETERS, PlanParameters
 from workbench import scene as sc
@@ -328,6 +330,34 @@ def _edit_folder(s: Session, g: Gui) -> None:
         g.check_report = gui.add_markdown("")
 
 
+def sliding_lines(
+    edges: NDArray[np.int64],
+    sliding: NDArray[np.bool_] | None,
+    links: Any,
+    places: NDArray[np.int64],
+) -> list[str]:
+    """The metrics line about overlap links predicted to let ICP slide (red in the scene;
+    :mod:`planner.plan.links`), or nothing while they are not rated (during a drag).
+    Standpoints are named as their markers are: by their place on the route (``places``,
+    1-based, 0 = not on it: then ``#index``)."""
+    if sliding is None or not len(edges):
+        return []
+    if not sliding.any():
+        return ["**Link geometry:** every link fixes the pose (walls facing two ways)"]
+
+    def name(i: int) -> str:
+        return str(int(places[i])) if i < len(places) and places[i] > 0 else f"#{i}"
+
+    names = [f"{name(a)}–{name(b)}" for a, b in edges[sliding][:6].tolist()]
+    more = f" and {int(sliding.sum()) - 6} more" if sliding.sum() > 6 else ""
+    groups = len(links.rigid_groups) if links is not None else 0
+    return [
+        f"**Predicted to slide:** {int(sliding.sum())} of {len(edges)} links (red: walls facing "
+        f"one way or little shared ground): {', '.join(names)}{more}"
+        + (f"; {groups} rigid groups" if groups > 1 else "")
+    ]
+
+
 def metrics_markdown(
     *,
     n: int,
@@ -341,6 +371,7 @@ def metrics_markdown(
     connected: bool,
     survey: Sequence[str] = (),
     slivers: Sequence[str] = (),
+    sliding: Sequence[str] = (),
 ) -> str:
     """The metrics panel text (Markdown; plain words, lengths in metres); ``survey`` and
     ``slivers`` are extra lines (:mod:`workbench.survey`) after the route and the walls."""
@@ -368,6 +399,7 @@ def metrics_markdown(
         f"**Overlap:** {n_edges} pairs of scans, "
         + ("all registrable as one network" if connected else "NOT one connected network")
     )
+    lines.extend(sliding)
     if route_length_m is None:
         lines.append(f"**Route:** — {route_note}".rstrip())
     else:

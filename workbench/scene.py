@@ -46,6 +46,8 @@ PINNED_RGB = (240, 160, 20)
 FLAGGED_RGB = (215, 25, 25)
 SELECTED_RGB = (255, 230, 0)
 OVERLAP_RGB = (255, 140, 0)
+#: Overlap links whose shared walls are predicted to let ICP slide (planner.plan.links).
+SLIDING_RGB = (220, 20, 60)
 ROUTE_RGB = (20, 80, 235)
 START_RGB = (20, 170, 60)
 VIEWSHED_RGB = (60, 140, 255)
@@ -445,15 +447,26 @@ def draw_viewshed(
 
 
 def draw_overlap(
-    scene: viser.SceneApi, xy: NDArray[np.float64], edges: NDArray[np.int64], frame: Frame
+    scene: viser.SceneApi,
+    xy: NDArray[np.float64],
+    edges: NDArray[np.int64],
+    frame: Frame,
+    sliding: NDArray[np.bool_] | None = None,
 ) -> viser.LineSegmentsHandle | None:
-    """Overlap graph edges (orange) between the markers."""
-    if len(edges) == 0:
-        scene.remove_by_name("/overlap/edges")
-        return None
+    """Overlap graph edges between the markers: orange (``/overlap/edges``), and the links
+    predicted to slide (``sliding``, :mod:`planner.plan.links`) thin red
+    (``/overlap/sliding``)."""
+    slide = np.zeros(len(edges), bool) if sliding is None else np.asarray(sliding, bool)
     p = frame.to_local(xy, SCANNER_Z_M)
     pts = np.stack([p[edges[:, 0]], p[edges[:, 1]]], axis=1).astype(np.float32)
-    return scene.add_line_segments("/overlap/edges", pts, OVERLAP_RGB, thickness=0.18)
+    if slide.any():
+        scene.add_line_segments("/overlap/sliding", pts[slide], SLIDING_RGB, thickness=0.12)
+    else:
+        scene.remove_by_name("/overlap/sliding")
+    if slide.all():
+        scene.remove_by_name("/overlap/edges")
+        return None
+    return scene.add_line_segments("/overlap/edges", pts[~slide], OVERLAP_RGB, thickness=0.18)
 
 
 def draw_route(

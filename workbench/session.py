@@ -43,6 +43,7 @@ from planner.coverage.viewshed import OccluderIndex, occluder_index
 from planner.errors import ParameterError, PlannerError
 from planner.params import PlanParameters
 from planner.pipeline import Prepared
+from planner.plan.links import LinkGeometry
 from planner.plan.model import Plan
 from planner.site.model import Site
 from workbench import scene as sc
@@ -108,6 +109,7 @@ class Session(Editing, PlanDrawing):
         self.colouring: WallColouring | None = None
         self.edges = np.zeros((0, 2), np.int64)
         self.edge_overlap_m = np.zeros(0)
+        self.links: LinkGeometry | None = None  # each edge's shared-wall geometry, if rated
         self.route_polyline: NDArray[np.float64] | None = None
         self.route_length_m: float | None = None
         self.route_note = ""

@@ -31,6 +31,7 @@ from planner.coverage.pieces import Coverage, merge_runs, subtract_intervals
 from planner.coverage.registrability import registrable_overlap
 from planner.coverage.visibility import compute_visibility
 from planner.params import PlanParameters
+from planner.plan.links import LinkGeometry, link_geometry, link_lines, rigid_groups
 from planner.site.model import Site
 
 if TYPE_CHECKING:
@@ -77,6 +78,9 @@ class Evaluation:
         the boundary, with the reason.
     unobservable, unreachable : ndarray, shape (q, 4)
         Target wall stretches no free-space candidate scans / only pocket candidates scan.
+    links : LinkGeometry or None
+        The shared-wall geometry of each edge (:mod:`planner.plan.links`), row ``j`` for
+        ``edges[j]``; None where it was not computed.
     """
 
     xy: NDArray[np.float64]
@@ -95,6 +99,7 @@ class Evaluation:
     clearance_violations: list[tuple[int, str]]
     unobservable: NDArray[np.float64]
     unreachable: NDArray[np.float64]
+    links: LinkGeometry | None = None
 
     @property
     def coverage_pct(self) -> float:
@@ -149,7 +154,18 @@ class Evaluation:
                 max_stretches=max_stretches,
                 more_hint=more_hint,
             )
+            + self._link_lines()
         )
+
+    def _link_lines(self) -> list[str]:
+        lg = self.links
+        if lg is None:
+            return []
+        return link_lines(
+            np.arange(len(self.xy)), self.edges, lg.constraint_m, lg.rotation_m, lg.ground_m2,
+            lg.slide_bearing_deg, lg.pose_fixed, lg.rigid_groups,
+            min_constraint_m=lg.min_constraint_m, min_ground_m2=lg.min_ground_m2,
+        )  # fmt: skip
 
 
 def coverage_lines(
@@ -242,6 +258,15 @@ def plan_summary(plan: Plan) -> str:
             clearance_violations=(net.clearance_violations if net else None) or (),
             more_hint=" (see --out / --json)",
         )
+    lk, params = plan.links, plan.parameters
+    if lk is not None and params is not None:
+        rigid = net.rigid_groups if net is not None else None
+        lines += link_lines(
+            plan.ids, plan.edges, lk.constraint_m, lk.rotation_m, lk.ground_m2,
+            lk.slide_bearing_deg, lk.pose_fixed,
+            rigid_groups(len(plan.ids), plan.edges, lk.pose_fixed) if rigid is None else rigid,
+            min_constraint_m=params.min_constraint_m, min_ground_m2=params.min_ground_m2,
+        )  # fmt: skip
     lines += _plan_tail(plan)
     return "\n".join(lines)
 
@@ -398,4 +423,5 @@ def evaluate_standpoints(
             walls.start,
             walls.direction,
         ),
+        links=link_geometry(site, params, vis, xy, edges) if len(edges) else None,
     )

@@ -455,24 +455,36 @@ class PlanNetwork:
         Connected components (standpoint indices), largest first.
     clearance_violations : tuple of (int, str), or None
         Standpoints that stand where they may not, with the reason.
+    rigid_groups : tuple of ndarray (int64), or None
+        Components of the standpoints (indices) joined by links whose shared walls fix the
+        pose (:mod:`planner.plan.links`), largest first.
     keys, extra
     """
 
     connected: bool | None
     components: tuple[NDArray[np.int64], ...] | None
     clearance_violations: tuple[tuple[int, str], ...] | None
+    rigid_groups: tuple[NDArray[np.int64], ...] | None
     keys: tuple[str, ...]
     extra: Mapping[str, Any]
 
     @classmethod
     def from_json(cls, raw: Any, where: str) -> PlanNetwork:
-        f = _Fields(raw, where, "network", ("connected", "components", "clearance_violations"))
-        comps = raw.get("components")
-        if comps is not None and not (
-            isinstance(comps, list)
-            and all(isinstance(c, list) and all(_is_int(i) for i in c) for c in comps)
-        ):
-            raise f.bad("components", "a list of lists of standpoint indices")
+        f = _Fields(
+            raw,
+            where,
+            "network",
+            ("connected", "components", "clearance_violations", "rigid_groups"),
+        )
+        groups = {}
+        for key in ("components", "rigid_groups"):
+            comps = raw.get(key)
+            if comps is not None and not (
+                isinstance(comps, list)
+                and all(isinstance(c, list) and all(_is_int(i) for i in c) for c in comps)
+            ):
+                raise f.bad(key, "a list of lists of standpoint indices")
+            groups[key] = None if comps is None else tuple(_ro(c, np.int64, (-1,)) for c in comps)
         viol = raw.get("clearance_violations")
         if viol is not None and not (
             isinstance(viol, list)
@@ -484,20 +496,22 @@ class PlanNetwork:
             raise f.bad("clearance_violations", "a list of {id: integer, reason: string}")
         return cls(
             f.boolean("connected"),
-            None if comps is None else tuple(_ro(c, np.int64, (-1,)) for c in comps),
+            groups["components"],
             None if viol is None else tuple((int(v["id"]), str(v["reason"])) for v in viol),
+            groups["rigid_groups"],
             f.keys,
             f.extra,
         )
 
     def to_json(self) -> dict[str, Any]:
-        comps, viol = self.components, self.clearance_violations
+        comps, viol, rigid = self.components, self.clearance_violations, self.rigid_groups
         return _emit(
             self.keys,
             self.extra,
             {
                 "connected": lambda: self.connected,
                 "components": lambda: None if comps is None else [c.tolist() for c in comps],
+                "rigid_groups": lambda: None if rigid is None else [c.tolist() for c in rigid],
                 "clearance_violations": lambda: (
                     None if viol is None else [{"id": i, "reason": r} for i, r in viol]
                 ),
@@ -575,6 +589,52 @@ PLAN_KEYS = (
 )
 
 
+#: Per-link geometry fields of ``overlap_edges`` (:mod:`planner.plan.links`).
+LINK_NUMBERS = ("constraint_m", "rotation_m", "ground_m2", "slide_bearing_deg")
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class PlanLinks:
+    """The shared-wall geometry of each overlap edge (``overlap_edges[j]``'s
+    ``constraint_m``, ``rotation_m``, ``ground_m2``, ``slide_bearing_deg``, ``pose_fixed``;
+    :mod:`planner.plan.links`). Present when every edge says ``pose_fixed``.
+
+    Attributes
+    ----------
+    constraint_m, rotation_m : ndarray, shape (m,)
+        Eqs. (4) and (6) of :mod:`planner.coverage.registrability`, metres (NaN: not given).
+    ground_m2 : ndarray, shape (m,)
+        Shared observable ground, square metres (NaN: not given).
+    slide_bearing_deg : ndarray, shape (m,)
+        Least constrained slide, degrees from grid north in [0, 180) (NaN: not given).
+    pose_fixed : ndarray, shape (m,), bool
+        The link's shared walls and ground fix the pose.
+    """
+
+    constraint_m: NDArray[np.float64]
+    rotation_m: NDArray[np.float64]
+    ground_m2: NDArray[np.float64]
+    slide_bearing_deg: NDArray[np.float64]
+    pose_fixed: NDArray[np.bool_]
+
+
+def _links(raw: list[Any], where: str) -> PlanLinks | None:
+    """The per-edge geometry of ``overlap_edges`` (validated), or None when not every edge
+    has ``pose_fixed``."""
+    if not raw or not all(isinstance(e, Mapping) and "pose_fixed" in e for e in raw):
+        return None
+    cols: dict[str, list[float]] = {k: [] for k in LINK_NUMBERS}
+    fixed = []
+    for j, e in enumerate(raw):
+        f = _Fields(e, where, f"overlap_edges[{j}]", ())
+        for k in LINK_NUMBERS:
+            v = f.number(k)
+            cols[k].append(math.nan if v is None else float(v))
+        fixed.append(f.boolean("pose_fixed"))
+    c, r, g, b = (_ro(cols[k], np.float64, (-1,)) for k in LINK_NUMBERS)
+    return PlanLinks(c, r, g, b, _ro(fixed, np.bool_, (-1,)))
+
+
 @dataclass(frozen=True, slots=True, eq=False)
 class Plan:
     """A scan plan (``scanplan.plan/1``), validated and typed; build it with
@@ -623,6 +683,9 @@ class Plan:
         had ``lon, lat``; the keys of ``parameters`` (unknown ones in ``parameters_extra``); other
         keys of each standpoint / edge (frozen).
     parameters_extra : mapping
+    links : PlanLinks or None
+        The shared-wall geometry of each edge, when the plan gives it for every edge (the
+        fields stay in ``edge_extra`` for writing back).
     """
 
     crs: str
@@ -648,6 +711,7 @@ class Plan:
     parameters_extra: Mapping[str, Any]
     standpoint_extra: tuple[Mapping[str, Any], ...]
     edge_extra: tuple[Mapping[str, Any], ...]
+    links: PlanLinks | None
 
     # ---- reading ----------------------------------------------------------------------------
 
@@ -691,6 +755,7 @@ class Plan:
             _numbers(data, "timings_s", where), _numbers(data, "survey_time_s", where, null=True),
             MappingProxyType({k: _freeze(v) for k, v in data.items() if k not in PLAN_KEYS}),
             tuple(data), given, pkeys, pextra, sp_extra, e_extra,
+            _links(data.get("overlap_edges") or [], where),
         )  # fmt: skip
 
     # ---- writing ----------------------------------------------------------------------------

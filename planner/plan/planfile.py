@@ -98,6 +98,20 @@ def plan_dict(
     edges = [
         {"a": int(a), "b": int(b), "overlap_m": _r(ev.overlap_m[a, b], 2)} for a, b in ev.edges
     ]
+    network: dict[str, Any] = {
+        "connected": ev.connected,
+        "components": [c.tolist() for c in ev.components],
+        "clearance_violations": [{"id": int(i), "reason": r} for i, r in ev.clearance_violations],
+    }
+    lg = ev.links
+    if lg is not None:  # each link's shared-wall geometry (planner.plan.links)
+        for j, e in enumerate(edges):
+            e["constraint_m"] = _r(lg.constraint_m[j], 2)
+            e["rotation_m"] = _r(lg.rotation_m[j], 2)
+            e["ground_m2"] = _r(lg.ground_m2[j], 1)
+            e["slide_bearing_deg"] = _r(lg.slide_bearing_deg[j], 1)
+            e["pose_fixed"] = bool(lg.pose_fixed[j])
+        network["rigid_groups"] = [g.tolist() for g in lg.rigid_groups]
     out: dict[str, Any] = {
         "format": FORMAT,
         "crs": site.crs,
@@ -107,13 +121,7 @@ def plan_dict(
         "overlap_edges": edges,
         "route": route,
         "coverage": coverage_json(ev),
-        "network": {
-            "connected": ev.connected,
-            "components": [c.tolist() for c in ev.components],
-            "clearance_violations": [
-                {"id": int(i), "reason": r} for i, r in ev.clearance_violations
-            ],
-        },
+        "network": network,
         "solver": solver,
         "timings_s": {k: _r(v, 3) for k, v in (timings_s or {}).items()},
     }
