@@ -9,7 +9,9 @@ Prints Markdown tables (paste into the README). Target: simulate + register the 
 and ``min_ground_m2``), simulates and registers every plan over ``--seeds`` seeds (per
 ``--step`` / ``--noise-mm``), and reports the rate of stations more than 1 cm / 0.05 deg off
 their true pose, how many of those are off in height (|dz| > 1 cm), how many of those the
-per-station status flagged, and how many correct stations it flagged.
+per-station status flagged, and how many correct stations it flagged; and the same two
+counts for the planning-time prediction (:mod:`planner.plan.links`: a station outside the
+anchor's rigid group of pose-fixing links), which needs no scan at all.
 
 Measured: ray-casting throughput (open3d ``cast_rays`` alone, and the whole simulation
 including noise, incidence and range filtering), seconds to simulate every station, seconds to
@@ -103,7 +105,7 @@ def rates(args: argparse.Namespace) -> None:
                     )
                     if len(ids) < 2 or len(edges) == 0:
                         rows.append((label, plan["solver"]["status"], len(ids), "-", "-", "-",
-                                     "-", "-", "-", f"{t_plan:.0f}"))  # fmt: skip
+                                     "-", "-", "-", "-", "-", f"{t_plan:.0f}"))  # fmt: skip
                         print(rows[-1], flush=True)
                         continue
                     for step in _floats(args.steps):
@@ -112,6 +114,8 @@ def rates(args: argparse.Namespace) -> None:
                                 p, angular_step_deg=step, range_noise_mm=noise
                             )
                             n = bad = caught = false_flag = not_reg = off_z = 0
+                            pred_caught = pred_false = 0
+                            groups = plan["network"].get("rigid_groups") or []
                             for seed in range(args.seeds):
                                 sim = simulate_scans(mesh, xy, station_ids=ids, scanner=sc,
                                                      seed=seed)  # fmt: skip
@@ -131,10 +135,18 @@ def rates(args: argparse.Namespace) -> None:
                                 # alone (the truth check cannot fire on a correct pose)
                                 false_flag += int((~off & flagged).sum())
                                 not_reg += int((~st.registered).sum())
+                                # planning-time prediction (planner.plan.links): a station
+                                # outside the anchor's rigid group rests on a sliding link
+                                row = {int(v): r for r, v in enumerate(ids)}
+                                rigid = next((g for g in groups if row.get(res.anchor_id) in g), [])
+                                pred = np.array([row[int(i)] not in rigid for i in st.station_id])
+                                pred_caught += int((off & pred).sum())
+                                pred_false += int((~off & pred).sum())
                             rows.append((
                                 label, plan["solver"]["status"], len(ids), f"{step:g}",
                                 f"{noise:g}", f"{bad}/{n} ({100 * bad / n:.1f} %)",
-                                f"{off_z}", f"{caught}/{bad}", f"{false_flag}", f"{t_plan:.0f}",
+                                f"{off_z}", f"{caught}/{bad}", f"{false_flag}",
+                                f"{pred_caught}/{bad}", f"{pred_false}", f"{t_plan:.0f}",
                             ))  # fmt: skip
                             print(rows[-1], flush=True)
     print()
@@ -142,7 +154,8 @@ def rates(args: argparse.Namespace) -> None:
         table(
             ["site overlap/range criterion [min_constraint_m, min_ground_m2]", "plan",
              "standpoints", "step deg", "noise mm", "stations > 1 cm", "of those |dz| > 1 cm",
-             "flagged of those", "correct but flagged", "plan s"],
+             "flagged of those", "correct but flagged", "predicted at planning of those",
+             "correct but predicted", "plan s"],
             rows,
         )
     )  # fmt: skip
