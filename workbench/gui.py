@@ -87,6 +87,7 @@ LEGEND_MARKDOWN = (
     f"(darker: more scans) {_swatch((128, 128, 128), '■')} not visible "
     f"{_swatch((125, 105, 160), '■')} enclosed yard<br>"
     f"{_swatch(sc.OVERLAP_RGB, '━')} overlap (scans that register) · "
+    f"{_swatch(sc.SLIDING_RGB, '━')} overlap predicted to slide (walls facing one way) · "
     f"{_swatch(sc.ROUTE_RGB, '━')} route · {_swatch(sc.START_RGB)} start · N arrow, scale bar"
     "</small>"
 )
