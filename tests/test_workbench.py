@@ -700,7 +700,7 @@ def test_links_predicted_to_slide_are_red_and_named(app):
     assert "/overlap/sliding" in names and "/overlap/edges" not in names
     text = app.gui.metrics.content
     assert "**Predicted to slide:** 2 of 2 links" in text and "3 rigid groups" in text
-    assert "all registrable as one network" in text  # by length, as the plan was made
+    assert "one network by shared wall length" in text  # by length, as the plan was made
     app.session.plan_params = app.live_params.replace(registrability="geometry")
     assert not app._connected()
     # while a standpoint is dragged the links are not rated (nothing stale is shown)

@@ -341,10 +341,8 @@ def sliding_lines(
     :mod:`planner.plan.links`), or nothing while they are not rated (during a drag).
     Standpoints are named as their markers are: by their place on the route (``places``,
     1-based, 0 = not on it: then ``#index``)."""
-    if sliding is None or not len(edges):
+    if sliding is None or not sliding.any():
         return []
-    if not sliding.any():
-        return ["**Link geometry:** every link fixes the pose (walls facing two ways)"]
 
     def name(i: int) -> str:
         return str(int(places[i])) if i < len(places) and places[i] > 0 else f"#{i}"
@@ -398,7 +396,11 @@ def metrics_markdown(
     lines.extend(slivers)
     lines.append(
         f"**Overlap:** {n_edges} pairs of scans, "
-        + ("all registrable as one network" if connected else "NOT one connected network")
+        + (
+            ("one network by shared wall length" if sliding else "all registrable as one network")
+            if connected
+            else "NOT one connected network"
+        )
     )
     lines.extend(sliding)
     if route_length_m is None:
