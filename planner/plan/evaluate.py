@@ -393,13 +393,7 @@ def evaluate_standpoints(
         ).toarray()
         keep &= geo[iu, ju] > 0
     edges = np.stack([iu[keep], ju[keep]], axis=1).astype(np.int64)
-    comps: list[NDArray[np.int64]] = []
-    if k:
-        adj = sp.coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(k, k))
-        _, labels = connected_components(adj, directed=False)
-        comps = sorted(
-            (np.flatnonzero(labels == c) for c in np.unique(labels)), key=lambda c: (-len(c), c[0])
-        )
+    comps = list(rigid_groups(k, edges, np.ones(len(edges), bool)))  # the components
     return Evaluation(
         xy=xy,
         wall_length_m=coverage.wall_length_m,

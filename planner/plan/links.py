@@ -89,7 +89,7 @@ def rigid_groups(
     n: int, edges: NDArray[np.int64], fixed: NDArray[np.bool_]
 ) -> tuple[NDArray[np.int64], ...]:
     """Components of ``n`` nodes joined by the ``edges`` (shape (e, 2)) where ``fixed``,
-    largest first, ties by smallest member."""
+    largest first, ties by smallest member (with every edge: the overlap graph's components)."""
     if n == 0:
         return ()
     e = np.asarray(edges, np.int64).reshape(-1, 2)[np.asarray(fixed, bool)]
