@@ -212,3 +212,34 @@ def test_close_stops_the_server_and_is_idempotent() -> None:
 def test_a_first_plan_too_slow_stops_the_server() -> None:
     with pytest.raises(SolverError, match="did not arrive within 0 s"):
         Workbench(SQUARE, backend="thread", timeout_s=0.0)
+
+
+def test_a_search_runs_without_waiting_and_stop_keeps_the_best() -> None:
+    """``set_params(wait=False)`` returns at once; :attr:`Workbench.solving` reports the running
+    connected search (a drawn incumbent, its bound); :meth:`Workbench.stop` ends it and returns
+    the kept plan: complete, connected, its bound at most its count."""
+    import time
+
+    campus = REPO_ROOT / "sample_sites" / "campus.geojson"
+    w = Workbench(
+        campus, params=PlanParameters(connectivity=False), time_limit_s=120.0, backend="thread"
+    )
+    try:
+        t0 = time.monotonic()
+        assert w.set_params(connectivity=True, wait=False) is None
+        assert time.monotonic() - t0 < 5.0  # did not wait for the search
+        report = None
+        while report is None and time.monotonic() - t0 < 90:
+            report = w.solving
+            time.sleep(0.05)
+        assert report is not None, "no incumbent was drawn within 90 s"
+        assert report["standpoints"] >= 6 and report["bound"] <= report["standpoints"]
+        plan = w.stop()
+        assert plan is not None and w.solving is None
+        s = plan["solver"]
+        assert s["status"] in ("feasible", "optimal") and s["bound"] <= s["objective"]
+        assert s["objective"] == len(plan["standpoints"]) <= report["standpoints"]
+        assert plan["network"]["connected"] and plan["coverage"]["uncovered"] == []
+        assert w.stop() == plan  # nothing running: the plan shown
+    finally:
+        w.close()

@@ -332,14 +332,18 @@ class Workbench:
         """The message of the last failed or infeasible plan request (``None`` after a plan)."""
         return self._app.last_error
 
-    def set_params(self, **changes: Any) -> dict[str, Any] | None:
+    def set_params(self, *, wait: bool = True, **changes: Any) -> dict[str, Any] | None:
         """Change planning parameters as a user would with the controls, and re-plan.
 
         The controls move to the new values, the plan is recomputed in the background and
-        drawn; this call waits for it (:attr:`timeout_s`).
+        drawn; this call waits for it (:attr:`timeout_s`) unless ``wait=False``: then it
+        returns at once, every better plan of the running search is drawn as it is found
+        (:attr:`solving` reports it) and :meth:`stop` ends the search keeping the best.
 
         Parameters
         ----------
+        wait : bool
+            Wait for the plan (default) or return at once (``None``).
         **changes
             Fields of :class:`~planner.params.PlanParameters` (``min_overlap_m=40``,
             ``connectivity=False``, ...) and/or ``time_limit_s``.
@@ -347,7 +351,7 @@ class Workbench:
         Returns
         -------
         dict or None
-            The new plan (:attr:`plan`).
+            The new plan (:attr:`plan`); ``None`` with ``wait=False``.
 
         Raises
         ------
@@ -380,10 +384,50 @@ class Workbench:
         # App): hand the session the full target, including fields that have no control
         app.session.sync_controls(target)
         app.request_plan()
-        self.wait()
+        if not wait:
+            return None
+        return self._finished(target)
+
+    def _finished(
+        self, target: PlanParameters, timeout_s: float | None = None
+    ) -> dict[str, Any] | None:
+        self.wait(timeout_s)
+        app = self._app
         if app.plan_params != target or app.last_error is not None:
             raise InfeasibleError(app.last_error or "The planner returned no plan.")
         return self.plan
+
+    @property
+    def solving(self) -> dict[str, Any] | None:
+        """While a network search runs and has drawn a plan: its newest report, ``{"stage",
+        "seconds", "standpoints", "bound", "gap"}`` (the "Improving…" line of the panel);
+        ``None`` otherwise."""
+        r = self._app.provisional
+        if r is None:
+            return None
+        return {
+            "stage": r.stage,
+            "seconds": float(r.seconds),
+            "standpoints": None if r.objective is None else int(r.objective),
+            "bound": float(r.bound),
+            "gap": None if r.gap is None else float(r.gap),
+        }
+
+    def stop(self, timeout_s: float | None = None) -> dict[str, Any] | None:
+        """**Stop and keep best**: end the running network search, wait for the plan it
+        keeps (a complete connected plan with its proven bound, ``solver.status`` "feasible"
+        unless it was already proven) and return it; with nothing running, the plan shown.
+
+        Raises
+        ------
+        SolverError
+            The kept plan was not drawn within ``timeout_s`` (default :attr:`timeout_s`).
+        """
+        self._check_open()
+        if not self._app.session.stop_solve():
+            self.wait(timeout_s)
+            return self.plan
+        return self._finished(self.params, timeout_s)
 
     @property
     def standpoints(self) -> NDArray[np.float64]:
