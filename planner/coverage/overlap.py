@@ -31,10 +31,18 @@ def _pair_sweep(
     t1: NDArray[np.float64],
     viewer: NDArray[np.int64],
     write: bool,
+    rows: bool,
     out_a: NDArray[np.int64],
     out_b: NDArray[np.int64],
     out_len: NDArray[np.float64],
 ) -> int:
+    """Every intersecting pair ``i < j`` of intervals of different viewers on the same wall
+    (the arrays sorted by wall, then ``t0``): returns their count and, when ``write``, stores
+    the shared length ``min(t1[i], t1[j]) - t0[j]`` in ``out_len`` and in ``out_a`` /
+    ``out_b`` the viewers ``viewer[i]``, ``viewer[j]`` -- or, with ``rows``, the sorted
+    positions ``i``, ``j`` themselves (the registrability sums of
+    :mod:`planner.coverage.registrability` need the wall and the ends). The one sweep of the
+    sparse overlap and of the registrability geometry."""
     n = wall.shape[0]
     c = 0
     for i in range(n):
@@ -44,12 +52,33 @@ def _pair_sweep(
                 ov = min(t1[i], t1[j]) - t0[j]
                 if ov > 0.0:
                     if write:
-                        out_a[c] = viewer[i]
-                        out_b[c] = viewer[j]
+                        out_a[c] = i if rows else viewer[i]
+                        out_b[c] = j if rows else viewer[j]
                         out_len[c] = ov
                     c += 1
             j += 1
     return c
+
+
+def sweep_pairs(
+    wall: NDArray[np.int64],
+    t0: NDArray[np.float64],
+    t1: NDArray[np.float64],
+    viewer: NDArray[np.int64],
+    *,
+    rows: bool = False,
+) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64]]:
+    """:func:`_pair_sweep` twice (count, then fill): ``(a, b, shared length)`` per
+    intersecting interval pair, shape (m,) each; ``a``, ``b`` are viewers, or with ``rows``
+    positions in the (wall, t0)-sorted input arrays."""
+    e_i = np.zeros(0, np.int64)
+    e_f = np.zeros(0)
+    cnt = _pair_sweep(wall, t0, t1, viewer, False, rows, e_i, e_i, e_f)
+    oa = np.empty(cnt, np.int64)
+    ob = np.empty(cnt, np.int64)
+    ol = np.empty(cnt)
+    _pair_sweep(wall, t0, t1, viewer, True, rows, oa, ob, ol)
+    return oa, ob, ol
 
 
 @numba.njit(cache=True)
@@ -147,13 +176,7 @@ def pairwise_overlap(vis: Visibility) -> sp.csr_matrix:
     if n <= DENSE_MAX:
         upper = sp.csr_matrix(_dense_overlap(w, a, b, v, n))
         return (upper + upper.T + sp.diags(vis.scanned_length())).tocsr()
-    e_i = np.zeros(0, np.int64)
-    e_f = np.zeros(0)
-    cnt = _pair_sweep(w, a, b, v, False, e_i, e_i, e_f)
-    oa = np.empty(cnt, np.int64)
-    ob = np.empty(cnt, np.int64)
-    ol = np.empty(cnt)
-    _pair_sweep(w, a, b, v, True, oa, ob, ol)
+    oa, ob, ol = sweep_pairs(w, a, b, v)
     # the diagonal (own scanned length) as pairs (i, i, len/2): _to_csr adds both directions
     idx = np.arange(n, dtype=np.int64)
     ptr, col, dat = _to_csr(

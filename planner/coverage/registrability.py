@@ -110,6 +110,7 @@ import scipy.sparse as sp
 import shapely
 from numpy.typing import NDArray
 
+from planner.coverage.overlap import sweep_pairs
 from planner.coverage.visibility import Visibility
 from planner.errors import ParameterError
 from planner.site.walls import Walls
@@ -138,27 +139,87 @@ def ground_annulus(min_range_m: float, max_range_m: float) -> tuple[float, float
 
 
 @numba.njit(cache=True)
-def _common_counts(
-    cells: NDArray[np.int64], ptr: NDArray[np.int64], a: NDArray[np.int64], b: NDArray[np.int64]
+def _popcount(x: np.uint64) -> np.int64:
+    """Number of set bits of a 64-bit word (SWAR)."""
+    x = x - ((x >> np.uint64(1)) & np.uint64(0x5555555555555555))
+    x = (x & np.uint64(0x3333333333333333)) + ((x >> np.uint64(2)) & np.uint64(0x3333333333333333))
+    x = (x + (x >> np.uint64(4))) & np.uint64(0x0F0F0F0F0F0F0F0F)
+    return np.int64((x * np.uint64(0x0101010101010101)) >> np.uint64(56))
+
+
+@numba.njit(cache=True)
+def _common_bits(
+    bits: NDArray[np.uint64],
+    oi: NDArray[np.int64],
+    oj: NDArray[np.int64],
+    a: NDArray[np.int64],
+    b: NDArray[np.int64],
 ) -> NDArray[np.int64]:
-    """Size of the intersection of the sorted cell lists ``cells[ptr[a]:ptr[a+1]]`` and the
-    same of ``b``, per pair (one merge each)."""
+    """Cells set in both windows ``bits[a[k]]`` and ``bits[b[k]]``, per pair.
+
+    ``bits[u]`` is viewer ``u``'s (W, nw) window of the global cell grid whose cell ``(0, 0)``
+    is ``(oi[u], oj[u])``: row ``r`` is grid column ``oi + r``, bit ``c`` of the row (word
+    ``c // 64``, bit ``c % 64``) grid row ``oj + c``. Per pair, the rows both windows hold are
+    ANDed word by word, ``b``'s row shifted by the windows' offset, and popcounted."""
+    n_rows, nw = bits.shape[1], bits.shape[2]
     out = np.zeros(len(a), np.int64)
     for k in range(len(a)):
-        i, i1 = ptr[a[k]], ptr[a[k] + 1]
-        j, j1 = ptr[b[k]], ptr[b[k] + 1]
-        c = 0
-        while i < i1 and j < j1:
-            if cells[i] < cells[j]:
-                i += 1
-            elif cells[i] > cells[j]:
-                j += 1
-            else:
-                c += 1
-                i += 1
-                j += 1
+        u, v = a[k], b[k]
+        di, dj = oi[v] - oi[u], oj[v] - oj[u]
+        if abs(di) >= n_rows or abs(dj) >= 64 * nw:
+            continue
+        c = np.int64(0)
+        for r in range(max(0, di), min(n_rows, n_rows + di)):
+            ru, rv = bits[u, r], bits[v, r - di]
+            for w in range(nw):
+                # bits of v's row at positions 64 w - dj .. 64 w - dj + 63 (zero outside)
+                p = 64 * w - dj
+                q, s = p >> 6, p & 63
+                chunk = np.uint64(0)
+                if 0 <= q < nw:
+                    chunk = rv[q] >> np.uint64(s)
+                if s > 0 and 0 <= q + 1 < nw:
+                    chunk |= rv[q + 1] << np.uint64(64 - s)
+                c += _popcount(ru[w] & chunk)
         out[k] = c
     return out
+
+
+@numba.njit(cache=True)
+def _window_bits(
+    x0: NDArray[np.float64],
+    y0: NDArray[np.float64],
+    x1: NDArray[np.float64],
+    y1: NDArray[np.float64],
+    cx: NDArray[np.float64],
+    cy: NDArray[np.float64],
+    keep: NDArray[np.bool_],
+    out: NDArray[np.uint64],
+) -> None:
+    """Pack into ``out`` (W, nw) the cells ``(r, c)`` with ``keep[r, c]`` whose centre
+    ``(cx[r], cy[c])`` lies inside the polygon of edges ``(x0, y0) -> (x1, y1)`` (all its
+    rings; even-odd rule: a vertical ray up from the centre crosses an odd number of edges,
+    each edge counted on the half-open span ``min(x0, x1) <= x < max(x0, x1)``)."""
+    n_rows, n_cols = keep.shape
+    ys = np.empty(x0.shape[0])
+    for r in range(n_rows):
+        x = cx[r]
+        nc = 0
+        for e in range(x0.shape[0]):
+            if (x0[e] > x) != (x1[e] > x):
+                ys[nc] = y0[e] + (x - x0[e]) * (y1[e] - y0[e]) / (x1[e] - x0[e])
+                nc += 1
+        if nc == 0:
+            continue
+        for c in range(n_cols):
+            if not keep[r, c]:
+                continue
+            above = 0
+            for t in range(nc):
+                if ys[t] > cy[c]:
+                    above += 1
+            if above % 2 == 1:
+                out[r, c >> 6] |= np.uint64(1) << np.uint64(c & 63)
 
 
 def _lens_m2(r: float, d: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -219,63 +280,139 @@ def shared_ground_m2(
         return out
     c = GROUND_CELL_M
     lo = xy[used].min(axis=0) - r_out - c
-    ny = int(math.ceil((xy[used, 1].max() + r_out + c - lo[1]) / c)) + 1
     idx = occluder_index(site)
-    lists: list[NDArray[np.int64]] = [np.zeros(0, np.int64)] * len(xy)
     half = int(math.ceil(r_out / c)) + 1
-    for i in used:
-        poly = viewshed(site, xy[i], max_range_m=r_out, min_range_m=r_in, index=idx)
+    width = 2 * half + 1
+    nw = (width + 63) // 64
+    slot = np.full(len(xy), -1, np.int64)
+    slot[used] = np.arange(len(used))
+    bits = np.zeros((len(used), width, nw), np.uint64)
+    corner = np.zeros((len(used), 2), np.int64)
+    for k, i in enumerate(used):
+        i0, j0 = np.floor((xy[i] - lo) / c).astype(np.int64)
+        corner[k] = i0 - half, j0 - half
+        # the annulus (8) minus the hole's cells is exact; the viewshed polygon (without its
+        # r_in hole, which the annulus test already removes) decides the occlusion
+        poly = viewshed(site, xy[i], max_range_m=r_out, index=idx)
         if poly.is_empty:
             continue
-        i0, j0 = np.floor((xy[i] - lo) / c).astype(np.int64)
-        mi, mj = np.meshgrid(
-            np.arange(i0 - half, i0 + half + 1), np.arange(j0 - half, j0 + half + 1)
-        )
-        gi, gj = mi.ravel(), mj.ravel()
+        gi = np.arange(i0 - half, i0 + half + 1)[:, None]  # window rows: grid columns
+        gj = np.arange(j0 - half, j0 + half + 1)[None, :]
         cx, cy = lo[0] + (gi + 0.5) * c, lo[1] + (gj + 0.5) * c
         rr = np.hypot(cx - xy[i, 0], cy - xy[i, 1])
-        keep = (rr <= r_out) & (rr >= r_in)
-        shapely.prepare(poly)
-        keep[keep] = shapely.contains_xy(poly, cx[keep], cy[keep])
-        lists[i] = np.sort(gi[keep] * ny + gj[keep])
-    ptr = np.zeros(len(xy) + 1, np.int64)
-    np.cumsum([len(v) for v in lists], out=ptr[1:])
-    cells = np.concatenate(lists) if ptr[-1] else np.zeros(0, np.int64)
-    out[near] = _common_counts(cells, ptr, a[near], b[near]) * (c * c)
+        ring = [shapely.get_coordinates(r) for r in shapely.get_rings(poly)]
+        e0 = np.concatenate([q[:-1] for q in ring]).T.copy()
+        e1 = np.concatenate([q[1:] for q in ring]).T.copy()
+        _window_bits(
+            e0[0], e0[1], e1[0], e1[1], cx[:, 0].copy(), cy[0].copy(),
+            (rr <= r_out) & (rr >= r_in), bits[k],
+        )  # fmt: skip
+    pa, pb = slot[a[near]], slot[b[near]]
+    out[near] = _common_bits(bits, corner[:, 0], corner[:, 1], pa, pb) * (c * c)
     return out
 
 
 @numba.njit(cache=True)
-def _shared_sweep(
+def _pair_kernel(
+    ri: NDArray[np.int64],
+    rj: NDArray[np.int64],
+    ln: NDArray[np.float64],
     wall: NDArray[np.int64],
     t0: NDArray[np.float64],
     t1: NDArray[np.float64],
     viewer: NDArray[np.int64],
-    write: bool,
-    out: NDArray[np.float64],
-) -> int:
-    """Intersecting interval pairs of different viewers on the same wall (sorted by wall,
-    t0): rows ``(a, b, wall, lo, hi)`` written to ``out`` when ``write``; returns the count."""
-    n = wall.shape[0]
-    c = 0
-    for i in range(n):
-        j = i + 1
-        while j < n and wall[j] == wall[i] and t0[j] < t1[i]:
-            if viewer[j] != viewer[i]:
-                hi = min(t1[i], t1[j])
-                if hi > t0[j]:
-                    if write:
-                        a, b = viewer[i], viewer[j]
-                        if a > b:
-                            a, b = b, a
-                        out[c, 0] = a
-                        out[c, 1] = b
-                        out[c, 2] = wall[i]
-                        out[c, 3] = t0[j]
-                        out[c, 4] = hi
-                    c += 1
-            j += 1
-    return c
+    start: NDArray[np.float64],
+    direction: NDArray[np.float64],
+    normal: NDArray[np.float64],
+    n_viewers: int,
+) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64]]:
+    """Eqs. (2)-(5) per viewer pair ``a < b`` from the shared pieces ``k`` (the sorted
+    positions ``ri[k]``, ``rj[k]`` of its two intervals, shared length ``ln[k]``; ``start``
+    relative to the origin).
+
+    Pieces are bucketed by ``a`` (a counting sort) to number the pairs (in order of first
+    appearance) through a scratch index over ``b``; the sums are then added in sweep order,
+    so each pair adds its pieces in the order of the reference ``bincount``. Per pair, in
+    closed form: the eigenvalues of ``N = [[p, q], [q, r]]`` are
+    ``(p + r) / 2 -+ hypot((p - r) / 2, q)`` (clipped at 0), the weaker axis lies at the angle
+    ``atan2(2 q, p - r) / 2 + pi / 2``, and in that eigenbasis
+    ``h^T N^+ h = sum_k (e_k . h)^2 / lambda_k`` over the eigenvalues above ``1e-9`` of the
+    largest. Returns ``(a, b, out)``, ``out`` of shape (P, 5): ``L``, ``lambda_t`` (4), the
+    weak direction's ``x``, ``y``, and ``S`` (5)."""
+    m = ri.shape[0]
+    pa = np.empty(m, np.int64)
+    pb = np.empty(m, np.int64)
+    cnt = np.zeros(n_viewers + 1, np.int64)
+    for k in range(m):
+        u, v = viewer[ri[k]], viewer[rj[k]]
+        if u > v:
+            u, v = v, u
+        pa[k], pb[k] = u, v
+        cnt[u + 1] += 1
+    for u in range(n_viewers):
+        cnt[u + 1] += cnt[u]
+    fill = cnt[:-1].copy()
+    perm = np.empty(m, np.int64)
+    for k in range(m):
+        perm[fill[pa[k]]] = k
+        fill[pa[k]] += 1
+    slot = np.full(n_viewers, -1, np.int64)
+    out_a = np.empty(m, np.int64)
+    out_b = np.empty(m, np.int64)
+    pid = np.empty(m, np.int64)
+    n_pairs = 0
+    for u in range(n_viewers):
+        first = n_pairs
+        for q in range(cnt[u], cnt[u + 1]):
+            v = pb[perm[q]]
+            if slot[v] < 0:
+                slot[v] = n_pairs
+                out_a[n_pairs] = u
+                out_b[n_pairs] = v
+                n_pairs += 1
+            pid[perm[q]] = slot[v]
+        for r in range(first, n_pairs):
+            slot[out_b[r]] = -1
+    sums = np.zeros((n_pairs, 7))  # L, N_xx, N_xy, N_yy, h_x, h_y, H_theta theta
+    for k in range(m):
+        p = pid[k]
+        i, j = ri[k], rj[k]
+        w = wall[j]
+        mid = 0.5 * (t0[j] + min(t1[i], t1[j]))
+        px = start[w, 0] + direction[w, 0] * mid
+        py = start[w, 1] + direction[w, 1] * mid
+        nx, ny = normal[w, 0], normal[w, 1]
+        mc = px * ny - py * nx  # lever arm p x n at the piece's midpoint
+        x = ln[k]
+        sums[p, 0] += x
+        sums[p, 1] += x * (nx * nx)  # (2)
+        sums[p, 2] += x * nx * ny
+        sums[p, 3] += x * (ny * ny)
+        sums[p, 4] += x * nx * mc  # (3)
+        sums[p, 5] += x * ny * mc
+        sums[p, 6] += x * (mc * mc) + x**3.0 / 12.0
+    out = np.empty((n_pairs, 5))
+    for k in range(n_pairs):
+        p, q, r = sums[k, 1], sums[k, 2], sums[k, 3]
+        hx, hy = sums[k, 4], sums[k, 5]
+        mean = 0.5 * (p + r)
+        rad = math.hypot(0.5 * (p - r), q)
+        big = max(mean + rad, 0.0)
+        small = min(max(mean - rad, 0.0), big)
+        phi = 0.5 * math.atan2(2.0 * q, p - r)  # the stronger axis (cos phi, sin phi)
+        ex, ey = -math.sin(phi), math.cos(phi)  # the weaker one (4)
+        tol = 1e-9 * max(big, 1e-300)
+        schur = sums[k, 6]  # (5)
+        if big > tol:
+            schur -= (ey * hx - ex * hy) ** 2 / big
+        if small > tol:
+            schur -= (ex * hx + ey * hy) ** 2 / small
+        out[k, 0] = sums[k, 0]
+        out[k, 1] = small
+        out[k, 2] = ex
+        out[k, 3] = ey
+        out[k, 4] = max(schur, 0.0)
+    return out_a[:n_pairs], out_b[:n_pairs], out
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -315,16 +452,6 @@ class PairGeometry:
         return (self.shared_m >= min_overlap_m - 1e-9) & self.constrained(min_constraint_m)
 
 
-def _pieces(vis: Visibility) -> NDArray[np.float64]:
-    order = np.lexsort((vis.t0, vis.wall))
-    w, a, b, v = vis.wall[order], vis.t0[order], vis.t1[order], vis.viewer[order]
-    dummy = np.zeros((0, 5))
-    cnt = _shared_sweep(w, a, b, v, False, dummy)
-    out = np.empty((cnt, 5))
-    _shared_sweep(w, a, b, v, True, out)
-    return out
-
-
 def pair_geometry(vis: Visibility, walls: Walls, *, max_range_m: float) -> PairGeometry:
     """Eqs. (2)-(6) for every pair of viewers of ``vis`` that share a wall.
 
@@ -339,43 +466,25 @@ def pair_geometry(vis: Visibility, walls: Walls, *, max_range_m: float) -> PairG
     """
     if not max_range_m > 0:
         raise ParameterError(f"max_range_m must be > 0, got {max_range_m}.")
-    rows = _pieces(vis)
-    pa, pb = rows[:, 0].astype(np.int64), rows[:, 1].astype(np.int64)
-    w = rows[:, 2].astype(np.int64)
-    lo, hi = rows[:, 3], rows[:, 4]
-    ln = hi - lo
+    order = np.lexsort((vis.t0, vis.wall))
+    w, t0, t1, v = vis.wall[order], vis.t0[order], vis.t1[order], vis.viewer[order]
+    ri, rj, ln = sweep_pairs(w, t0, t1, v, rows=True)
     origin = walls.start.mean(axis=0) if len(walls.start) else np.zeros(2)
-    mid = walls.start[w] - origin + walls.direction[w] * (0.5 * (lo + hi))[:, None]
-    n = walls.normal[w]
-    m_c = mid[:, 0] * n[:, 1] - mid[:, 1] * n[:, 0]  # lever arm p x n at the midpoint
-    nv = vis.n_viewers
-    key = pa * nv + pb
-    uniq, inv = np.unique(key, return_inverse=True)
-    npairs = len(uniq)
-
-    def total(x: NDArray[np.float64]) -> NDArray[np.float64]:
-        return np.bincount(inv, weights=x, minlength=npairs).astype(np.float64)
-
-    shared = total(ln)
-    nxx, nxy = total(ln * n[:, 0] ** 2), total(ln * n[:, 0] * n[:, 1])
-    nyy = total(ln * n[:, 1] ** 2)
-    hx, hy = total(ln * n[:, 0] * m_c), total(ln * n[:, 1] * m_c)  # (3)
-    htt = total(ln * m_c**2 + ln**3 / 12.0)
-    nmat = np.stack([np.stack([nxx, nxy], -1), np.stack([nxy, nyy], -1)], -2)  # (2)
-    lam, vec = np.linalg.eigh(nmat) if npairs else (np.zeros((0, 2)), np.zeros((0, 2, 2)))
-    lam = np.clip(lam, 0.0, None)
-    # (5) h^T N^+ h in N's eigenbasis; eigenvalues below 1e-9 of the largest count as zero.
-    hv = np.einsum("pij,pi->pj", vec, np.stack([hx, hy], -1)) if npairs else np.zeros((0, 2))
-    big = lam[:, 1:2] if npairs else np.zeros((0, 1))
-    inv_l = np.where(lam > 1e-9 * np.maximum(big, 1e-300), 1.0 / np.maximum(lam, 1e-300), 0.0)
-    schur = np.clip(htt - np.sum(hv**2 * inv_l, axis=1), 0.0, None)
+    # coordinates relative to the walls' mean start: m is a lever arm (5)
+    start = np.ascontiguousarray(walls.start - origin)
+    pa, pb, out = _pair_kernel(
+        ri, rj, ln, w, t0, t1, v, start, np.ascontiguousarray(walls.direction),
+        np.ascontiguousarray(walls.normal), vis.n_viewers,
+    )  # fmt: skip
+    order = np.argsort(pa * vis.n_viewers + pb)  # pairs sorted by (a, b)
+    out = out[order]
     return PairGeometry(
-        a=(uniq // nv).astype(np.int64),
-        b=(uniq % nv).astype(np.int64),
-        shared_m=shared,
-        translation_m=lam[:, 0] if npairs else np.zeros(0),  # (4)
-        rotation_m=schur / (0.5 * max_range_m) ** 2,  # (6)
-        weak_direction=vec[:, :, 0] if npairs else np.zeros((0, 2)),
+        a=pa[order],
+        b=pb[order],
+        shared_m=out[:, 0],
+        translation_m=out[:, 1],  # (4)
+        rotation_m=out[:, 4] / (0.5 * max_range_m) ** 2,  # (6)
+        weak_direction=out[:, 2:4],
     )
 
 
