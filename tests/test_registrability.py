@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 import pytest
+import shapely
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -264,3 +265,149 @@ def test_edge_without_shared_ground_is_refused_by_the_vertical_term() -> None:
     assert len(evaluate_standpoints(site, strict, prep.coverage, near).edges) == 0
     with pytest.raises(ParameterError, match="min_ground_m2"):
         PlanParameters(min_ground_m2=-1.0)
+
+
+# --- the fast kernels against the implementation they replaced (tests/_registrability_reference)
+
+
+def _assert_same_as_reference(site, params: PlanParameters, xy, vis) -> tuple[int, int]:  # type: ignore[no-untyped-def]
+    """Pair geometry (2)-(6) to 1e-9, the shared ground (9) and the registrable overlap matrix
+    (the decision) exactly as the reference computes them; returns the number of pairs that
+    share wall and of those kept."""
+    import _registrability_reference as ref
+
+    from planner.coverage.registrability import shared_ground_m2
+
+    r = params.max_range_m
+    new, old = (
+        pair_geometry(vis, site.walls, max_range_m=r),
+        ref.pair_geometry(vis, site.walls, max_range_m=r),
+    )
+    np.testing.assert_array_equal(new.a, old.a)
+    np.testing.assert_array_equal(new.b, old.b)
+    np.testing.assert_array_equal(new.shared_m, old.shared_m)  # same sums, same order
+    np.testing.assert_allclose(new.translation_m, old.translation_m, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(new.rotation_m, old.rotation_m, rtol=1e-9, atol=1e-9)
+    # the weak direction up to sign, where the two eigenvalues are well apart
+    dot = np.abs(np.sum(new.weak_direction * old.weak_direction, axis=1))
+    np.testing.assert_allclose(np.hypot(*new.weak_direction.T), 1.0, atol=1e-12)
+    ok = new.constrained(params.min_constraint_m)
+    np.testing.assert_array_equal(ok, old.constrained(params.min_constraint_m))
+    distinct = new.translation_m < 0.5 * new.shared_m - 1e-6  # lambda_min < lambda_max
+    assert np.all(dot[distinct] > 1 - 1e-9)
+    a, b = new.a[ok], new.b[ok]
+    kw = {"min_range_m": params.min_range_m, "max_range_m": r, "at_least_m2": params.min_ground_m2}
+    area = shared_ground_m2(site, xy, a, b, **kw)
+    np.testing.assert_array_equal(area, ref.shared_ground_m2(site, xy, a, b, **kw))
+    ov = pairwise_overlap(vis)
+    ground = (site, xy, params.min_range_m, params.min_ground_m2)
+    args = {"registrability": "geometry", "min_constraint_m": params.min_constraint_m,
+            "max_range_m": r, "ground": ground}  # fmt: skip
+    got, want = (
+        registrable_overlap(ov, vis, site.walls, **args),
+        ref.registrable_overlap(ov, vis, site.walls, **args),
+    )
+    assert (got != want).nnz == 0 and got.nnz == want.nnz
+    return len(new.a), (want.nnz - np.count_nonzero(want.diagonal())) // 2
+
+
+@pytest.mark.parametrize(("name", "max_range_m"), [("square", 35.0), ("campus", 35.0),
+                                                   ("campus", 50.0), ("block", 35.0)])  # fmt: skip
+def test_fast_registrability_matches_the_reference_on_the_samples(
+    samples, name, max_range_m
+) -> None:  # type: ignore[no-untyped-def]
+    """The sample sites' candidate grids (a random 180 of them, to keep the reference fast):
+    the same pairs, quantities to 1e-9 and the same edges as before the speed-up."""
+    from planner.coverage.grid import build_candidates
+    from planner.coverage.visibility import compute_visibility
+    from planner.site.model import load_site
+
+    site = load_site(samples / f"{name}.geojson")
+    params = PlanParameters(max_range_m=max_range_m, registrability="geometry", min_overlap_m=10)
+    xy = build_candidates(site, params).xy
+    xy = xy[np.sort(np.random.default_rng(0).choice(len(xy), min(180, len(xy)), replace=False))]
+    vis = compute_visibility(site, xy, params)
+    n_pairs, kept = _assert_same_as_reference(site, params.replace(min_ground_m2=10.0), xy, vis)
+    assert _assert_same_as_reference(site, params, xy, vis)[1] <= kept
+    assert n_pairs > 1000  # not vacuous: the square keeps none (one facade), the others many
+    assert kept > 100 or name == "square"
+
+
+@settings(max_examples=12, deadline=None)
+@given(st.integers(0, 2**31 - 1))
+def test_fast_registrability_matches_the_reference_on_random_sites(seed: int) -> None:
+    """Random boxes (some touching, some rotated) and 40 random standpoints around them."""
+    from shapely import affinity
+    from shapely.geometry import box
+
+    from planner.coverage.visibility import compute_visibility
+    from planner.site.model import site_from_metric
+
+    rng = np.random.default_rng(seed)
+    boxes = []
+    for _ in range(int(rng.integers(2, 7))):
+        x, y = rng.uniform(0, 80, 2)
+        w, h = rng.uniform(4, 25, 2)
+        boxes.append(
+            affinity.rotate(box(x, y, x + w, y + h), rng.choice([0.0, rng.uniform(0, 90)]))
+        )
+    bld = [g for g in shapely.get_parts(shapely.union_all(boxes)) if g.area > 1]
+    site = site_from_metric(bld, boundary=box(-20, -20, 120, 120))
+    solid = shapely.union_all(bld).buffer(0.5)
+    pts = rng.uniform(-15, 115, (400, 2))
+    free = pts[~shapely.contains_xy(solid, pts[:, 0], pts[:, 1])]
+    xy = free[:40]
+    params = PlanParameters(
+        max_range_m=float(rng.uniform(20, 50)), registrability="geometry",
+        min_constraint_m=float(rng.uniform(0.5, 5)), min_ground_m2=float(rng.uniform(0, 80)),
+    )  # fmt: skip
+    vis = compute_visibility(site, xy, params)
+    if pairwise_overlap(vis).nnz <= len(xy) + 2:
+        return  # nothing shared at all: nothing to compare
+    _assert_same_as_reference(site, params, xy, vis)
+
+
+def test_common_bits_against_boolean_windows() -> None:
+    """The shifted word-wise AND + popcount of eq. (9) against numpy boolean windows at every
+    offset sign, including offsets past a 64-bit word boundary."""
+    from planner.coverage.registrability import _common_bits
+
+    rng = np.random.default_rng(3)
+    width, nw = 75, 2
+    masks = rng.random((6, width, width)) < 0.6
+    bits = np.zeros((6, width, nw * 8), np.uint8)
+    bits[:, :, : (width + 7) // 8] = np.packbits(masks, axis=2, bitorder="little")
+    words = bits.view("<u8")
+    oi = np.array([0, 3, -70, 10, 64, -1], np.int64)
+    oj = np.array([0, -66, 5, 70, -2, 63], np.int64)
+    a, b = np.array([0, 0, 1, 2, 3, 4, 5, 5], np.int64), np.array([1, 2, 3, 4, 5, 0, 1, 5])
+    got = _common_bits(words, oi, oj, a, b.astype(np.int64))
+    for k in range(len(a)):
+        u, v = a[k], b[k]
+        grid_u = {(oi[u] + r, oj[u] + c) for r, c in zip(*np.nonzero(masks[u]), strict=True)}
+        grid_v = {(oi[v] + r, oj[v] + c) for r, c in zip(*np.nonzero(masks[v]), strict=True)}
+        assert got[k] == len(grid_u & grid_v), k
+
+
+def test_closed_form_eigen_matches_lapack() -> None:
+    """:func:`_eig2` against ``numpy.linalg.eigh`` on PSD 2x2 matrices: random, diagonal,
+    isotropic, rank one, zero, and nearly singular (1e-8 of the largest)."""
+    from planner.coverage.registrability import _eig2
+
+    rng = np.random.default_rng(5)
+    mats = [rng.normal(size=(2, 3)) for _ in range(200)]
+    mats = [m @ m.T for m in mats]
+    mats += [np.diag([3.0, 1.0]), np.diag([1.0, 3.0]), np.eye(2) * 2, np.zeros((2, 2))]
+    mats.append(np.outer([1.0, 2.0], [1.0, 2.0]))
+    for t in rng.uniform(0, np.pi, 50):
+        u = np.array([np.cos(t), np.sin(t)])
+        mats.append(20.0 * np.outer(u, u) + 2e-7 * np.eye(2))
+    for m in mats:
+        big, small, x, y = _eig2(m[0, 0], m[0, 1], m[1, 1])
+        lam, vec = np.linalg.eigh(m)
+        lam = np.clip(lam, 0, None)
+        assert big == pytest.approx(lam[1], rel=1e-12, abs=1e-15)
+        assert small == pytest.approx(lam[0], rel=1e-6, abs=1e-14 * max(1.0, lam[1]))
+        assert math.hypot(x, y) == pytest.approx(1.0)
+        if lam[1] - lam[0] > 1e-9 * lam[1]:
+            assert abs(x * vec[0, 0] + y * vec[1, 0]) == pytest.approx(1.0, abs=1e-9)

@@ -313,6 +313,49 @@ def shared_ground_m2(
 
 
 @numba.njit(cache=True)
+def _eig2(a: float, b: float, c: float) -> tuple[float, float, float, float]:
+    """Eigen-decomposition of the positive semi-definite ``[[a, b], [b, c]]``: ``(big,
+    small, x, y)`` with ``(x, y)`` the unit eigenvector of ``small``; both eigenvalues
+    clipped at 0.
+
+    LAPACK's ``dlaev2`` (the 2x2 step of ``numpy.linalg.eigh``): the larger eigenvalue from
+    ``(a + c + hypot(a - c, 2 b)) / 2``, the smaller as ``det / big`` in the form
+    ``(acmx / big) acmn - (b / big) b`` (no cancellation at the scale of ``big``, so a nearly
+    singular ``N`` keeps its small eigenvalue to relative precision), the rotation from the
+    better conditioned of its two formulas."""
+    sm, df, tb = a + c, a - c, b + b
+    adf, ab = abs(df), abs(tb)
+    acmx, acmn = (a, c) if abs(a) > abs(c) else (c, a)
+    if adf > ab:
+        rt = adf * math.sqrt(1.0 + (ab / adf) ** 2)
+    elif adf < ab:
+        rt = ab * math.sqrt(1.0 + (adf / ab) ** 2)
+    else:
+        rt = ab * math.sqrt(2.0)
+    if sm > 0.0:
+        rt1 = 0.5 * (sm + rt)
+        rt2 = (acmx / rt1) * acmn - (b / rt1) * b
+    else:
+        rt1, rt2 = 0.5 * rt, -0.5 * rt
+    cs = df + rt if df >= 0.0 else df - rt
+    if abs(cs) > ab:
+        ct = -tb / cs
+        sn1 = 1.0 / math.sqrt(1.0 + ct * ct)
+        cs1 = ct * sn1
+    elif ab == 0.0:
+        cs1, sn1 = 1.0, 0.0
+    else:
+        tn = -cs / tb
+        cs1 = 1.0 / math.sqrt(1.0 + tn * tn)
+        sn1 = tn * cs1
+    if df >= 0.0:  # sgn1 == sgn2 (sm >= 0 for a PSD matrix): swap to rt1's eigenvector
+        cs1, sn1 = -sn1, cs1
+    big = max(rt1, 0.0)
+    # (cs1, sn1) is rt1's eigenvector; rt2's is perpendicular to it
+    return big, min(max(rt2, 0.0), big), -sn1, cs1
+
+
+@numba.njit(cache=True)
 def _pair_kernel(
     ri: NDArray[np.int64],
     rj: NDArray[np.int64],
@@ -333,9 +376,7 @@ def _pair_kernel(
     Pieces are bucketed by ``a`` (a counting sort) to number the pairs (in order of first
     appearance) through a scratch index over ``b``; the sums are then added in sweep order,
     so each pair adds its pieces in the order of the reference ``bincount``. Per pair, in
-    closed form: the eigenvalues of ``N = [[p, q], [q, r]]`` are
-    ``(p + r) / 2 -+ hypot((p - r) / 2, q)`` (clipped at 0), the weaker axis lies at the angle
-    ``atan2(2 q, p - r) / 2 + pi / 2``, and in that eigenbasis
+    closed form (:func:`_eig2`), in ``N``'s eigenbasis
     ``h^T N^+ h = sum_k (e_k . h)^2 / lambda_k`` over the eigenvalues above ``1e-9`` of the
     largest. Returns ``(a, b, out)``, ``out`` of shape (P, 5): ``L``, ``lambda_t`` (4), the
     weak direction's ``x``, ``y``, and ``S`` (5)."""
@@ -395,16 +436,11 @@ def _pair_kernel(
     for k in range(n_pairs):
         p, q, r = sums[k, 1], sums[k, 2], sums[k, 3]
         hx, hy = sums[k, 4], sums[k, 5]
-        mean = 0.5 * (p + r)
-        rad = math.hypot(0.5 * (p - r), q)
-        big = max(mean + rad, 0.0)
-        small = min(max(mean - rad, 0.0), big)
-        phi = 0.5 * math.atan2(2.0 * q, p - r)  # the stronger axis (cos phi, sin phi)
-        ex, ey = -math.sin(phi), math.cos(phi)  # the weaker one (4)
+        big, small, ex, ey = _eig2(p, q, r)
         tol = 1e-9 * max(big, 1e-300)
         schur = sums[k, 6]  # (5)
         if big > tol:
-            schur -= (ey * hx - ex * hy) ** 2 / big
+            schur -= (ey * hx - ex * hy) ** 2 / big  # strong axis (ey, -ex)
         if small > tol:
             schur -= (ex * hx + ey * hy) ** 2 / small
         out[k, 0] = sums[k, 0]
