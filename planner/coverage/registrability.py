@@ -576,3 +576,23 @@ def registrable_overlap(
     drop = np.isin(lo_.astype(np.int64) * nv + hi_, drop_keys) & (coo.row != coo.col)
     keep = ~drop
     return sp.csr_matrix((coo.data[keep], (coo.row[keep], coo.col[keep])), shape=overlap_m.shape)
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's on-disk cache) the kernels of ``geometry``: one pair of
+    standpoints at a box. ``make setup`` runs it, so a first plan does not pay the compile."""
+    from shapely.geometry import box
+
+    from planner.coverage.overlap import pairwise_overlap
+    from planner.coverage.visibility import compute_visibility
+    from planner.params import PlanParameters
+    from planner.site.model import site_from_metric
+
+    site = site_from_metric([box(0, 0, 10, 10)], boundary=box(-30, -30, 40, 40))
+    xy = np.array([[14.0, -4.0], [16.0, -6.0]])
+    params = PlanParameters(max_range_m=30.0, registrability="geometry", min_constraint_m=0.1)
+    vis = compute_visibility(site, xy, params)
+    registrable_overlap(
+        pairwise_overlap(vis), vis, site.walls, registrability="geometry",
+        min_constraint_m=0.1, max_range_m=30.0, ground=(site, xy, 0.5, 1.0),
+    )  # fmt: skip
