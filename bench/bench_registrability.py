@@ -7,11 +7,11 @@ Run: ``.venv/bin/python bench/bench_registrability.py [--sites campus:35,campus:
 
 Main table, per site and range: candidates after the dominance reduction (the cover problem's,
 as a plan sees them), intersecting interval pairs of the sweep, viewer pairs that share wall,
-pairs passing (7), then warm-cache seconds (best of 3) of the pair geometry (2)-(6), of the
-shared ground (9)-(10) on the pairs passing (7), and of the whole ``registrable_overlap``
-call, new and reference, and whether both give the same matrix (the edges). ``--cold``: the
-numba compile time of the kernels each implementation runs (a subprocess with an empty
-``NUMBA_CACHE_DIR``), new against reference.
+pairs passing (7), then warm-cache seconds (best of 3; the reference: one run) of the pair
+geometry (2)-(6), of the shared ground (9)-(10) on the pairs passing (7), and of the whole
+``registrable_overlap`` call, new and reference, and whether both give the same matrix (the
+edges). ``--cold``: the numba compile time of the kernels each implementation runs (a
+subprocess with an empty ``NUMBA_CACHE_DIR``), new against reference.
 """
 
 from __future__ import annotations
@@ -42,17 +42,20 @@ def load() -> str:
     return "/".join(f"{v:.1f}" for v in os.getloadavg())
 
 
-def build(mod: Any, site: Any, params: PlanParameters, problem: Any, vis: Any) -> tuple:
-    """Seconds of (2)-(6), of (9)-(10) and of the whole call, and the matrix."""
+def build(
+    mod: Any, site: Any, params: PlanParameters, problem: Any, vis: Any, repeat: int = 3
+) -> tuple:
+    """Best seconds of ``repeat`` runs of (2)-(6), of (9)-(10) and of the whole call, and the
+    matrix."""
     r = params.max_range_m
-    geo, t_geo = timed(lambda: mod.pair_geometry(vis, site.walls, max_range_m=r), repeat=3)
+    geo, t_geo = timed(lambda: mod.pair_geometry(vis, site.walls, max_range_m=r), repeat=repeat)
     ok = np.flatnonzero(geo.constrained(params.min_constraint_m))
     _, t_gr = timed(
         lambda: mod.shared_ground_m2(
             site, problem.xy, geo.a[ok], geo.b[ok], min_range_m=params.min_range_m,
             max_range_m=r, at_least_m2=params.min_ground_m2,
         ),
-        repeat=3,
+        repeat=repeat,
     )  # fmt: skip
     ground = (site, problem.xy, params.min_range_m, params.min_ground_m2)
     mat, t_all = timed(
@@ -60,7 +63,7 @@ def build(mod: Any, site: Any, params: PlanParameters, problem: Any, vis: Any) -
             problem.overlap_m, vis, site.walls, registrability="geometry",
             min_constraint_m=params.min_constraint_m, max_range_m=r, ground=ground,
         ),
-        repeat=3,
+        repeat=repeat,
     )  # fmt: skip
     return geo, ok, t_geo, t_gr, t_all, mat
 
@@ -73,12 +76,12 @@ def row(name: str, site: Any, max_range_m: float, reference: bool) -> list:
     order = np.lexsort((vis.t0, vis.wall))
     n_rows = len(sweep_pairs(vis.wall[order], vis.t0[order], vis.t1[order], vis.viewer[order])[0])
     # warm the kernels (cached on disk after the first run; --cold measures that)
-    build(reg, site, params, problem, vis)
+    build(reg, site, params, problem, vis, repeat=1)
     geo, ok, t_geo, t_gr, t_all, mat = build(reg, site, params, problem, vis)
     out = [f"{name} {max_range_m:g} m", problem.n_candidates, n_rows, len(geo.a), len(ok)]
     out += [t_geo, t_gr, t_all]
     if reference:
-        _, _, r_geo, r_gr, r_all, r_mat = build(ref, site, params, problem, vis)
+        _, _, r_geo, r_gr, r_all, r_mat = build(ref, site, params, problem, vis, repeat=1)
         out += [r_geo, r_gr, r_all, "yes" if (mat != r_mat).nnz == 0 else "NO"]
     else:
         out += ["-", "-", "-", "-"]

@@ -86,16 +86,19 @@ an edge passing (7) and (10) has both in the simulator's calibration (README). U
 than its dominator), so under ``geometry`` the dominance reduction of the candidates is a
 heuristic: a network it misses is reported as infeasible, never as a wrong edge.
 
-Computation: one sweep per wall over the intervals sorted by start (as
-:func:`planner.coverage.overlap.pairwise_overlap`) lists every intersecting interval pair
-with its wall; the six sums of (2)-(3) are accumulated per viewer pair by sparse
-(``bincount``) reductions -- only pairs that share a wall are ever touched. Coordinates are
+Computation of (2)-(6): the interval sweep of :mod:`planner.coverage.overlap`
+(:func:`~planner.coverage.overlap.sweep_pairs`, the one kernel both modules use) lists every
+intersecting interval pair; one numba kernel numbers the viewer pairs (a counting sort by the
+smaller viewer, a scratch index over the other), adds the six sums of (2)-(3) per pair in
+sweep order -- only pairs that share a wall are ever touched -- and solves the 2x2 eigenproblem
+in closed form (LAPACK's ``dlaev2``, the step ``numpy.linalg.eigh`` takes). Coordinates are
 taken relative to the walls' mean start point (``m`` is a lever arm: CRS coordinates would
 cancel catastrophically in (5); ``S`` does not depend on that origin).
-Computation of (9): one viewshed per standpoint that appears in a pair passing (7), clipped
-to the annulus (8) and rasterised on 0.5 m cells, and one merge of two sorted cell lists per
-such pair whose discs overlap by at least ``min_ground_m2`` (the unoccluded lens is an upper
-bound of (9), so the others fail (10) without rasterising).
+Computation of (9), only for the pairs passing (7), cheapest test first: the unoccluded lens
+of the two discs bounds (9), so pairs whose lens is below ``min_ground_m2`` get 0 at once;
+every standpoint left gets one viewshed, clipped to the annulus (8) and rasterised once on
+0.5 m cells as a bit window (rows of 64-bit words); a pair's shared area is the popcount of
+the AND of its two windows, shifted by their offset.
 """
 
 from __future__ import annotations
@@ -193,14 +196,18 @@ def _window_bits(
     y1: NDArray[np.float64],
     cx: NDArray[np.float64],
     cy: NDArray[np.float64],
-    keep: NDArray[np.bool_],
+    px: float,
+    py: float,
+    r_in: float,
+    r_out: float,
     out: NDArray[np.uint64],
 ) -> None:
-    """Pack into ``out`` (W, nw) the cells ``(r, c)`` with ``keep[r, c]`` whose centre
-    ``(cx[r], cy[c])`` lies inside the polygon of edges ``(x0, y0) -> (x1, y1)`` (all its
-    rings; even-odd rule: a vertical ray up from the centre crosses an odd number of edges,
-    each edge counted on the half-open span ``min(x0, x1) <= x < max(x0, x1)``)."""
-    n_rows, n_cols = keep.shape
+    """Pack into ``out`` (W, nw) the cells ``(r, c)`` whose centre ``(cx[r], cy[c])`` lies in
+    the annulus (8) around ``(px, py)`` and inside the polygon of edges
+    ``(x0, y0) -> (x1, y1)`` (all its rings; even-odd rule: a vertical ray up from the centre
+    crosses an odd number of edges, each edge counted on the half-open span
+    ``min(x0, x1) <= x < max(x0, x1)``)."""
+    n_rows, n_cols = cx.shape[0], cy.shape[0]
     ys = np.empty(x0.shape[0])
     for r in range(n_rows):
         x = cx[r]
@@ -212,7 +219,8 @@ def _window_bits(
         if nc == 0:
             continue
         for c in range(n_cols):
-            if not keep[r, c]:
+            rr = math.hypot(x - px, cy[c] - py)  # libm's hypot, as numpy.hypot
+            if not (rr <= r_out and rr >= r_in):
                 continue
             above = 0
             for t in range(nc):
@@ -242,7 +250,8 @@ def shared_ground_m2(
 
     Each viewer's visible ground (its viewshed clipped to the annulus (8)) is rasterised on one
     grid of :data:`GROUND_CELL_M` cells (a cell counts when its centre is visible), and
-    ``A_ab`` is the number of cells both see times the cell area (one sorted merge per pair):
+    ``A_ab`` is the number of cells both see times the cell area (an AND and popcount of
+    two bit windows per pair, :func:`_common_bits`):
     the error is of the order of the region's perimeter times a cell, well under a square
     metre per metre of boundary at 0.5 m cells.
 
@@ -291,21 +300,19 @@ def shared_ground_m2(
     for k, i in enumerate(used):
         i0, j0 = np.floor((xy[i] - lo) / c).astype(np.int64)
         corner[k] = i0 - half, j0 - half
-        # the annulus (8) minus the hole's cells is exact; the viewshed polygon (without its
-        # r_in hole, which the annulus test already removes) decides the occlusion
+        # each cell centre is tested against the annulus (8) and the viewshed polygon (cast
+        # without its r_in hole: the annulus test removes those cells)
         poly = viewshed(site, xy[i], max_range_m=r_out, index=idx)
         if poly.is_empty:
             continue
-        gi = np.arange(i0 - half, i0 + half + 1)[:, None]  # window rows: grid columns
-        gj = np.arange(j0 - half, j0 + half + 1)[None, :]
+        gi = np.arange(i0 - half, i0 + half + 1)  # window rows: grid columns
+        gj = np.arange(j0 - half, j0 + half + 1)
         cx, cy = lo[0] + (gi + 0.5) * c, lo[1] + (gj + 0.5) * c
-        rr = np.hypot(cx - xy[i, 0], cy - xy[i, 1])
         ring = [shapely.get_coordinates(r) for r in shapely.get_rings(poly)]
         e0 = np.concatenate([q[:-1] for q in ring]).T.copy()
         e1 = np.concatenate([q[1:] for q in ring]).T.copy()
         _window_bits(
-            e0[0], e0[1], e1[0], e1[1], cx[:, 0].copy(), cy[0].copy(),
-            (rr <= r_out) & (rr >= r_in), bits[k],
+            e0[0], e0[1], e1[0], e1[1], cx, cy, xy[i, 0], xy[i, 1], r_in, r_out, bits[k]
         )  # fmt: skip
     pa, pb = slot[a[near]], slot[b[near]]
     out[near] = _common_bits(bits, corner[:, 0], corner[:, 1], pa, pb) * (c * c)
