@@ -579,8 +579,10 @@ def registrable_overlap(
     coo = overlap_m.tocoo()
     nv = overlap_m.shape[0]
     lo_, hi_ = np.minimum(coo.row, coo.col), np.maximum(coo.row, coo.col)
-    drop_keys = geo.a[bad] * nv + geo.b[bad]
-    drop = np.isin(lo_.astype(np.int64) * nv + hi_, drop_keys) & (coo.row != coo.col)
+    drop_keys = geo.a[bad] * nv + geo.b[bad]  # sorted: the pairs are sorted by (a, b)
+    key = lo_.astype(np.int64) * nv + hi_
+    at = np.minimum(np.searchsorted(drop_keys, key), max(len(drop_keys) - 1, 0))
+    drop = (coo.row != coo.col) & (drop_keys[at] == key if len(drop_keys) else False)
     keep = ~drop
     return sp.csr_matrix((coo.data[keep], (coo.row[keep], coo.col[keep])), shape=overlap_m.shape)
 
