@@ -86,16 +86,19 @@ an edge passing (7) and (10) has both in the simulator's calibration (README). U
 than its dominator), so under ``geometry`` the dominance reduction of the candidates is a
 heuristic: a network it misses is reported as infeasible, never as a wrong edge.
 
-Computation: one sweep per wall over the intervals sorted by start (as
-:func:`planner.coverage.overlap.pairwise_overlap`) lists every intersecting interval pair
-with its wall; the six sums of (2)-(3) are accumulated per viewer pair by sparse
-(``bincount``) reductions -- only pairs that share a wall are ever touched. Coordinates are
+Computation of (2)-(6): the interval sweep of :mod:`planner.coverage.overlap`
+(:func:`~planner.coverage.overlap.sweep_pairs`, the one kernel both modules use) lists every
+intersecting interval pair; one numba kernel numbers the viewer pairs (a counting sort by the
+smaller viewer, a scratch index over the other), adds the six sums of (2)-(3) per pair in
+sweep order -- only pairs that share a wall are ever touched -- and solves the 2x2 eigenproblem
+in closed form (LAPACK's ``dlaev2``, the step ``numpy.linalg.eigh`` takes). Coordinates are
 taken relative to the walls' mean start point (``m`` is a lever arm: CRS coordinates would
 cancel catastrophically in (5); ``S`` does not depend on that origin).
-Computation of (9): one viewshed per standpoint that appears in a pair passing (7), clipped
-to the annulus (8) and rasterised on 0.5 m cells, and one merge of two sorted cell lists per
-such pair whose discs overlap by at least ``min_ground_m2`` (the unoccluded lens is an upper
-bound of (9), so the others fail (10) without rasterising).
+Computation of (9), only for the pairs passing (7), cheapest test first: the unoccluded lens
+of the two discs bounds (9), so pairs whose lens is below ``min_ground_m2`` get 0 at once;
+every standpoint left gets one viewshed, clipped to the annulus (8) and rasterised once on
+0.5 m cells as a bit window (rows of 64-bit words); a pair's shared area is the popcount of
+the AND of its two windows, shifted by their offset.
 """
 
 from __future__ import annotations
@@ -110,6 +113,7 @@ import scipy.sparse as sp
 import shapely
 from numpy.typing import NDArray
 
+from planner.coverage.overlap import sweep_pairs
 from planner.coverage.visibility import Visibility
 from planner.errors import ParameterError
 from planner.site.walls import Walls
@@ -138,27 +142,92 @@ def ground_annulus(min_range_m: float, max_range_m: float) -> tuple[float, float
 
 
 @numba.njit(cache=True)
-def _common_counts(
-    cells: NDArray[np.int64], ptr: NDArray[np.int64], a: NDArray[np.int64], b: NDArray[np.int64]
+def _popcount(x: np.uint64) -> np.int64:
+    """Number of set bits of a 64-bit word (SWAR)."""
+    x = x - ((x >> np.uint64(1)) & np.uint64(0x5555555555555555))
+    x = (x & np.uint64(0x3333333333333333)) + ((x >> np.uint64(2)) & np.uint64(0x3333333333333333))
+    x = (x + (x >> np.uint64(4))) & np.uint64(0x0F0F0F0F0F0F0F0F)
+    return np.int64((x * np.uint64(0x0101010101010101)) >> np.uint64(56))
+
+
+@numba.njit(cache=True)
+def _common_bits(
+    bits: NDArray[np.uint64],
+    oi: NDArray[np.int64],
+    oj: NDArray[np.int64],
+    a: NDArray[np.int64],
+    b: NDArray[np.int64],
 ) -> NDArray[np.int64]:
-    """Size of the intersection of the sorted cell lists ``cells[ptr[a]:ptr[a+1]]`` and the
-    same of ``b``, per pair (one merge each)."""
+    """Cells set in both windows ``bits[a[k]]`` and ``bits[b[k]]``, per pair.
+
+    ``bits[u]`` is viewer ``u``'s (W, nw) window of the global cell grid whose cell ``(0, 0)``
+    is ``(oi[u], oj[u])``: row ``r`` is grid column ``oi + r``, bit ``c`` of the row (word
+    ``c // 64``, bit ``c % 64``) grid row ``oj + c``. Per pair, the rows both windows hold are
+    ANDed word by word, ``b``'s row shifted by the windows' offset, and popcounted."""
+    n_rows, nw = bits.shape[1], bits.shape[2]
     out = np.zeros(len(a), np.int64)
     for k in range(len(a)):
-        i, i1 = ptr[a[k]], ptr[a[k] + 1]
-        j, j1 = ptr[b[k]], ptr[b[k] + 1]
-        c = 0
-        while i < i1 and j < j1:
-            if cells[i] < cells[j]:
-                i += 1
-            elif cells[i] > cells[j]:
-                j += 1
-            else:
-                c += 1
-                i += 1
-                j += 1
+        u, v = a[k], b[k]
+        di, dj = oi[v] - oi[u], oj[v] - oj[u]
+        if abs(di) >= n_rows or abs(dj) >= 64 * nw:
+            continue
+        c = np.int64(0)
+        for r in range(max(0, di), min(n_rows, n_rows + di)):
+            ru, rv = bits[u, r], bits[v, r - di]
+            for w in range(nw):
+                # bits of v's row at positions 64 w - dj .. 64 w - dj + 63 (zero outside)
+                p = 64 * w - dj
+                q, s = p >> 6, p & 63
+                chunk = np.uint64(0)
+                if 0 <= q < nw:
+                    chunk = rv[q] >> np.uint64(s)
+                if s > 0 and 0 <= q + 1 < nw:
+                    chunk |= rv[q + 1] << np.uint64(64 - s)
+                c += _popcount(ru[w] & chunk)
         out[k] = c
     return out
+
+
+@numba.njit(cache=True)
+def _window_bits(
+    x0: NDArray[np.float64],
+    y0: NDArray[np.float64],
+    x1: NDArray[np.float64],
+    y1: NDArray[np.float64],
+    cx: NDArray[np.float64],
+    cy: NDArray[np.float64],
+    px: float,
+    py: float,
+    r_in: float,
+    r_out: float,
+    out: NDArray[np.uint64],
+) -> None:
+    """Pack into ``out`` (W, nw) the cells ``(r, c)`` whose centre ``(cx[r], cy[c])`` lies in
+    the annulus (8) around ``(px, py)`` and inside the polygon of edges
+    ``(x0, y0) -> (x1, y1)`` (all its rings; even-odd rule: a vertical ray up from the centre
+    crosses an odd number of edges, each edge counted on the half-open span
+    ``min(x0, x1) <= x < max(x0, x1)``)."""
+    n_rows, n_cols = cx.shape[0], cy.shape[0]
+    ys = np.empty(x0.shape[0])
+    for r in range(n_rows):
+        x = cx[r]
+        nc = 0
+        for e in range(x0.shape[0]):
+            if (x0[e] > x) != (x1[e] > x):
+                ys[nc] = y0[e] + (x - x0[e]) * (y1[e] - y0[e]) / (x1[e] - x0[e])
+                nc += 1
+        if nc == 0:
+            continue
+        for c in range(n_cols):
+            rr = math.hypot(x - px, cy[c] - py)  # libm's hypot, as numpy.hypot
+            if not (rr <= r_out and rr >= r_in):
+                continue
+            above = 0
+            for t in range(nc):
+                if ys[t] > cy[c]:
+                    above += 1
+            if above % 2 == 1:
+                out[r, c >> 6] |= np.uint64(1) << np.uint64(c & 63)
 
 
 def _lens_m2(r: float, d: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -181,7 +250,8 @@ def shared_ground_m2(
 
     Each viewer's visible ground (its viewshed clipped to the annulus (8)) is rasterised on one
     grid of :data:`GROUND_CELL_M` cells (a cell counts when its centre is visible), and
-    ``A_ab`` is the number of cells both see times the cell area (one sorted merge per pair):
+    ``A_ab`` is the number of cells both see times the cell area (an AND and popcount of
+    two bit windows per pair, :func:`_common_bits`):
     the error is of the order of the region's perimeter times a cell, well under a square
     metre per metre of boundary at 0.5 m cells.
 
@@ -219,63 +289,173 @@ def shared_ground_m2(
         return out
     c = GROUND_CELL_M
     lo = xy[used].min(axis=0) - r_out - c
-    ny = int(math.ceil((xy[used, 1].max() + r_out + c - lo[1]) / c)) + 1
     idx = occluder_index(site)
-    lists: list[NDArray[np.int64]] = [np.zeros(0, np.int64)] * len(xy)
     half = int(math.ceil(r_out / c)) + 1
-    for i in used:
-        poly = viewshed(site, xy[i], max_range_m=r_out, min_range_m=r_in, index=idx)
+    width = 2 * half + 1
+    nw = (width + 63) // 64
+    slot = np.full(len(xy), -1, np.int64)
+    slot[used] = np.arange(len(used))
+    bits = np.zeros((len(used), width, nw), np.uint64)
+    corner = np.zeros((len(used), 2), np.int64)
+    for k, i in enumerate(used):
+        i0, j0 = np.floor((xy[i] - lo) / c).astype(np.int64)
+        corner[k] = i0 - half, j0 - half
+        # each cell centre is tested against the annulus (8) and the viewshed polygon (cast
+        # without its r_in hole: the annulus test removes those cells)
+        poly = viewshed(site, xy[i], max_range_m=r_out, index=idx)
         if poly.is_empty:
             continue
-        i0, j0 = np.floor((xy[i] - lo) / c).astype(np.int64)
-        mi, mj = np.meshgrid(
-            np.arange(i0 - half, i0 + half + 1), np.arange(j0 - half, j0 + half + 1)
-        )
-        gi, gj = mi.ravel(), mj.ravel()
+        gi = np.arange(i0 - half, i0 + half + 1)  # window rows: grid columns
+        gj = np.arange(j0 - half, j0 + half + 1)
         cx, cy = lo[0] + (gi + 0.5) * c, lo[1] + (gj + 0.5) * c
-        rr = np.hypot(cx - xy[i, 0], cy - xy[i, 1])
-        keep = (rr <= r_out) & (rr >= r_in)
-        shapely.prepare(poly)
-        keep[keep] = shapely.contains_xy(poly, cx[keep], cy[keep])
-        lists[i] = np.sort(gi[keep] * ny + gj[keep])
-    ptr = np.zeros(len(xy) + 1, np.int64)
-    np.cumsum([len(v) for v in lists], out=ptr[1:])
-    cells = np.concatenate(lists) if ptr[-1] else np.zeros(0, np.int64)
-    out[near] = _common_counts(cells, ptr, a[near], b[near]) * (c * c)
+        ring = [shapely.get_coordinates(r) for r in shapely.get_rings(poly)]
+        e0 = np.concatenate([q[:-1] for q in ring]).T.copy()
+        e1 = np.concatenate([q[1:] for q in ring]).T.copy()
+        _window_bits(
+            e0[0], e0[1], e1[0], e1[1], cx, cy, xy[i, 0], xy[i, 1], r_in, r_out, bits[k]
+        )  # fmt: skip
+    pa, pb = slot[a[near]], slot[b[near]]
+    out[near] = _common_bits(bits, corner[:, 0], corner[:, 1], pa, pb) * (c * c)
     return out
 
 
 @numba.njit(cache=True)
-def _shared_sweep(
+def _eig2(a: float, b: float, c: float) -> tuple[float, float, float, float]:
+    """Eigen-decomposition of the positive semi-definite ``[[a, b], [b, c]]``: ``(big,
+    small, x, y)`` with ``(x, y)`` the unit eigenvector of ``small``; both eigenvalues
+    clipped at 0.
+
+    LAPACK's ``dlaev2`` (the 2x2 step of ``numpy.linalg.eigh``): the larger eigenvalue from
+    ``(a + c + hypot(a - c, 2 b)) / 2``, the smaller as ``det / big`` in the form
+    ``(acmx / big) acmn - (b / big) b`` (no cancellation at the scale of ``big``, so a nearly
+    singular ``N`` keeps its small eigenvalue to relative precision), the rotation from the
+    better conditioned of its two formulas."""
+    sm, df, tb = a + c, a - c, b + b
+    adf, ab = abs(df), abs(tb)
+    acmx, acmn = (a, c) if abs(a) > abs(c) else (c, a)
+    if adf > ab:
+        rt = adf * math.sqrt(1.0 + (ab / adf) ** 2)
+    elif adf < ab:
+        rt = ab * math.sqrt(1.0 + (adf / ab) ** 2)
+    else:
+        rt = ab * math.sqrt(2.0)
+    if sm > 0.0:
+        rt1 = 0.5 * (sm + rt)
+        rt2 = (acmx / rt1) * acmn - (b / rt1) * b
+    else:
+        rt1, rt2 = 0.5 * rt, -0.5 * rt
+    cs = df + rt if df >= 0.0 else df - rt
+    if abs(cs) > ab:
+        ct = -tb / cs
+        sn1 = 1.0 / math.sqrt(1.0 + ct * ct)
+        cs1 = ct * sn1
+    elif ab == 0.0:
+        cs1, sn1 = 1.0, 0.0
+    else:
+        tn = -cs / tb
+        cs1 = 1.0 / math.sqrt(1.0 + tn * tn)
+        sn1 = tn * cs1
+    if df >= 0.0:  # sgn1 == sgn2 (sm >= 0 for a PSD matrix): swap to rt1's eigenvector
+        cs1, sn1 = -sn1, cs1
+    big = max(rt1, 0.0)
+    # (cs1, sn1) is rt1's eigenvector; rt2's is perpendicular to it
+    return big, min(max(rt2, 0.0), big), -sn1, cs1
+
+
+@numba.njit(cache=True)
+def _pair_kernel(
+    ri: NDArray[np.int64],
+    rj: NDArray[np.int64],
+    ln: NDArray[np.float64],
     wall: NDArray[np.int64],
     t0: NDArray[np.float64],
     t1: NDArray[np.float64],
     viewer: NDArray[np.int64],
-    write: bool,
-    out: NDArray[np.float64],
-) -> int:
-    """Intersecting interval pairs of different viewers on the same wall (sorted by wall,
-    t0): rows ``(a, b, wall, lo, hi)`` written to ``out`` when ``write``; returns the count."""
-    n = wall.shape[0]
-    c = 0
-    for i in range(n):
-        j = i + 1
-        while j < n and wall[j] == wall[i] and t0[j] < t1[i]:
-            if viewer[j] != viewer[i]:
-                hi = min(t1[i], t1[j])
-                if hi > t0[j]:
-                    if write:
-                        a, b = viewer[i], viewer[j]
-                        if a > b:
-                            a, b = b, a
-                        out[c, 0] = a
-                        out[c, 1] = b
-                        out[c, 2] = wall[i]
-                        out[c, 3] = t0[j]
-                        out[c, 4] = hi
-                    c += 1
-            j += 1
-    return c
+    start: NDArray[np.float64],
+    direction: NDArray[np.float64],
+    normal: NDArray[np.float64],
+    n_viewers: int,
+) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64]]:
+    """Eqs. (2)-(5) per viewer pair ``a < b`` from the shared pieces ``k`` (the sorted
+    positions ``ri[k]``, ``rj[k]`` of its two intervals, shared length ``ln[k]``; ``start``
+    relative to the origin).
+
+    Pieces are bucketed by ``a`` (a counting sort) to number the pairs (in order of first
+    appearance) through a scratch index over ``b``; the sums are then added in sweep order,
+    so each pair adds its pieces in the order of the reference ``bincount``. Per pair, in
+    closed form (:func:`_eig2`), in ``N``'s eigenbasis
+    ``h^T N^+ h = sum_k (e_k . h)^2 / lambda_k`` over the eigenvalues above ``1e-9`` of the
+    largest. Returns ``(a, b, out)``, ``out`` of shape (P, 5): ``L``, ``lambda_t`` (4), the
+    weak direction's ``x``, ``y``, and ``S`` (5)."""
+    m = ri.shape[0]
+    pa = np.empty(m, np.int64)
+    pb = np.empty(m, np.int64)
+    cnt = np.zeros(n_viewers + 1, np.int64)
+    for k in range(m):
+        u, v = viewer[ri[k]], viewer[rj[k]]
+        if u > v:
+            u, v = v, u
+        pa[k], pb[k] = u, v
+        cnt[u + 1] += 1
+    for u in range(n_viewers):
+        cnt[u + 1] += cnt[u]
+    fill = cnt[:-1].copy()
+    perm = np.empty(m, np.int64)
+    for k in range(m):
+        perm[fill[pa[k]]] = k
+        fill[pa[k]] += 1
+    slot = np.full(n_viewers, -1, np.int64)
+    out_a = np.empty(m, np.int64)
+    out_b = np.empty(m, np.int64)
+    pid = np.empty(m, np.int64)
+    n_pairs = 0
+    for u in range(n_viewers):
+        first = n_pairs
+        for q in range(cnt[u], cnt[u + 1]):
+            v = pb[perm[q]]
+            if slot[v] < 0:
+                slot[v] = n_pairs
+                out_a[n_pairs] = u
+                out_b[n_pairs] = v
+                n_pairs += 1
+            pid[perm[q]] = slot[v]
+        for r in range(first, n_pairs):
+            slot[out_b[r]] = -1
+    sums = np.zeros((n_pairs, 7))  # L, N_xx, N_xy, N_yy, h_x, h_y, H_theta theta
+    for k in range(m):
+        p = pid[k]
+        i, j = ri[k], rj[k]
+        w = wall[j]
+        mid = 0.5 * (t0[j] + min(t1[i], t1[j]))
+        px = start[w, 0] + direction[w, 0] * mid
+        py = start[w, 1] + direction[w, 1] * mid
+        nx, ny = normal[w, 0], normal[w, 1]
+        mc = px * ny - py * nx  # lever arm p x n at the piece's midpoint
+        x = ln[k]
+        sums[p, 0] += x
+        sums[p, 1] += x * (nx * nx)  # (2)
+        sums[p, 2] += x * nx * ny
+        sums[p, 3] += x * (ny * ny)
+        sums[p, 4] += x * nx * mc  # (3)
+        sums[p, 5] += x * ny * mc
+        sums[p, 6] += x * (mc * mc) + x**3.0 / 12.0
+    out = np.empty((n_pairs, 5))
+    for k in range(n_pairs):
+        p, q, r = sums[k, 1], sums[k, 2], sums[k, 3]
+        hx, hy = sums[k, 4], sums[k, 5]
+        big, small, ex, ey = _eig2(p, q, r)
+        tol = 1e-9 * max(big, 1e-300)
+        schur = sums[k, 6]  # (5)
+        if big > tol:
+            schur -= (ey * hx - ex * hy) ** 2 / big  # strong axis (ey, -ex)
+        if small > tol:
+            schur -= (ex * hx + ey * hy) ** 2 / small
+        out[k, 0] = sums[k, 0]
+        out[k, 1] = small
+        out[k, 2] = ex
+        out[k, 3] = ey
+        out[k, 4] = max(schur, 0.0)
+    return out_a[:n_pairs], out_b[:n_pairs], out
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -315,16 +495,6 @@ class PairGeometry:
         return (self.shared_m >= min_overlap_m - 1e-9) & self.constrained(min_constraint_m)
 
 
-def _pieces(vis: Visibility) -> NDArray[np.float64]:
-    order = np.lexsort((vis.t0, vis.wall))
-    w, a, b, v = vis.wall[order], vis.t0[order], vis.t1[order], vis.viewer[order]
-    dummy = np.zeros((0, 5))
-    cnt = _shared_sweep(w, a, b, v, False, dummy)
-    out = np.empty((cnt, 5))
-    _shared_sweep(w, a, b, v, True, out)
-    return out
-
-
 def pair_geometry(vis: Visibility, walls: Walls, *, max_range_m: float) -> PairGeometry:
     """Eqs. (2)-(6) for every pair of viewers of ``vis`` that share a wall.
 
@@ -339,43 +509,25 @@ def pair_geometry(vis: Visibility, walls: Walls, *, max_range_m: float) -> PairG
     """
     if not max_range_m > 0:
         raise ParameterError(f"max_range_m must be > 0, got {max_range_m}.")
-    rows = _pieces(vis)
-    pa, pb = rows[:, 0].astype(np.int64), rows[:, 1].astype(np.int64)
-    w = rows[:, 2].astype(np.int64)
-    lo, hi = rows[:, 3], rows[:, 4]
-    ln = hi - lo
+    order = np.lexsort((vis.t0, vis.wall))
+    w, t0, t1, v = vis.wall[order], vis.t0[order], vis.t1[order], vis.viewer[order]
+    ri, rj, ln = sweep_pairs(w, t0, t1, v, rows=True)
     origin = walls.start.mean(axis=0) if len(walls.start) else np.zeros(2)
-    mid = walls.start[w] - origin + walls.direction[w] * (0.5 * (lo + hi))[:, None]
-    n = walls.normal[w]
-    m_c = mid[:, 0] * n[:, 1] - mid[:, 1] * n[:, 0]  # lever arm p x n at the midpoint
-    nv = vis.n_viewers
-    key = pa * nv + pb
-    uniq, inv = np.unique(key, return_inverse=True)
-    npairs = len(uniq)
-
-    def total(x: NDArray[np.float64]) -> NDArray[np.float64]:
-        return np.bincount(inv, weights=x, minlength=npairs).astype(np.float64)
-
-    shared = total(ln)
-    nxx, nxy = total(ln * n[:, 0] ** 2), total(ln * n[:, 0] * n[:, 1])
-    nyy = total(ln * n[:, 1] ** 2)
-    hx, hy = total(ln * n[:, 0] * m_c), total(ln * n[:, 1] * m_c)  # (3)
-    htt = total(ln * m_c**2 + ln**3 / 12.0)
-    nmat = np.stack([np.stack([nxx, nxy], -1), np.stack([nxy, nyy], -1)], -2)  # (2)
-    lam, vec = np.linalg.eigh(nmat) if npairs else (np.zeros((0, 2)), np.zeros((0, 2, 2)))
-    lam = np.clip(lam, 0.0, None)
-    # (5) h^T N^+ h in N's eigenbasis; eigenvalues below 1e-9 of the largest count as zero.
-    hv = np.einsum("pij,pi->pj", vec, np.stack([hx, hy], -1)) if npairs else np.zeros((0, 2))
-    big = lam[:, 1:2] if npairs else np.zeros((0, 1))
-    inv_l = np.where(lam > 1e-9 * np.maximum(big, 1e-300), 1.0 / np.maximum(lam, 1e-300), 0.0)
-    schur = np.clip(htt - np.sum(hv**2 * inv_l, axis=1), 0.0, None)
+    # coordinates relative to the walls' mean start: m is a lever arm (5)
+    start = np.ascontiguousarray(walls.start - origin)
+    pa, pb, out = _pair_kernel(
+        ri, rj, ln, w, t0, t1, v, start, np.ascontiguousarray(walls.direction),
+        np.ascontiguousarray(walls.normal), vis.n_viewers,
+    )  # fmt: skip
+    order = np.argsort(pa * vis.n_viewers + pb)  # pairs sorted by (a, b)
+    out = out[order]
     return PairGeometry(
-        a=(uniq // nv).astype(np.int64),
-        b=(uniq % nv).astype(np.int64),
-        shared_m=shared,
-        translation_m=lam[:, 0] if npairs else np.zeros(0),  # (4)
-        rotation_m=schur / (0.5 * max_range_m) ** 2,  # (6)
-        weak_direction=vec[:, :, 0] if npairs else np.zeros((0, 2)),
+        a=pa[order],
+        b=pb[order],
+        shared_m=out[:, 0],
+        translation_m=out[:, 1],  # (4)
+        rotation_m=out[:, 4] / (0.5 * max_range_m) ** 2,  # (6)
+        weak_direction=out[:, 2:4],
     )
 
 
@@ -427,7 +579,29 @@ def registrable_overlap(
     coo = overlap_m.tocoo()
     nv = overlap_m.shape[0]
     lo_, hi_ = np.minimum(coo.row, coo.col), np.maximum(coo.row, coo.col)
-    drop_keys = geo.a[bad] * nv + geo.b[bad]
-    drop = np.isin(lo_.astype(np.int64) * nv + hi_, drop_keys) & (coo.row != coo.col)
+    drop_keys = geo.a[bad] * nv + geo.b[bad]  # sorted: the pairs are sorted by (a, b)
+    key = lo_.astype(np.int64) * nv + hi_
+    at = np.minimum(np.searchsorted(drop_keys, key), max(len(drop_keys) - 1, 0))
+    drop = (coo.row != coo.col) & (drop_keys[at] == key if len(drop_keys) else False)
     keep = ~drop
     return sp.csr_matrix((coo.data[keep], (coo.row[keep], coo.col[keep])), shape=overlap_m.shape)
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's on-disk cache) the kernels of ``geometry``: one pair of
+    standpoints at a box. ``make setup`` runs it, so a first plan does not pay the compile."""
+    from shapely.geometry import box
+
+    from planner.coverage.overlap import pairwise_overlap
+    from planner.coverage.visibility import compute_visibility
+    from planner.params import PlanParameters
+    from planner.site.model import site_from_metric
+
+    site = site_from_metric([box(0, 0, 10, 10)], boundary=box(-30, -30, 40, 40))
+    xy = np.array([[14.0, -4.0], [16.0, -6.0]])
+    params = PlanParameters(max_range_m=30.0, registrability="geometry", min_constraint_m=0.1)
+    vis = compute_visibility(site, xy, params)
+    registrable_overlap(
+        pairwise_overlap(vis), vis, site.walls, registrability="geometry",
+        min_constraint_m=0.1, max_range_m=30.0, ground=(site, xy, 0.5, 1.0),
+    )  # fmt: skip
