@@ -15,6 +15,8 @@ plan, and seconds for each connectivity model (``solve``: :func:`solve_network` 
 ``e2e``: plus the geometry, i.e. grid, exact visibility and pieces).
 
 ``--overlaps 30,34`` runs the given ``min_overlap_m`` values instead (issue 10's rows).
+``--no-excess-cut`` switches off the excess-length inequality (12) (``NetworkOptions.excess_cut``)
+for a before/after comparison; the ``excess LB`` column is its instant bound.
 
 Targets: campus solved to proven optimality in <= 20 s; block 30 m gap <= 5 % in 120 s;
 Helsinki 300 m gap <= 10 % in 300 s; a first plan in <= 5 s; the MILP never uses more
@@ -46,7 +48,7 @@ from planner.site.model import Site, load_site
 
 HEADERS = (
     "site", "min overlap", "cands before/after", "pieces before/after", "greedy", "model",
-    "status", "MILP", "bound", "cover LB", "gap %", "first plan s", "solve s", "e2e s",
+    "status", "MILP", "bound", "excess LB", "cover LB", "gap %", "first plan s", "solve s", "e2e s",
     "max conn. overlap",
 )  # fmt: skip
 
@@ -71,6 +73,10 @@ def _print_progress(p: NetworkProgress) -> None:
         )
 
 
+#: ``NetworkOptions.excess_cut`` for every row (``--no-excess-cut`` sets it to false).
+EXCESS_CUT = [True]
+
+
 def solve(
     problem: CoverProblem, model: str, time_limit_s: float, seed: int, verbose: bool = False
 ) -> NetworkResult:
@@ -80,6 +86,7 @@ def solve(
         connectivity_model=model if conn else "cuts",
         time_limit_s=time_limit_s,
         seed=seed,
+        excess_cut=EXCESS_CUT[0],
         on_progress=_print_progress if verbose else None,
     )
     res = solve_network(problem, opts)
@@ -108,6 +115,7 @@ def row(name: str, label: str, model: str, res: NetworkResult, geometry_s: float
         res.status,
         "-" if res.objective is None else res.objective,
         "-" if math.isinf(res.bound) else f"{res.bound:.0f}",
+        size.get("excess_bound", "-"),
         size.get("cover_bound", "-"),
         gap,
         size.get("first_plan_s", "-"),
@@ -174,7 +182,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--verbose", action="store_true", help="print every better plan/bound and the plan rows"
     )
+    ap.add_argument(
+        "--no-excess-cut", action="store_true", help="without the excess-length inequality (12)"
+    )
     args = ap.parse_args(argv)
+    EXCESS_CUT[0] = not args.no_excess_cut
     rows: list[list] = []
     for name in args.sites.split(","):
         overlaps = [float(v) for v in args.overlaps.split(",") if v]

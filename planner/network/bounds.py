@@ -7,7 +7,41 @@ Both are valid for the connected problem too: a connected cover is a cover.
 - :func:`cover_bound`: the plain set cover (1)-(4) of the (connectivity-presolved) problem,
   solved by SCIP within a time limit: its optimum, or its dual bound (at least the LP bound of
   the cover once the root LP is solved). Presolve keeps the connected optimum, so the plain cover
-  of the reduced problem is a relaxation of the original connected problem.
+  of the reduced problem is a relaxation of the original connected problem. When the reduced
+  problem carries the excess-length row (12) (``Presolved.excess``) it is kept: the cover
+  (1)-(4) plus (12) is still a relaxation of the connected problem.
+- :func:`excess_row`: the excess-length inequality (12) for connected covers, and
+  :func:`excess_bound`, the fewest candidates that can satisfy (12) alone (instant).
+
+The excess-length inequality (12)
+---------------------------------
+Let ``V_i`` be the wall candidate ``i`` scans (every wall, targets or not), ``s_i = |V_i|``,
+and for a chosen set ``S`` (``|S| = k``) let ``c(p)`` be the number of chosen candidates that
+scan wall point ``p``. The problem's merged pieces partition the scanned walls and a candidate
+scans a piece wholly or not at all (:mod:`planner.coverage.pieces`), so with ``S`` the
+candidates x pieces incidence and ``len`` the piece lengths, ``s_i = (S len)_i`` and
+``|V_i ∩ V_j| = (S diag(len) Sᵀ)_ij`` exactly. Then
+
+``Σ_{i∈S} s_i − |∪_{i∈S} V_i| = ∫ (c(p) − 1)_+ dp``.
+
+If ``S`` is connected in the overlap graph, take a spanning tree ``T`` of ``G[S]``. At a point
+``p`` the tree edges whose both ends scan ``p`` form a forest on the ``c(p)`` candidates that
+scan it, so there are at most ``c(p) − 1`` of them; integrating,
+``Σ_{(i,j)∈T} |V_i ∩ V_j| <= ∫ (c(p) − 1)_+ dp``. Every edge shares at least
+``L' = min(min_overlap_m, min over edges of |V_i ∩ V_j|)`` (``L' = min_overlap_m`` when
+``overlap_m`` is the exact shared length, as built by :mod:`planner.coverage.pieces`; the
+minimum guards hand-written problems; an edge set thinned by ``registrability="geometry"``
+only raises it), and ``T`` has ``k − 1`` edges. Every solution scans every target piece wholly,
+so ``|∪ V_i| >= W``, the total length of the target pieces (all of their length, not only
+the part on target walls). Hence ``Σ_{i∈S} s_i − W >= (k − 1) L'``, i.e.
+
+(12) ``Σ_i (s_i − L') x_i >= W − L'``
+
+(for ``k = 1`` it reads ``s_i >= W``, true for a single-candidate cover). On a reduced problem
+(:mod:`planner.network.presolve`) ``W`` is taken over the *original* targets: every solution of
+the reduced problem (forced candidates included, pieces dropped by P1-P3 still covered, graph
+restricted to the kept candidates) is a connected cover of the original problem, and the kept
+candidates' ``s_i`` are their own, unchanged scans.
 """
 
 from __future__ import annotations
@@ -15,12 +49,14 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 
+import numba
 import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
 from planner.network.lp import build_cuts_model
-from planner.network.presolve import Presolved
+from planner.network.presolve import ExcessRow, Presolved
+from planner.network.problem import CoverProblem
 from planner.network.scip import MilpSettings, solve_milp
 
 
@@ -78,6 +114,7 @@ def cover_bound(
         adjacency=None,
         connectivity=False,
         stats={},
+        excess=pre.excess,  # (12) holds for every connected cover: still a relaxation
     )
     built = build_cuts_model(plain, ub, hint)
     out = solve_milp(
@@ -90,3 +127,93 @@ def cover_bound(
     if math.isfinite(out.dual_bound):
         return float(math.ceil(out.dual_bound - 1e-6)), None
     return -math.inf, None
+
+
+#: Slack subtracted from the right-hand side of (12), metres (rounding of float sums).
+EXCESS_SLACK_M = 1e-6
+
+
+@numba.njit(cache=True)
+def _edge_shared(
+    indptr: NDArray[np.int32],
+    indices: NDArray[np.int32],
+    length: NDArray[np.float64],
+    eu: NDArray[np.int64],
+    ev: NDArray[np.int64],
+) -> float:
+    """Smallest ``Σ len`` over the pieces both ends of an edge scan (sorted CSR rows)."""
+    best = np.inf
+    for e in range(eu.shape[0]):
+        a, a_end = indptr[eu[e]], indptr[eu[e] + 1]
+        b, b_end = indptr[ev[e]], indptr[ev[e] + 1]
+        shared = 0.0
+        while a < a_end and b < b_end:
+            ia, ib = indices[a], indices[b]
+            if ia == ib:
+                shared += length[ia]
+                a += 1
+                b += 1
+            elif ia < ib:
+                a += 1
+            else:
+                b += 1
+        best = min(best, shared)
+    return best
+
+
+def excess_row(problem: CoverProblem, pre: Presolved) -> ExcessRow:
+    """The excess-length row (12) (module docstring) for the reduced problem ``pre``.
+
+    Parameters
+    ----------
+    problem : CoverProblem
+        The original problem ``pre`` was reduced from (its pieces give ``s_i`` and ``W``).
+    pre : Presolved
+        Presolved with connectivity (its overlap graph gives ``L'``).
+
+    Returns
+    -------
+    ExcessRow
+        Coefficients over ``pre``'s candidates and the right-hand side, metres.
+    """
+    scan = sp.csr_matrix(problem.scan[pre.rows], dtype=bool)
+    scan.sort_indices()
+    length = np.asarray(problem.piece_length_m, np.float64)
+    s = np.asarray(scan.astype(np.float64) @ length).ravel()
+    w = float(length[problem.targets].sum())
+    edges = sp.triu(pre.graph(), k=1).tocoo()
+    shared = _edge_shared(
+        scan.indptr.astype(np.int32),
+        scan.indices.astype(np.int32),
+        length,
+        edges.row.astype(np.int64),
+        edges.col.astype(np.int64),
+    )
+    lp = float(min(problem.min_overlap_m, shared))  # L' (inf without edges: k = 1 only)
+    if not math.isfinite(lp):
+        lp = 0.0  # no edge: only one-candidate solutions, s_i >= W
+    # 1 um of slack on the right-hand side: s and W are sums of float lengths
+    return ExcessRow(coef_m=s - lp, rhs_m=w - lp - EXCESS_SLACK_M, overlap_m=lp)
+
+
+def excess_bound(row: ExcessRow, forced: NDArray[np.bool_]) -> int:
+    """Fewest candidates (the forced ones included) whose coefficients in (12) reach its side.
+
+    The forced candidates count with their coefficients, then the largest others are added
+    one by one: a relaxation of (12) alone, so a lower bound on every connected cover.
+
+    Returns
+    -------
+    int
+        The bound (the number of candidates when even all of them do not reach it: then no
+        connected cover exists, and the caller's other checks say so).
+    """
+    forced = np.asarray(forced, bool)
+    need = row.rhs_m - float(row.coef_m[forced].sum())
+    count = int(forced.sum())
+    if need <= 1e-9:
+        return count
+    rest = np.sort(row.coef_m[~forced])[::-1]
+    reach = np.cumsum(rest)
+    j = int(np.searchsorted(reach, need - 1e-9))  # first prefix with sum >= need
+    return count + min(j + 1, len(rest))

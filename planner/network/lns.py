@@ -112,6 +112,7 @@ def _sub_problem(pre: Presolved, fixed: NDArray[np.int64], free: NDArray[np.int6
         adjacency=pre.graph()[sub][:, sub].tocsr(),
         connectivity=True,
         stats={},
+        excess=None if pre.excess is None else pre.excess.restrict(sub),  # (12) still holds
     )
 
 

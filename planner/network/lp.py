@@ -119,13 +119,16 @@ def initial_pieces(pre: Presolved) -> NDArray[np.int64]:
 def _base_rows(
     lp: LpBuilder, pre: Presolved, x: NDArray[np.int64], ub: int, pieces: NDArray[np.int64]
 ) -> None:
-    """The initial rows of (2) (``pieces``) and (4)."""
+    """The initial rows of (2) (``pieces``), (4) and, when ``pre.excess`` is set, (12)."""
     m = pre.n_candidates
     csc = pre.cover.tocsc()[:, pieces]
     q = csc.shape[1]
     piece = np.repeat(np.arange(q), np.diff(csc.indptr))
     lp.add_rows(piece, x[csc.indices], 1.0, n_rows=q, lb=1.0, ub=math.inf)  # (2)
     lp.add_rows(np.zeros(m, np.int64), x, 1.0, n_rows=1, lb=-math.inf, ub=float(ub))  # (4)
+    if pre.excess is not None:  # (12) Σ (s_i − L') x_i >= W − L'
+        ex = pre.excess
+        lp.add_rows(np.zeros(m, np.int64), x, ex.coef_m, n_rows=1, lb=ex.rhs_m, ub=math.inf)
 
 
 def _x_vars(lp: LpBuilder, pre: Presolved) -> NDArray[np.int64]:

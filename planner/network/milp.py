@@ -93,13 +93,27 @@ the default); ``"all"`` adds (9) and separates at tree nodes too. Both are separ
 max-flow on the support graph (:mod:`planner.network.separation`; measured in the README's
 method notes: (11) at the root raised the block's bound, (9) did not).
 
-Reported bounds: ``bound`` is the largest of the forced count, the packing bound, the plain
-cover's bound and SCIP's dual bound rounded up (the objective is an integer),
+*Excess length* (both models, and the plain-cover bound; ``NetworkOptions.excess_cut``, on by
+default). With ``s_i`` the wall length candidate ``i`` scans (every wall), ``W`` the length of
+the target pieces and ``L'`` the smallest shared length of an edge (``= min_overlap_m`` for
+exact overlaps):
+
+(12) ``Σ_{p∈V} (s_p − L') x_p >= W − L'``
+
+A connected chosen set of ``k`` nodes has a spanning tree of ``k − 1`` edges sharing ``>= L'``
+each, and the tree edges between the candidates that scan one wall point form a forest, so the
+doubly scanned length ``Σ s_p − |∪ V_p|`` is at least ``(k − 1) L'``; ``|∪ V_p| >= W``. Full
+proof, and why it holds on the reduced problem, in :mod:`planner.network.bounds`.
+
+Reported bounds: ``bound`` is the largest of the forced count, the packing bound, the instant
+bound of (12) alone, the plain cover's bound and SCIP's dual bound rounded up (the objective is
+an integer),
 ``gap = (objective − bound) / objective``; status ``optimal`` iff ``gap == 0``.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 
@@ -108,7 +122,7 @@ import scipy.sparse as sp
 from numpy.typing import NDArray
 
 from planner.errors import ParameterError, SolverError
-from planner.network.bounds import cover_bound, packing_bound
+from planner.network.bounds import cover_bound, excess_bound, excess_row, packing_bound
 from planner.network.check import check_solution, connected_rows
 from planner.network.connectivity import (
     ConnectivityReport,
@@ -530,9 +544,19 @@ def solve_network(problem: CoverProblem, options: NetworkOptions) -> NetworkResu
             deadline=run.deadline,
         )
         run.size.update(pre.stats)
+        if run.conn and options.excess_cut:
+            pre = _with_excess(run, problem, pre)
         _solve_reduced(run, pre)
     run.lstar = lstar
     return run.finish()
+
+
+def _with_excess(run: _Run, problem: CoverProblem, pre: Presolved) -> Presolved:
+    """``pre`` carrying the excess-length row (12); its instant bound raises ``bound``."""
+    row = excess_row(problem, pre)
+    run.size["excess_bound"] = excess_bound(row, pre.forced)
+    run.raise_bound(run.size["excess_bound"], "presolve")
+    return dataclasses.replace(pre, excess=row)
 
 
 def _packing(problem: CoverProblem, scanners: sp.csc_matrix) -> int:

@@ -82,6 +82,10 @@ class NetworkOptions:
         Separation on LP points by max-flow (cut model only): ``"groups"`` (default: the
         anchor-to-anchor cuts (11) at the root LP), ``"all"`` ((11) and (9), at the root and
         a few rounds per tree node) or ``"none"``; see the README's method notes.
+    excess_cut : bool
+        Add the excess-length inequality (12) (connectivity only) to the connected models and
+        to the plain-cover bound, and report its instant bound; see
+        :mod:`planner.network.bounds` and the README's method notes.
     progress : callable, optional
         ``progress(message, fraction_or_None)`` is called at each stage (text for a CLI).
     on_progress : callable, optional
@@ -101,12 +105,13 @@ class NetworkOptions:
     presolve: bool = True
     lns: bool = True
     fractional_cuts: str = "groups"
+    excess_cut: bool = True
     progress: Progress | None = None
     on_progress: Callable[[NetworkProgress], None] | None = None
     stop: Callable[[], bool] | None = None
 
     def __post_init__(self) -> None:
-        for name in ("connectivity", "presolve", "lns"):
+        for name in ("connectivity", "presolve", "lns", "excess_cut"):
             if not isinstance(getattr(self, name), bool):
                 raise ParameterError(f"{name} must be true or false, got {getattr(self, name)!r}.")
         if self.fractional_cuts not in FRACTIONAL_CUTS:
@@ -159,7 +164,9 @@ class NetworkResult:
     model_size : dict
         ``candidates_before/after``, ``pieces_before/after`` (target pieces),
         ``edges_before/after`` (overlap-graph edges), ``fixed`` (forced candidates), ``rounds``
-        and ``seconds`` of presolve; ``packing_bound``, ``cover_bound`` (plain cover);
+        and ``seconds`` of presolve; ``packing_bound``, ``excess_bound`` (the fewest
+        candidates meeting (12) alone, with ``excess_cut``), ``cover_bound`` (plain cover, with
+        (12) when ``excess_cut``);
         ``lns_steps``/``lns_improvements``; ``first_plan_s`` (seconds to the first plan);
         when a MILP ran, its initial ``variables`` and ``constraints`` and the rows/cuts the
         callback added (``lazy_rows``, ``lazy_cuts``, ``user_cuts``, ``fractional_cuts``,

@@ -100,6 +100,37 @@ _NO_SCANNER = (
 
 
 @dataclass(frozen=True, slots=True, eq=False)
+class ExcessRow:
+    """The excess-length inequality (12) of :mod:`planner.network.milp` on a reduced problem.
+
+    ``Σ_i coef_m[i] · x_i >= rhs_m`` over the reduced problem's candidates; built by
+    :func:`planner.network.bounds.excess_row` (proof there).
+
+    Attributes
+    ----------
+    coef_m : ndarray, shape (m,)
+        ``s_i − L'``: wall length candidate ``i`` scans (every wall) minus the guaranteed
+        overlap ``L'`` of an edge, metres (may be negative).
+    rhs_m : float
+        ``W − L'``: wall length every solution scans minus ``L'``, metres.
+    overlap_m : float
+        ``L'``, metres: the smallest shared scanned length of an edge (never above
+        ``min_overlap_m``).
+    """
+
+    coef_m: NDArray[np.float64]
+    rhs_m: float
+    overlap_m: float
+
+    def restrict(self, rows: NDArray[np.int64]) -> ExcessRow:
+        """The row on the candidates ``rows`` (local indices) of a sub-problem.
+
+        Valid for every sub-problem whose solutions are solutions of this one (LNS steps).
+        """
+        return ExcessRow(coef_m=self.coef_m[rows], rhs_m=self.rhs_m, overlap_m=self.overlap_m)
+
+
+@dataclass(frozen=True, slots=True, eq=False)
 class Presolved:
     """The reduced problem.
 
@@ -122,6 +153,9 @@ class Presolved:
     stats : dict
         ``candidates_before/after``, ``pieces_before/after``, ``edges_before/after``,
         ``fixed`` (forced candidates after presolve), ``rounds``, ``seconds``.
+    excess : ExcessRow or None
+        The excess-length row (12) when the connected models should carry it
+        (:func:`planner.network.bounds.excess_row`); ``None``: not used.
     """
 
     rows: NDArray[np.int64]
@@ -132,6 +166,7 @@ class Presolved:
     adjacency: sp.csr_matrix | None
     connectivity: bool
     stats: dict[str, float | int]
+    excess: ExcessRow | None = None
 
     @property
     def n_candidates(self) -> int:

@@ -1,0 +1,228 @@
+"""Tests of the excess-length inequality (12) (planner.network.bounds.excess_row/excess_bound).
+
+Known answers: the cycle of ``n`` candidates (hand-worked LP values below). Validity: the row
+holds for every connected cover of small random instances, enumerated (also on the reduced
+problem); the optimum and every reported bound agree with exhaustive search with (12) on,
+including instances whose connected optimum is well above the plain one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+from scipy.optimize import linprog
+from test_network import exhaustive_optimum, random_problem
+from test_network_scale import FAR_SEEDS, _far_above, _presolved, strip_problem
+
+from planner.network.bounds import excess_bound, excess_row
+from planner.network.milp import NetworkOptions, solve_network
+from planner.network.presolve import ExcessRow, Presolved, presolve
+from planner.network.problem import CoverProblem, problem_from_matrix
+
+
+def cycle(n: int, piece_m: float = 4.0) -> CoverProblem:
+    """``n`` candidates on a cycle; candidate ``i`` scans target pieces ``i`` and ``i + 1 mod n``.
+
+    Every piece is ``piece_m`` long and ``min_overlap_m = piece_m``, so the overlap graph is the
+    cycle itself (neighbours share exactly one piece, ``L``).
+    """
+    scan = np.zeros((n, n), bool)
+    for i in range(n):
+        scan[i, i] = scan[i, (i + 1) % n] = True
+    return problem_from_matrix(scan, np.full(n, piece_m), min_overlap_m=piece_m)
+
+
+def root_lp(pre: Presolved, row: ExcessRow | None) -> float:
+    """LP of every cover row (2) with the forced bounds (3), and (12) when ``row`` is given."""
+    m, q = pre.cover.shape
+    a = -sp.csr_matrix(pre.cover.T, dtype=float)
+    b = -np.ones(q)
+    if row is not None:
+        a = sp.vstack([a, sp.csr_matrix(-row.coef_m[None])]).tocsr()
+        b = np.r_[b, -row.rhs_m]
+    bounds = np.stack([pre.forced.astype(float), np.ones(m)], 1)
+    res = linprog(np.ones(m), A_ub=a, b_ub=b, bounds=bounds, method="highs")
+    assert res.status == 0
+    return float(res.fun)
+
+
+def connected_cover_masks(problem: CoverProblem) -> list[np.ndarray]:
+    """Every connected cover (pins included) as a sorted row array, by enumeration (n <= 12).
+
+    Bit masks over the candidates: targets scanned, overlap-graph neighbours, and a flood fill
+    for connectivity (written here, independent of the planner's checks).
+    """
+    n = problem.n_candidates
+    scan = sp.csr_matrix(problem.scan)[:, problem.targets]
+    cover = [sum(1 << int(j) for j in scan[i].indices) for i in range(n)]
+    full = (1 << len(problem.targets)) - 1
+    nb = [0] * n
+    for a, b in problem.edges():
+        nb[a] |= 1 << int(b)
+        nb[b] |= 1 << int(a)
+    pins = sum(1 << int(p) for p in problem.pinned)
+    out = []
+    for mask in range(1, 1 << n):
+        if mask & pins != pins:
+            continue
+        members = [i for i in range(n) if mask >> i & 1]
+        got = 0
+        for i in members:
+            got |= cover[i]
+        if got != full:
+            continue
+        seen = frontier = mask & -mask
+        while frontier:
+            new = 0
+            for i in range(n):
+                if frontier >> i & 1:
+                    new |= nb[i]
+            frontier = new & mask & ~seen
+            seen |= frontier
+        if seen == mask:
+            out.append(np.array(members, np.int64))
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# Known answers
+# ---------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("n", [5, 7, 8])
+def test_cycle_lp_bound_rises_to_the_connected_optimum(n: int) -> None:
+    """The cycle of ``n`` candidates, pieces of length ``ℓ = L``.
+
+    Plain cover: each piece is scanned by two candidates, so ``x_i = 1/2`` satisfies every
+    cover row (2) and the LP optimum is ``n / 2`` (summing the ``n`` rows gives
+    ``2 Σ x >= n``). Connected covers are paths of the cycle; a path of ``k`` nodes scans
+    ``k + 1`` pieces, so the connected optimum is ``n − 1``. (12): ``s_i = 2ℓ``, ``L' = ℓ``,
+    ``W = nℓ``, so ``Σ (2ℓ − ℓ) x_i >= nℓ − ℓ``, i.e. ``Σ x >= n − 1``; ``x_i = (n − 1)/n``
+    satisfies the cover rows (``2(n − 1)/n >= 1``), so the LP with (12) is exactly ``n − 1``,
+    the connected optimum, and (12) alone already gives the bound ``n − 1``.
+    """
+    problem = cycle(n)
+    pre = _presolved(problem)
+    assert pre.n_candidates == n and not pre.forced.any()
+    row = excess_row(problem, pre)
+    np.testing.assert_allclose(row.coef_m, 4.0)
+    assert row.overlap_m == 4.0
+    assert row.rhs_m == pytest.approx(4.0 * (n - 1))
+    assert root_lp(pre, None) == pytest.approx(n / 2)
+    assert root_lp(pre, row) == pytest.approx(n - 1, abs=1e-5)
+    assert excess_bound(row, pre.forced) == n - 1
+    assert exhaustive_optimum(problem, connectivity=True) == n - 1
+    res = solve_network(problem, NetworkOptions(time_limit_s=20))
+    assert res.status == "optimal" and res.objective == n - 1 == res.bound
+    assert res.model_size["excess_bound"] == n - 1
+    off = solve_network(problem, NetworkOptions(time_limit_s=20, excess_cut=False))
+    assert off.objective == n - 1 and "excess_bound" not in off.model_size
+
+
+def test_inflated_overlap_does_not_inflate_the_row() -> None:
+    # overlap_m written by hand twice the shared piece length: the edges pass min_overlap_m = 8,
+    # but a tree edge is only guaranteed the 4 m the pieces share, so L' = 4.
+    base = cycle(6)
+    problem = dataclasses.replace(base, overlap_m=(2.0 * base.overlap_m).tocsr(), min_overlap_m=8.0)
+    pre = _presolved(problem)
+    row = excess_row(problem, pre)
+    assert row.overlap_m == 4.0
+    assert excess_bound(row, pre.forced) == 5 == exhaustive_optimum(problem, connectivity=True)
+
+
+def test_excess_bound_by_hand() -> None:
+    row = ExcessRow(coef_m=np.array([5.0, 1.0, 3.0, -2.0, 2.0]), rhs_m=9.0, overlap_m=1.0)
+    none = np.zeros(5, bool)
+    assert excess_bound(row, none) == 3  # 5 + 3 = 8 < 9, + 2 = 10
+    forced = none.copy()
+    forced[3] = True  # forced with a negative coefficient: need 11 from the others
+    assert excess_bound(row, forced) == 1 + 4  # 5 + 3 + 2 + 1 = 11
+    forced[:] = False
+    forced[[0, 2]] = True
+    assert excess_bound(row, forced) == 3  # 8 forced, + 2
+    assert excess_bound(ExcessRow(np.array([1.0]), 5.0, 1.0), np.zeros(1, bool)) == 1
+
+
+# ---------------------------------------------------------------------------------------------
+# Validity against enumeration and exhaustive search
+# ---------------------------------------------------------------------------------------------
+
+
+def _row_holds(problem: CoverProblem, pre: Presolved, row: ExcessRow) -> int:
+    """Check (12) on every connected cover that is a solution of ``pre``; returns how many."""
+    pos = np.full(problem.n_candidates, -1, np.int64)
+    pos[pre.rows] = np.arange(pre.n_candidates)
+    checked = 0
+    for rows in connected_cover_masks(problem):
+        local = pos[rows]
+        if np.any(local < 0) or not np.all(np.isin(np.flatnonzero(pre.forced), local)):
+            continue  # not a solution of the reduced problem
+        assert row.coef_m[local].sum() >= row.rhs_m - 1e-9, rows
+        checked += 1
+    return checked
+
+
+def _feasible(problem: CoverProblem) -> bool:
+    return exhaustive_optimum(problem, connectivity=True) is not None
+
+
+#: Random geometric instances (``random_problem``, min overlap 2 m) with a connected cover.
+RANDOM_SEEDS = [s for s in range(40) if _feasible(random_problem(s, min_overlap_m=2.0))][:4]
+#: Strip instances (relays needed) with a connected cover.
+STRIP_SEEDS = [s for s in range(30) if _feasible(strip_problem(s))][:6]
+
+
+def _validity_instances() -> list[CoverProblem]:
+    out = [random_problem(s, min_overlap_m=2.0, pinned=s % 2 == 0) for s in RANDOM_SEEDS]
+    return out + [strip_problem(s) for s in STRIP_SEEDS]
+
+
+def test_there_are_enough_validity_instances() -> None:
+    assert len(RANDOM_SEEDS) >= 3 and len(STRIP_SEEDS) >= 5
+
+
+@pytest.mark.parametrize("k", range(10))
+def test_row_holds_for_every_connected_cover(k: int) -> None:
+    instances = _validity_instances()
+    if k >= len(instances):
+        pytest.skip("fewer instances")
+    problem = instances[k]
+    if not _feasible(problem):
+        pytest.skip("the pin makes it infeasible")
+    full = presolve(problem, connectivity=True, enabled=False)
+    assert _row_holds(problem, full, excess_row(problem, full)) > 0
+    pre = _presolved(problem)  # reduced: forced rows, dropped pieces and candidates
+    assert _row_holds(problem, pre, excess_row(problem, pre)) > 0
+
+
+@pytest.mark.parametrize("seed", FAR_SEEDS[:4])
+def test_row_holds_far_above_the_plain_optimum(seed: int) -> None:
+    problem = _far_above(seed)
+    assert problem is not None
+    pre = _presolved(problem)
+    assert _row_holds(problem, pre, excess_row(problem, pre)) > 0
+
+
+def _instances() -> list[CoverProblem]:
+    return _validity_instances() + [strip_problem(s) for s in FAR_SEEDS[:4]]
+
+
+@pytest.mark.parametrize("k", range(14))
+def test_optimum_and_bounds_match_exhaustive_search_with_the_row(k: int) -> None:
+    instances = _instances()
+    if k >= len(instances):
+        pytest.skip("fewer instances")
+    problem = instances[k]
+    expected = exhaustive_optimum(problem, connectivity=True)
+    if expected is None:
+        pytest.skip("the pin makes it infeasible")
+    res = solve_network(problem, NetworkOptions(time_limit_s=30))
+    assert res.status == "optimal" and res.objective == expected == res.bound
+    size = res.model_size
+    assert size.get("excess_bound", 0) <= expected  # absent when the greedy was proven at once
+    assert size.get("cover_bound") is None or size["cover_bound"] <= expected
+    quick = solve_network(problem, NetworkOptions(time_limit_s=0.05))  # the bound from what ran
+    assert quick.bound <= expected <= quick.objective
