@@ -28,10 +28,14 @@ If ``S`` is connected in the overlap graph, take a spanning tree ``T`` of ``G[S]
 ``p`` the tree edges whose both ends scan ``p`` form a forest on the ``c(p)`` candidates that
 scan it, so there are at most ``c(p) − 1`` of them; integrating,
 ``Σ_{(i,j)∈T} |V_i ∩ V_j| <= ∫ (c(p) − 1)_+ dp``. Every edge shares at least
-``L' = min(min_overlap_m, min over edges of |V_i ∩ V_j|)`` (``L' = min_overlap_m`` when
-``overlap_m`` is the exact shared length, as built by :mod:`planner.coverage.pieces`; the
-minimum guards hand-written problems; an edge set thinned by ``registrability="geometry"``
-only raises it), and ``T`` has ``k − 1`` edges. Every solution scans every target piece wholly,
+``L' = min(min_overlap_m, min over edges of |V_i ∩ V_j|)``, and ``T`` has ``k − 1`` edges.
+(``L' = min_overlap_m`` when ``overlap_m`` is the exact shared length, as
+:class:`~planner.network.problem.CoverProblem` documents and :mod:`planner.coverage.pieces`
+builds it; an edge set thinned by ``registrability="geometry"`` only raises the minimum. The
+minimum guards hand-written problems: it is taken over every edge when that costs at most
+``EXCESS_EDGE_WORK`` merge steps, else over ``EXCESS_SAMPLE`` random edges, so on a large
+problem a hand-written ``overlap_m`` above the shared piece length is caught only if it shows
+in that sample.) Every solution scans every target piece wholly,
 so ``|∪ V_i| >= W``, the total length of the target pieces (all of their length, not only
 the part on target walls). Hence ``Σ_{i∈S} s_i − W >= (k − 1) L'``, i.e.
 
@@ -131,6 +135,23 @@ def cover_bound(
 
 #: Slack subtracted from the right-hand side of (12), metres (rounding of float sums).
 EXCESS_SLACK_M = 1e-6
+#: ``L'`` of (12) is checked on every edge when the merges cost at most this many steps ...
+EXCESS_EDGE_WORK = 1e8
+#: ... else on this many random edges.
+EXCESS_SAMPLE = 20000
+
+
+@numba.njit(cache=True)
+def _row_length(
+    indptr: NDArray[np.int64], indices: NDArray[np.int64], length: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """``Σ len`` over each CSR row's pieces: the length each candidate scans."""
+    n = indptr.shape[0] - 1
+    out = np.zeros(n)
+    for i in range(n):
+        for k in range(indptr[i], indptr[i + 1]):
+            out[i] += length[indices[k]]
+    return out
 
 
 @numba.njit(cache=True)
@@ -179,21 +200,29 @@ def excess_row(problem: CoverProblem, pre: Presolved) -> ExcessRow:
     scan = sp.csr_matrix(problem.scan[pre.rows], dtype=bool)
     scan.sort_indices()
     length = np.asarray(problem.piece_length_m, np.float64)
-    s = np.asarray(scan.astype(np.float64) @ length).ravel()
+    s = _row_length(scan.indptr.astype(np.int64), scan.indices.astype(np.int64), length)
     w = float(length[problem.targets].sum())
-    edges = sp.triu(pre.graph(), k=1).tocoo()
+    eu, ev = _checked_edges(pre, np.diff(scan.indptr))
     shared = _edge_shared(
-        scan.indptr.astype(np.int32),
-        scan.indices.astype(np.int32),
-        length,
-        edges.row.astype(np.int64),
-        edges.col.astype(np.int64),
+        scan.indptr.astype(np.int32), scan.indices.astype(np.int32), length, eu, ev
     )
     lp = float(min(problem.min_overlap_m, shared))  # L' (inf without edges: k = 1 only)
     if not math.isfinite(lp):
         lp = 0.0  # no edge: only one-candidate solutions, s_i >= W
     # 1 um of slack on the right-hand side: s and W are sums of float lengths
     return ExcessRow(coef_m=s - lp, rhs_m=w - lp - EXCESS_SLACK_M, overlap_m=lp)
+
+
+def _checked_edges(
+    pre: Presolved, nnz: NDArray[np.int64]
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Edges ``(u, v)`` (local indices) on which ``L'`` is measured (module docstring)."""
+    edges = sp.triu(pre.graph(), k=1).tocoo()
+    eu, ev = edges.row.astype(np.int64), edges.col.astype(np.int64)
+    if float((nnz[eu] + nnz[ev]).sum()) <= EXCESS_EDGE_WORK:
+        return eu, ev
+    pick = np.sort(np.random.default_rng(0).choice(len(eu), EXCESS_SAMPLE, replace=False))
+    return eu[pick], ev[pick]
 
 
 def excess_bound(row: ExcessRow, forced: NDArray[np.bool_]) -> int:
