@@ -133,6 +133,29 @@ def test_inflated_overlap_does_not_inflate_the_row() -> None:
     assert excess_bound(row, pre.forced) == 5 == exhaustive_optimum(problem, connectivity=True)
 
 
+def test_wall_every_solution_scans_counts_in_w(monkeypatch: pytest.MonkeyPatch) -> None:
+    # The cycle of 6 (4 m pieces) plus two non-target pieces: P (2 m) scanned by 0 and 1, the
+    # only scanners of target piece 1, so every solution scans P; Q (3 m) scanned by 0 and 2,
+    # which no target's scanners all see. W = 6 * 4 + 2 = 26, L' = 4.
+    n = 6
+    scan = np.zeros((n, n + 2), bool)
+    for i in range(n):
+        scan[i, i] = scan[i, (i + 1) % n] = True
+    scan[[0, 1], n] = True
+    scan[[0, 2], n + 1] = True
+    target = np.r_[np.ones(n, bool), False, False]
+    lengths = np.r_[np.full(n, 4.0), 2.0, 3.0]
+    problem = problem_from_matrix(scan, lengths, target=target, min_overlap_m=4.0)
+    pre = _presolved(problem)
+    assert pre.n_candidates == n
+    row = excess_row(problem, pre)
+    assert row.rhs_m == pytest.approx(26.0 - 4.0)
+    np.testing.assert_allclose(row.coef_m, [4.0 + 2 + 3, 4.0 + 2, 4.0 + 3, 4.0, 4.0, 4.0])
+    assert _row_holds(problem, pre, row) > 0
+    monkeypatch.setattr("planner.network.bounds.EXCESS_MUST_WORK", -1.0)  # no budget: W only
+    assert excess_row(problem, pre).rhs_m == pytest.approx(24.0 - 4.0)
+
+
 def test_excess_bound_by_hand() -> None:
     row = ExcessRow(coef_m=np.array([5.0, 1.0, 3.0, -2.0, 2.0]), rhs_m=9.0, overlap_m=1.0)
     none = np.zeros(5, bool)

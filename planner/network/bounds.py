@@ -37,7 +37,10 @@ minimum guards hand-written problems: it is taken over every edge when that cost
 problem a hand-written ``overlap_m`` above the shared piece length is caught only if it shows
 in that sample.) Every solution scans every target piece wholly,
 so ``|∪ V_i| >= W``, the total length of the target pieces (all of their length, not only
-the part on target walls). Hence ``Σ_{i∈S} s_i − W >= (k − 1) L'``, i.e.
+the part on target walls) plus that of every other piece that is scanned by each scanner of
+some remaining target (every solution holds one of them: the piece is scanned whatever the
+solution; found for the rarest targets first within a work budget, and any subset of these
+pieces keeps the bound valid). Hence ``Σ_{i∈S} s_i − W >= (k − 1) L'``, i.e.
 
 (12) ``Σ_i (s_i − L') x_i >= W − L'``
 
@@ -135,10 +138,13 @@ def cover_bound(
 
 #: Slack subtracted from the right-hand side of (12), metres (rounding of float sums).
 EXCESS_SLACK_M = 1e-6
+#: Steps (binary searches) spent on the pieces every solution scans besides the targets,
+#: rarest targets first; what is found by then is used (any subset keeps (12) valid).
+EXCESS_MUST_WORK = 1e7
 #: ``L'`` of (12) is checked on every edge when the merges cost at most this many steps ...
-EXCESS_EDGE_WORK = 1e8
+EXCESS_EDGE_WORK = 3e7
 #: ... else on this many random edges.
-EXCESS_SAMPLE = 20000
+EXCESS_SAMPLE = 5000
 
 
 @numba.njit(cache=True)
@@ -152,6 +158,55 @@ def _row_length(
         for k in range(indptr[i], indptr[i + 1]):
             out[i] += length[indices[k]]
     return out
+
+
+@numba.njit(cache=True)
+def _always_scanned(
+    indptr: NDArray[np.int64],
+    indices: NDArray[np.int64],
+    t_ptr: NDArray[np.int64],
+    t_who: NDArray[np.int64],
+    known: NDArray[np.bool_],
+    order: NDArray[np.int64],
+    work: float,
+) -> NDArray[np.bool_]:
+    """Pieces in the scan of every scanner of some target (CSR scan rows and target scanners,
+    both with sorted indices), other than ``known`` ones: the rarest row's pieces not known
+    yet, filtered by binary search (pieces found are known for the later targets). Targets in
+    ``order``; stops after about ``work`` steps (a subset of the answer: still valid)."""
+    out = known.copy()
+    steps = 0.0
+    for t in order:
+        if steps > work:
+            break
+        who = t_who[t_ptr[t] : t_ptr[t + 1]]
+        if who.shape[0] == 0:
+            continue
+        first = who[0]
+        for u in who:
+            if indptr[u + 1] - indptr[u] < indptr[first + 1] - indptr[first]:
+                first = u
+        cand = indices[indptr[first] : indptr[first + 1]].copy()
+        k = 0
+        for c in range(cand.shape[0]):
+            if not out[cand[c]]:
+                cand[k] = cand[c]
+                k += 1
+        for u in who:
+            if u == first or k == 0:
+                continue
+            row = indices[indptr[u] : indptr[u + 1]]
+            steps += k
+            kept = 0
+            for c in range(k):
+                j = np.searchsorted(row, cand[c])
+                if j < row.shape[0] and row[j] == cand[c]:
+                    cand[kept] = cand[c]
+                    kept += 1
+            k = kept
+        for c in range(k):
+            out[cand[c]] = True
+    return out & ~known
 
 
 @numba.njit(cache=True)
@@ -202,6 +257,22 @@ def excess_row(problem: CoverProblem, pre: Presolved) -> ExcessRow:
     length = np.asarray(problem.piece_length_m, np.float64)
     s = _row_length(scan.indptr.astype(np.int64), scan.indices.astype(np.int64), length)
     w = float(length[problem.targets].sum())
+    if pre.cover.shape[1]:  # pieces scanned by every scanner of some remaining target
+        scanners = sp.csc_matrix(pre.cover)
+        scanners.sort_indices()
+        in_w = np.zeros(scan.shape[1], bool)
+        in_w[problem.targets] = True  # already in W
+        rare = np.argsort(np.diff(scanners.indptr), kind="stable").astype(np.int64)
+        must = _always_scanned(
+            scan.indptr.astype(np.int64),
+            scan.indices.astype(np.int64),
+            scanners.indptr.astype(np.int64),
+            scanners.indices.astype(np.int64),
+            in_w,
+            rare,
+            EXCESS_MUST_WORK,
+        )
+        w += float(length[must].sum())
     eu, ev = _checked_edges(pre, np.diff(scan.indptr))
     shared = _edge_shared(
         scan.indptr.astype(np.int32), scan.indices.astype(np.int32), length, eu, ev
