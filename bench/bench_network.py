@@ -15,8 +15,9 @@ plan, and seconds for each connectivity model (``solve``: :func:`solve_network` 
 ``e2e``: plus the geometry, i.e. grid, exact visibility and pieces).
 
 ``--overlaps 30,34`` runs the given ``min_overlap_m`` values instead (issue 10's rows).
-``--no-excess-cut`` switches off the excess-length inequality (12) (``NetworkOptions.excess_cut``)
-for a before/after comparison; the ``excess LB`` column is its instant bound.
+``--excess-cut none|bound|model`` sets ``NetworkOptions.excess_cut`` (the excess-length
+inequality (12); default ``bound``) for before/after comparisons; the ``excess LB`` column is
+its instant bound.
 
 Targets: campus solved to proven optimality in <= 20 s; block 30 m gap <= 5 % in 120 s;
 Helsinki 300 m gap <= 10 % in 300 s; a first plan in <= 5 s; the MILP never uses more
@@ -36,6 +37,7 @@ from _common import HELSINKI, SAMPLES, helsinki_bbox, table
 from planner.coverage.pieces import cover_problem
 from planner.network.milp import (
     CONNECTIVITY_MODELS,
+    EXCESS_CUTS,
     NetworkOptions,
     NetworkProgress,
     NetworkResult,
@@ -73,8 +75,8 @@ def _print_progress(p: NetworkProgress) -> None:
         )
 
 
-#: ``NetworkOptions.excess_cut`` for every row (``--no-excess-cut`` sets it to false).
-EXCESS_CUT = [True]
+#: ``NetworkOptions.excess_cut`` for every row (``--excess-cut``).
+EXCESS_CUT = ["bound"]
 
 
 def solve(
@@ -183,10 +185,13 @@ def main(argv: list[str] | None = None) -> int:
         "--verbose", action="store_true", help="print every better plan/bound and the plan rows"
     )
     ap.add_argument(
-        "--no-excess-cut", action="store_true", help="without the excess-length inequality (12)"
+        "--excess-cut",
+        default="bound",
+        choices=EXCESS_CUTS,
+        help="use of the excess-length inequality (12) (NetworkOptions.excess_cut)",
     )
     args = ap.parse_args(argv)
-    EXCESS_CUT[0] = not args.no_excess_cut
+    EXCESS_CUT[0] = args.excess_cut
     rows: list[list] = []
     for name in args.sites.split(","):
         overlaps = [float(v) for v in args.overlaps.split(",") if v]

@@ -291,6 +291,8 @@ def test_default_model_is_valid() -> None:
         {"lns": "yes"},
         {"fractional_cuts": "some"},
         {"fractional_cuts": True},
+        {"excess_cut": True},
+        {"excess_cut": "all"},
     ],
 )
 def test_options_are_validated(kwargs: dict) -> None:

@@ -118,7 +118,7 @@ def test_cycle_lp_bound_rises_to_the_connected_optimum(n: int) -> None:
     res = solve_network(problem, NetworkOptions(time_limit_s=20))
     assert res.status == "optimal" and res.objective == n - 1 == res.bound
     assert res.model_size["excess_bound"] == n - 1
-    off = solve_network(problem, NetworkOptions(time_limit_s=20, excess_cut=False))
+    off = solve_network(problem, NetworkOptions(time_limit_s=20, excess_cut="none"))
     assert off.objective == n - 1 and "excess_bound" not in off.model_size
 
 
@@ -233,8 +233,9 @@ def _instances() -> list[CoverProblem]:
     return _validity_instances() + [strip_problem(s) for s in FAR_SEEDS[:4]]
 
 
+@pytest.mark.parametrize("mode", ["bound", "model"])
 @pytest.mark.parametrize("k", range(14))
-def test_optimum_and_bounds_match_exhaustive_search_with_the_row(k: int) -> None:
+def test_optimum_and_bounds_match_exhaustive_search_with_the_row(k: int, mode: str) -> None:
     instances = _instances()
     if k >= len(instances):
         pytest.skip("fewer instances")
@@ -242,10 +243,10 @@ def test_optimum_and_bounds_match_exhaustive_search_with_the_row(k: int) -> None
     expected = exhaustive_optimum(problem, connectivity=True)
     if expected is None:
         pytest.skip("the pin makes it infeasible")
-    res = solve_network(problem, NetworkOptions(time_limit_s=30))
+    res = solve_network(problem, NetworkOptions(time_limit_s=30, excess_cut=mode))
     assert res.status == "optimal" and res.objective == expected == res.bound
     size = res.model_size
     assert size.get("excess_bound", 0) <= expected  # absent when the greedy was proven at once
     assert size.get("cover_bound") is None or size["cover_bound"] <= expected
-    quick = solve_network(problem, NetworkOptions(time_limit_s=0.05))  # the bound from what ran
+    quick = solve_network(problem, NetworkOptions(time_limit_s=0.05, excess_cut=mode))  # what ran
     assert quick.bound <= expected <= quick.objective

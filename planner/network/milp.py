@@ -93,10 +93,11 @@ the default); ``"all"`` adds (9) and separates at tree nodes too. Both are separ
 max-flow on the support graph (:mod:`planner.network.separation`; measured in the README's
 method notes: (11) at the root raised the block's bound, (9) did not).
 
-*Excess length* (both models, and the plain-cover bound; ``NetworkOptions.excess_cut``, on by
-default). With ``s_i`` the wall length candidate ``i`` scans (every wall), ``W`` the length of
-the target pieces and ``L'`` the smallest shared length of an edge (``= min_overlap_m`` for
-exact overlaps):
+*Excess length* (``NetworkOptions.excess_cut``: by default in the plain-cover bound and as
+an instant bound; with ``"model"`` in both connected models and the LNS steps too). With
+``s_i`` the wall length candidate ``i`` scans (every wall), ``W`` the length of the target
+pieces (plus other pieces every solution scans) and ``L'`` the smallest shared length of an
+edge (``= min_overlap_m`` for exact overlaps):
 
 (12) ``Σ_{p∈V} (s_p − L') x_p >= W − L'``
 
@@ -137,6 +138,7 @@ from planner.network.lp import build_cuts_model, build_flow_model
 from planner.network.options import (
     CONNECTIVITY_MODELS,
     DEFAULT_CONNECTIVITY_MODEL,
+    EXCESS_CUTS,
     PROGRESS_EVERY_S,
     NetworkOptions,
     NetworkProgress,
@@ -149,6 +151,7 @@ from planner.network.scip import MilpSettings, deadline_left, solve_milp
 __all__ = [
     "CONNECTIVITY_MODELS",
     "DEFAULT_CONNECTIVITY_MODEL",
+    "EXCESS_CUTS",
     "NetworkOptions",
     "NetworkProgress",
     "NetworkResult",
@@ -458,7 +461,9 @@ def _solve_reduced(run: _Run, pre: Presolved) -> None:
         hint = local if local is not None and len(local) <= run.ub() else None
     start = np.zeros(0, np.int64) if hint is None else hint
     if run.conn and not run.over():
-        _cover_bound_stage(run, pre, start)
+        _cover_bound_stage(run, pre, start)  # with (12) unless excess_cut="none"
+    if run.o.excess_cut != "model":  # (12) only in the bounds: the MILP and LNS go without
+        pre = dataclasses.replace(pre, excess=None)
     big = pre.n_candidates >= LNS_MIN_CANDIDATES
     if run.conn and run.o.lns and big and len(start) and not run.over():
         _lns_stage(run, pre, start, neighbour_rows)
@@ -544,7 +549,7 @@ def solve_network(problem: CoverProblem, options: NetworkOptions) -> NetworkResu
             deadline=run.deadline,
         )
         run.size.update(pre.stats)
-        if run.conn and options.excess_cut:
+        if run.conn and options.excess_cut != "none":
             pre = _with_excess(run, problem, pre)
         _solve_reduced(run, pre)
     run.lstar = lstar

@@ -13,6 +13,8 @@ from planner.errors import ParameterError
 
 #: The connectivity formulations; see the module docstring.
 CONNECTIVITY_MODELS = ("flow", "cuts")
+#: Uses of the excess-length inequality (12), ``NetworkOptions.excess_cut``.
+EXCESS_CUTS = ("none", "bound", "model")
 #: LP-point separation choices of ``NetworkOptions.fractional_cuts``.
 FRACTIONAL_CUTS = ("none", "groups", "all")
 #: Default formulation (measured faster in ``bench/bench_network.py``).
@@ -82,10 +84,12 @@ class NetworkOptions:
         Separation on LP points by max-flow (cut model only): ``"groups"`` (default: the
         anchor-to-anchor cuts (11) at the root LP), ``"all"`` ((11) and (9), at the root and
         a few rounds per tree node) or ``"none"``; see the README's method notes.
-    excess_cut : bool
-        Add the excess-length inequality (12) (connectivity only) to the connected models and
-        to the plain-cover bound, and report its instant bound; see
-        :mod:`planner.network.bounds` and the README's method notes.
+    excess_cut : str
+        The excess-length inequality (12) (connectivity only; :mod:`planner.network.bounds`):
+        ``"bound"`` (default) adds it to the plain-cover bound and reports its instant bound;
+        ``"model"`` also adds it to the connected MILP and the LNS steps; ``"none"`` leaves it
+        out. (In the MILP it raised the block's bound but kept SCIP from proving the campus
+        optimal in time: README method notes.)
     progress : callable, optional
         ``progress(message, fraction_or_None)`` is called at each stage (text for a CLI).
     on_progress : callable, optional
@@ -105,19 +109,23 @@ class NetworkOptions:
     presolve: bool = True
     lns: bool = True
     fractional_cuts: str = "groups"
-    excess_cut: bool = True
+    excess_cut: str = "bound"
     progress: Progress | None = None
     on_progress: Callable[[NetworkProgress], None] | None = None
     stop: Callable[[], bool] | None = None
 
     def __post_init__(self) -> None:
-        for name in ("connectivity", "presolve", "lns", "excess_cut"):
+        for name in ("connectivity", "presolve", "lns"):
             if not isinstance(getattr(self, name), bool):
                 raise ParameterError(f"{name} must be true or false, got {getattr(self, name)!r}.")
         if self.fractional_cuts not in FRACTIONAL_CUTS:
             raise ParameterError(
                 f"fractional_cuts must be one of {', '.join(FRACTIONAL_CUTS)}, "
                 f"got {self.fractional_cuts!r}."
+            )
+        if self.excess_cut not in EXCESS_CUTS:
+            raise ParameterError(
+                f"excess_cut must be one of {', '.join(EXCESS_CUTS)}, got {self.excess_cut!r}."
             )
         if self.connectivity_model not in CONNECTIVITY_MODELS:
             raise ParameterError(
@@ -165,8 +173,8 @@ class NetworkResult:
         ``candidates_before/after``, ``pieces_before/after`` (target pieces),
         ``edges_before/after`` (overlap-graph edges), ``fixed`` (forced candidates), ``rounds``
         and ``seconds`` of presolve; ``packing_bound``, ``excess_bound`` (the fewest
-        candidates meeting (12) alone, with ``excess_cut``), ``cover_bound`` (plain cover, with
-        (12) when ``excess_cut``);
+        candidates meeting (12) alone, unless ``excess_cut="none"``), ``cover_bound`` (plain
+        cover, with (12) unless ``excess_cut="none"``);
         ``lns_steps``/``lns_improvements``; ``first_plan_s`` (seconds to the first plan);
         when a MILP ran, its initial ``variables`` and ``constraints`` and the rows/cuts the
         callback added (``lazy_rows``, ``lazy_cuts``, ``user_cuts``, ``fractional_cuts``,
