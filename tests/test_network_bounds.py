@@ -250,3 +250,13 @@ def test_optimum_and_bounds_match_exhaustive_search_with_the_row(k: int, mode: s
     assert size.get("cover_bound") is None or size["cover_bound"] <= expected
     quick = solve_network(problem, NetworkOptions(time_limit_s=0.05, excess_cut=mode))  # what ran
     assert quick.bound <= expected <= quick.objective
+
+
+@pytest.mark.parametrize("seed", FAR_SEEDS[:3])
+def test_flow_model_with_the_row_matches_exhaustive_search(seed: int) -> None:
+    problem = _far_above(seed)
+    assert problem is not None
+    expected = exhaustive_optimum(problem, connectivity=True)
+    opts = NetworkOptions(time_limit_s=30, connectivity_model="flow", excess_cut="model")
+    res = solve_network(problem, opts)
+    assert res.status == "optimal" and res.objective == expected == res.bound
