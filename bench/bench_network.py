@@ -15,6 +15,9 @@ plan, and seconds for each connectivity model (``solve``: :func:`solve_network` 
 ``e2e``: plus the geometry, i.e. grid, exact visibility and pieces).
 
 ``--overlaps 30,34`` runs the given ``min_overlap_m`` values instead (issue 10's rows).
+``--excess-cut none|bound|model`` sets ``NetworkOptions.excess_cut`` (the excess-length
+inequality (12); default ``bound``) for before/after comparisons; the ``excess LB`` column is
+its instant bound.
 
 Targets: campus solved to proven optimality in <= 20 s; block 30 m gap <= 5 % in 120 s;
 Helsinki 300 m gap <= 10 % in 300 s; a first plan in <= 5 s; the MILP never uses more
@@ -34,6 +37,7 @@ from _common import HELSINKI, SAMPLES, helsinki_bbox, table
 from planner.coverage.pieces import cover_problem
 from planner.network.milp import (
     CONNECTIVITY_MODELS,
+    EXCESS_CUTS,
     NetworkOptions,
     NetworkProgress,
     NetworkResult,
@@ -46,7 +50,7 @@ from planner.site.model import Site, load_site
 
 HEADERS = (
     "site", "min overlap", "cands before/after", "pieces before/after", "greedy", "model",
-    "status", "MILP", "bound", "cover LB", "gap %", "first plan s", "solve s", "e2e s",
+    "status", "MILP", "bound", "excess LB", "cover LB", "gap %", "first plan s", "solve s", "e2e s",
     "max conn. overlap",
 )  # fmt: skip
 
@@ -71,6 +75,10 @@ def _print_progress(p: NetworkProgress) -> None:
         )
 
 
+#: ``NetworkOptions.excess_cut`` for every row (``--excess-cut``).
+EXCESS_CUT = ["bound"]
+
+
 def solve(
     problem: CoverProblem, model: str, time_limit_s: float, seed: int, verbose: bool = False
 ) -> NetworkResult:
@@ -80,6 +88,7 @@ def solve(
         connectivity_model=model if conn else "cuts",
         time_limit_s=time_limit_s,
         seed=seed,
+        excess_cut=EXCESS_CUT[0],
         on_progress=_print_progress if verbose else None,
     )
     res = solve_network(problem, opts)
@@ -108,6 +117,7 @@ def row(name: str, label: str, model: str, res: NetworkResult, geometry_s: float
         res.status,
         "-" if res.objective is None else res.objective,
         "-" if math.isinf(res.bound) else f"{res.bound:.0f}",
+        size.get("excess_bound", "-"),
         size.get("cover_bound", "-"),
         gap,
         size.get("first_plan_s", "-"),
@@ -174,7 +184,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--verbose", action="store_true", help="print every better plan/bound and the plan rows"
     )
+    ap.add_argument(
+        "--excess-cut",
+        default="bound",
+        choices=EXCESS_CUTS,
+        help="use of the excess-length inequality (12) (NetworkOptions.excess_cut)",
+    )
     args = ap.parse_args(argv)
+    EXCESS_CUT[0] = args.excess_cut
     rows: list[list] = []
     for name in args.sites.split(","):
         overlaps = [float(v) for v in args.overlaps.split(",") if v]

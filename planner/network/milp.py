@@ -93,13 +93,28 @@ the default); ``"all"`` adds (9) and separates at tree nodes too. Both are separ
 max-flow on the support graph (:mod:`planner.network.separation`; measured in the README's
 method notes: (11) at the root raised the block's bound, (9) did not).
 
-Reported bounds: ``bound`` is the largest of the forced count, the packing bound, the plain
-cover's bound and SCIP's dual bound rounded up (the objective is an integer),
+*Excess length* (``NetworkOptions.excess_cut``: by default in the plain-cover bound and as
+an instant bound; with ``"model"`` in both connected models and the LNS steps too). With
+``s_i`` the wall length candidate ``i`` scans (every wall), ``W`` the length of the target
+pieces (plus other pieces every solution scans) and ``L'`` the smallest shared length of an
+edge (``= min_overlap_m`` for exact overlaps):
+
+(12) ``Σ_{p∈V} (s_p − L') x_p >= W − L'``
+
+A connected chosen set of ``k`` nodes has a spanning tree of ``k − 1`` edges sharing ``>= L'``
+each, and the tree edges between the candidates that scan one wall point form a forest, so the
+doubly scanned length ``Σ s_p − |∪ V_p|`` is at least ``(k − 1) L'``; ``|∪ V_p| >= W``. Full
+proof, and why it holds on the reduced problem, in :mod:`planner.network.bounds`.
+
+Reported bounds: ``bound`` is the largest of the forced count, the packing bound, the instant
+bound of (12) alone, the plain cover's bound and SCIP's dual bound rounded up (the objective is
+an integer),
 ``gap = (objective − bound) / objective``; status ``optimal`` iff ``gap == 0``.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 
@@ -108,7 +123,7 @@ import scipy.sparse as sp
 from numpy.typing import NDArray
 
 from planner.errors import ParameterError, SolverError
-from planner.network.bounds import cover_bound, packing_bound
+from planner.network.bounds import cover_bound, excess_bound, excess_row, packing_bound
 from planner.network.check import check_solution, connected_rows
 from planner.network.connectivity import (
     ConnectivityReport,
@@ -123,6 +138,7 @@ from planner.network.lp import build_cuts_model, build_flow_model
 from planner.network.options import (
     CONNECTIVITY_MODELS,
     DEFAULT_CONNECTIVITY_MODEL,
+    EXCESS_CUTS,
     PROGRESS_EVERY_S,
     NetworkOptions,
     NetworkProgress,
@@ -135,6 +151,7 @@ from planner.network.scip import MilpSettings, deadline_left, solve_milp
 __all__ = [
     "CONNECTIVITY_MODELS",
     "DEFAULT_CONNECTIVITY_MODEL",
+    "EXCESS_CUTS",
     "NetworkOptions",
     "NetworkProgress",
     "NetworkResult",
@@ -444,7 +461,9 @@ def _solve_reduced(run: _Run, pre: Presolved) -> None:
         hint = local if local is not None and len(local) <= run.ub() else None
     start = np.zeros(0, np.int64) if hint is None else hint
     if run.conn and not run.over():
-        _cover_bound_stage(run, pre, start)
+        _cover_bound_stage(run, pre, start)  # with (12) unless excess_cut="none"
+    if run.o.excess_cut != "model":  # (12) only in the bounds: the MILP and LNS go without
+        pre = dataclasses.replace(pre, excess=None)
     big = pre.n_candidates >= LNS_MIN_CANDIDATES
     if run.conn and run.o.lns and big and len(start) and not run.over():
         _lns_stage(run, pre, start, neighbour_rows)
@@ -530,9 +549,19 @@ def solve_network(problem: CoverProblem, options: NetworkOptions) -> NetworkResu
             deadline=run.deadline,
         )
         run.size.update(pre.stats)
+        if run.conn and options.excess_cut != "none":
+            pre = _with_excess(run, problem, pre)
         _solve_reduced(run, pre)
     run.lstar = lstar
     return run.finish()
+
+
+def _with_excess(run: _Run, problem: CoverProblem, pre: Presolved) -> Presolved:
+    """``pre`` carrying the excess-length row (12); its instant bound raises ``bound``."""
+    row = excess_row(problem, pre)
+    run.size["excess_bound"] = excess_bound(row, pre.forced)
+    run.raise_bound(run.size["excess_bound"], "presolve")
+    return dataclasses.replace(pre, excess=row)
 
 
 def _packing(problem: CoverProblem, scanners: sp.csc_matrix) -> int:
