@@ -80,87 +80,211 @@ def _dense_overlap(
 #: Up to this many viewers the overlap is summed in a dense matrix (n^2 * 8 bytes).
 DENSE_MAX = 3000
 
+#: Pairs kept by ``pairwise_overlap(..., min_overlap_m=L)`` reach ``L`` minus this (metres): a
+#: hair below the edge tolerance of :mod:`planner.network.connectivity` (1e-9 m), so no edge is
+#: lost to rounding.
+KEEP_TOLERANCE_M = 1e-6
+
 
 @numba.njit(cache=True)
-def _to_csr(
-    a: NDArray[np.int64], b: NDArray[np.int64], val: NDArray[np.float64], n: int
+def _forward_rows(
+    vptr: NDArray[np.int64],
+    pos: NDArray[np.int64],
+    wall: NDArray[np.int64],
+    t0: NDArray[np.float64],
+    t1: NDArray[np.float64],
+    viewer: NDArray[np.int64],
+    write: bool,
+    ptr: NDArray[np.int64],
+    col: NDArray[np.int64],
+    dat: NDArray[np.float64],
+) -> int:
+    """Row ``u`` of ``A``, where ``A[u, v]`` sums the overlaps of the sweep pairs ``(i, j)`` of
+    :func:`_pair_sweep` whose earlier interval ``i`` is ``u``'s and later ``j`` is ``v``'s.
+
+    The sweep's pairs are those of ``A`` exactly, so the off-diagonal overlap is ``A + A^T``.
+    Row by row with a dense scratch of ``n`` floats: memory is the stored entries of ``A``
+    (viewer pairs), never the interval pairs. ``write=False`` counts the entries per row into
+    ``ptr[1:]``; ``write=True`` fills ``col``/``dat`` (columns sorted) from the prefix sums.
+    """
+    n = vptr.shape[0] - 1
+    m = wall.shape[0]
+    scratch = np.zeros(n)
+    seen = np.zeros(n, np.bool_)
+    touched = np.empty(n, np.int64)
+    total = 0
+    for u in range(n):
+        nt = 0
+        for q in range(vptr[u], vptr[u + 1]):
+            k = pos[q]
+            j = k + 1
+            while j < m and wall[j] == wall[k] and t0[j] < t1[k]:
+                v = viewer[j]
+                if v != u:
+                    ov = min(t1[k], t1[j]) - t0[j]
+                    if ov > 0.0:
+                        if not seen[v]:
+                            seen[v] = True
+                            touched[nt] = v
+                            nt += 1
+                        scratch[v] += ov
+                j += 1
+        if write:
+            cols = np.sort(touched[:nt])
+            c = ptr[u]
+            for v in cols:
+                col[c] = v
+                dat[c] = scratch[v]
+                c += 1
+        else:
+            ptr[u + 1] = nt
+        for t in range(nt):
+            v = touched[t]
+            scratch[v] = 0.0
+            seen[v] = False
+        total += nt
+    return total
+
+
+@numba.njit(cache=True)
+def _transpose(
+    ptr: NDArray[np.int64], col: NDArray[np.int64], dat: NDArray[np.float64], n: int
 ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64]]:
-    """Symmetric CSR (duplicates summed, columns sorted) from pairs ``(a, b, val)``."""
-    m = a.shape[0]
+    """CSR of the transpose (columns sorted: rows are visited in order)."""
     cnt = np.zeros(n + 1, np.int64)
-    for k in range(m):
-        cnt[a[k] + 1] += 1
-        cnt[b[k] + 1] += 1
+    for k in range(col.shape[0]):
+        cnt[col[k] + 1] += 1
     for i in range(n):
         cnt[i + 1] += cnt[i]
     fill = cnt[:-1].copy()
-    col = np.empty(2 * m, np.int64)
-    dat = np.empty(2 * m)
-    for k in range(m):
-        col[fill[a[k]]] = b[k]
-        dat[fill[a[k]]] = val[k]
-        fill[a[k]] += 1
-        col[fill[b[k]]] = a[k]
-        dat[fill[b[k]]] = val[k]
-        fill[b[k]] += 1
-    scratch = np.zeros(n)
-    seen = np.zeros(n, np.bool_)
-    out_ptr = np.zeros(n + 1, np.int64)
-    out_col = np.empty(2 * m, np.int64)
-    out_dat = np.empty(2 * m)
-    buf = np.empty(n, np.int64)
-    c = 0
-    for i in range(n):
-        s, e = cnt[i], cnt[i + 1]
-        touched = buf
-        nt = 0
-        for k in range(s, e):
-            j = col[k]
-            if not seen[j]:
-                seen[j] = True
-                touched[nt] = j
-                nt += 1
-            scratch[j] += dat[k]
-        touched = np.sort(buf[:nt])
-        for j in touched:
-            out_col[c] = j
-            out_dat[c] = scratch[j]
+    t_col = np.empty(col.shape[0], np.int64)
+    t_dat = np.empty(col.shape[0])
+    for u in range(n):
+        for k in range(ptr[u], ptr[u + 1]):
+            v = col[k]
+            t_col[fill[v]] = u
+            t_dat[fill[v]] = dat[k]
+            fill[v] += 1
+    return cnt, t_col, t_dat
+
+
+@numba.njit(cache=True)
+def _symmetric_sum(
+    a_ptr: NDArray[np.int64],
+    a_col: NDArray[np.int64],
+    a_dat: NDArray[np.float64],
+    b_ptr: NDArray[np.int64],
+    b_col: NDArray[np.int64],
+    b_dat: NDArray[np.float64],
+    diag: NDArray[np.float64],
+    keep_from: float,
+    write: bool,
+    ptr: NDArray[np.int64],
+    col: NDArray[np.int64],
+    dat: NDArray[np.float64],
+) -> int:
+    """``A + B + diag(diag)`` row by row (merge of sorted rows), off-diagonal entries below
+    ``keep_from`` dropped; ``write=False`` counts into ``ptr[1:]``, ``write=True`` fills."""
+    n = a_ptr.shape[0] - 1
+    total = 0
+    for u in range(n):
+        p, pe = a_ptr[u], a_ptr[u + 1]
+        q, qe = b_ptr[u], b_ptr[u + 1]
+        c = ptr[u] if write else 0
+        done_diag = False
+        while p < pe or q < qe or not done_diag:
+            ca = a_col[p] if p < pe else n
+            cb = b_col[q] if q < qe else n
+            v = min(ca, cb)
+            if not done_diag and u <= v:
+                v = u
+            val = 0.0
+            if ca == v:
+                val += a_dat[p]
+                p += 1
+            if cb == v:
+                val += b_dat[q]
+                q += 1
+            if v == u:
+                val += diag[u]
+                done_diag = True
+            elif val < keep_from:
+                continue
+            if write:
+                col[c] = v
+                dat[c] = val
             c += 1
-            scratch[j] = 0.0
-            seen[j] = False
-        out_ptr[i + 1] = c
-    return out_ptr, out_col[:c], out_dat[:c]
+        if write:
+            total += c - ptr[u]
+        else:
+            ptr[u + 1] = c
+            total += c
+    return total
 
 
-def pairwise_overlap(vis: Visibility) -> sp.csr_matrix:
+def _two_pass(kernel, n: int, *args):  # type: ignore[no-untyped-def]
+    """Run a count-then-write numba ``kernel`` into a CSR triple of exactly the right size."""
+    ptr = np.zeros(n + 1, np.int64)
+    e_i, e_f = np.zeros(0, np.int64), np.zeros(0)
+    kernel(*args, False, ptr, e_i, e_f)
+    np.cumsum(ptr, out=ptr)
+    col = np.empty(int(ptr[-1]), np.int64)
+    dat = np.empty(int(ptr[-1]))
+    kernel(*args, True, ptr, col, dat)
+    return ptr, col, dat
+
+
+def _sparse_overlap(vis: Visibility, keep_from: float) -> sp.csr_matrix:
+    """:func:`pairwise_overlap` without forming interval pairs: ``A`` row by row
+    (:func:`_forward_rows`), then ``A + A^T + diag`` merged row by row. Peak memory: the
+    viewer pairs in contact (three CSR copies of about their number) plus the intervals."""
+    n = vis.n_viewers
+    order = np.lexsort((vis.t0, vis.wall))
+    w, a, b, v = vis.wall[order], vis.t0[order], vis.t1[order], vis.viewer[order]
+    pos = np.empty(len(order), np.int64)
+    pos[order] = np.arange(len(order), dtype=np.int64)  # sorted position of each interval
+    a_ptr, a_col, a_dat = _two_pass(_forward_rows, n, vis.ptr, pos, w, a, b, v)
+    del pos, w, a, b, v, order
+    b_ptr, b_col, b_dat = _transpose(a_ptr, a_col, a_dat, n)
+    ptr, col, dat = _two_pass(
+        _symmetric_sum, n, a_ptr, a_col, a_dat, b_ptr, b_col, b_dat,
+        vis.scanned_length(), keep_from,
+    )  # fmt: skip
+    return sp.csr_matrix((dat, col, ptr), shape=(n, n))
+
+
+def pairwise_overlap(vis: Visibility, *, min_overlap_m: float = 0.0) -> sp.csr_matrix:
     """Shared scanned length between all viewers of ``vis``, metres.
+
+    Parameters
+    ----------
+    vis : Visibility
+    min_overlap_m : float
+        Off-diagonal pairs overlapping less than this (minus :data:`KEEP_TOLERANCE_M`) are not
+        stored. Default 0: every positive overlap. A positive value keeps exactly the pairs
+        that are overlap edges at that threshold (what the network model needs), but then
+        anything computed from smaller overlaps (``max_connectable_overlap_m`` below the
+        threshold) is not available from the result.
 
     Returns
     -------
     scipy.sparse.csr_matrix, shape (n, n)
         Symmetric; the diagonal holds each viewer's total scanned length; only pairs with a
-        positive overlap are stored.
+        positive overlap (at least ``min_overlap_m``) are stored. Up to :data:`DENSE_MAX`
+        viewers it is summed in a dense matrix; above, row by row (:func:`_sparse_overlap`),
+        so memory follows the viewer pairs that share wall, not the intervals' pairs.
     """
     n = vis.n_viewers
+    keep_from = max(float(min_overlap_m) - KEEP_TOLERANCE_M, 0.0)
+    if n > DENSE_MAX:
+        return _sparse_overlap(vis, keep_from)
     order = np.lexsort((vis.t0, vis.wall))
     w, a, b, v = vis.wall[order], vis.t0[order], vis.t1[order], vis.viewer[order]
-    if n <= DENSE_MAX:
-        upper = sp.csr_matrix(_dense_overlap(w, a, b, v, n))
-        return (upper + upper.T + sp.diags(vis.scanned_length())).tocsr()
-    e_i = np.zeros(0, np.int64)
-    e_f = np.zeros(0)
-    cnt = _pair_sweep(w, a, b, v, False, e_i, e_i, e_f)
-    oa = np.empty(cnt, np.int64)
-    ob = np.empty(cnt, np.int64)
-    ol = np.empty(cnt)
-    _pair_sweep(w, a, b, v, True, oa, ob, ol)
-    # the diagonal (own scanned length) as pairs (i, i, len/2): _to_csr adds both directions
-    idx = np.arange(n, dtype=np.int64)
-    ptr, col, dat = _to_csr(
-        np.concatenate([oa, idx]), np.concatenate([ob, idx]),
-        np.concatenate([ol, 0.5 * vis.scanned_length()]), n,
-    )  # fmt: skip
-    return sp.csr_matrix((dat, col, ptr), shape=(n, n))
+    upper = _dense_overlap(w, a, b, v, n)
+    if keep_from > 0:
+        upper[upper < keep_from] = 0.0
+    up = sp.csr_matrix(upper)
+    return (up + up.T + sp.diags(vis.scanned_length())).tocsr()
 
 
 @numba.njit(cache=True)

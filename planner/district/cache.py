@@ -33,8 +33,10 @@ CODE_MODULES = (
     "coverage/visibility.py",
     "coverage/pieces.py",
     "coverage/overlap.py",
+    "coverage/registrability.py",
     "network",
     "district/task.py",
+    "district/edges.py",
 )
 
 

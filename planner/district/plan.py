@@ -187,6 +187,8 @@ def plan_district(
     )  # fmt: skip
     saved = sum(w["before"] - w["after"] for w in seam_log)
     solver = _solver_json(results, ev, bound, n_union, added, saved, message, float(size), stats)
+    if params.connectivity and not ev.connected:
+        solver["message"] = disconnected_message(params, len(ev.components)) + solver["message"]
     solver["candidates"] = len(cands)
     if seam_log:
         solver["seam_windows"] = seam_log
@@ -254,6 +256,28 @@ def improve_seams(
             if after < res.current:
                 progress(f"seam window {res.window_id}: {res.current} -> {after} standpoints", None)
     return xy, log
+
+
+def disconnected_message(params: PlanParameters, n_parts: int) -> str:
+    """Head of ``solver.message`` when the stitched plan is not one registrable network (the
+    wording of the untiled planner's infeasible message, with the registrability rule)."""
+    rule = f"min_overlap_m = {params.min_overlap_m:g} m"
+    head = (
+        f"Connectivity is not achieved at {rule} (registrability '{params.registrability}'): "
+        f"the stitched network has {n_parts} unlinked parts and the seam repair found no "
+        "registrable link between them. "
+    )
+    if params.registrability == "geometry":
+        head += (
+            "With registrability 'geometry' an edge also needs shared walls that fix the pose, "
+            f"min_constraint_m = {params.min_constraint_m:g} m, and min_ground_m2 = "
+            f"{params.min_ground_m2:g} m² of shared ground; lower --min-constraint-m, "
+            "--min-ground-m2 or --min-overlap-m, raise --max-range-m, or plan with "
+            "--registrability length and check the result with `register`. "
+        )
+    else:
+        head += "Lower --min-overlap-m or plan without connectivity (--no-connectivity). "
+    return head + "Details: "
 
 
 def _solver_json(

@@ -56,6 +56,7 @@ from planner.coverage.grid import Candidates
 from planner.coverage.overlap import dominated_viewers
 from planner.coverage.pieces import build_coverage, cover_problem
 from planner.coverage.visibility import compute_visibility
+from planner.district.edges import edge_overlap
 from planner.district.task import no_overlap_coverage
 from planner.district.tiles import Tile, grow, tile_origin
 from planner.network.problem import CoverProblem
@@ -259,10 +260,15 @@ def solve_window(inp: WindowInput) -> WindowResult:
     pinned = np.arange(k, k + len(pins), dtype=np.int64)
     conn = inp.params.connectivity
     problem = cover_problem(
-        cov if conn else no_overlap_coverage(cov), inp.params, n_walls=len(inp.site.walls),
-        pinned=pinned, reduce=False,
+        no_overlap_coverage(cov), inp.params, n_walls=len(inp.site.walls), pinned=pinned,
+        reduce=False,
     )  # fmt: skip
-    del cov, vis
+    del cov
+    if conn:  # rows = the kept grid candidates, then the pins: vis's order
+        problem = dataclasses.replace(
+            problem, overlap_m=edge_overlap(vis, inp.site, problem.xy, inp.params)
+        )
+    del vis
     empty = np.zeros((0, 2))
     if len(problem.targets) == 0:
         # without connectivity the window's standpoints are not needed; with it they may be

@@ -33,6 +33,7 @@ from planner.coverage.grid import Candidates
 from planner.coverage.overlap import pairwise_overlap
 from planner.coverage.pieces import build_coverage, merge_runs, subtract_intervals
 from planner.coverage.visibility import compute_visibility
+from planner.district.edges import edge_overlap
 from planner.district.task import Intervals, TileResult
 from planner.district.tiles import Tile
 from planner.errors import InfeasibleError
@@ -100,10 +101,12 @@ def _adjacency(overlap: sp.csr_matrix, min_overlap_m: float) -> sp.csr_matrix:
 
 
 def overlap_graph(site: Site, params: PlanParameters, xy: NDArray[np.float64]) -> sp.csr_matrix:
-    """Adjacency of ``xy`` (``overlap >= min_overlap_m``, exact intervals on the whole site)."""
+    """Adjacency of ``xy``: its overlap edges (:mod:`planner.district.edges`: ``overlap >=
+    min_overlap_m``, and under ``geometry`` pose and ground), exact intervals on the whole site."""
     if len(xy) == 0:
         return sp.csr_matrix((0, 0))
-    return _adjacency(pairwise_overlap(compute_visibility(site, xy, params)), params.min_overlap_m)
+    ov = edge_overlap(compute_visibility(site, xy, params), site, xy, params)
+    return _adjacency(ov, params.min_overlap_m)
 
 
 def n_components(site: Site, params: PlanParameters, xy: NDArray[np.float64]) -> int:
@@ -154,11 +157,13 @@ def seam_repair(
     for area in (seam_band(tiles, params.max_range_m / 2), None):
         pool = np.concatenate([xy, _pool(candidates, area, xy)])
         vis = compute_visibility(site, pool, params)
-        adj = _adjacency(pairwise_overlap(vis), params.min_overlap_m)
+        adj = _adjacency(edge_overlap(vis, site, pool, params), params.min_overlap_m)
         try:
             chosen = repair_connectivity(adj, np.arange(len(xy)), np.zeros(len(pool), bool))
         except InfeasibleError as exc:
             message = f"seam repair could not link every tile network: {exc}"
+            if params.registrability != "length":
+                message += f" (edges under registrability '{params.registrability}')"
             continue
         return pool[np.sort(chosen)], len(chosen) - len(xy), ""
     return xy, 0, message
@@ -179,7 +184,7 @@ def prune_plan(site: Site, params: PlanParameters, xy: NDArray[np.float64]) -> N
     adj = None
     if params.connectivity:
         # a disconnected plan stays as it is (prune never accepts a disconnected rest)
-        adj = _adjacency(pairwise_overlap(cov.visibility), params.min_overlap_m)
+        adj = _adjacency(edge_overlap(cov.visibility, site, xy, params), params.min_overlap_m)
     keep = prune(cover, cov.group_target_length_m[tg], adj, np.arange(k), np.zeros(k, bool))
     return xy[np.sort(keep)]
 
@@ -203,6 +208,8 @@ def evaluate_district(
     overlap = pairwise_overlap(vis).toarray() if k else np.zeros((0, 0))
     iu, ju = np.triu_indices(k, 1)
     keep = overlap[iu, ju] >= params.min_overlap_m - 1e-9
+    if k and params.registrability != "length":  # (E2)-(E3) of planner.district.edges
+        keep &= edge_overlap(vis, site, xy, params).toarray()[iu, ju] > 0
     edges = np.stack([iu[keep], ju[keep]], axis=1).astype(np.int64)
     comps: list[NDArray[np.int64]] = []
     if k:

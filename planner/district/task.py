@@ -41,7 +41,9 @@ from planner.coverage.pieces import (
     subtract_intervals,
 )
 from planner.coverage.visibility import Visibility, compute_visibility
+from planner.district.edges import edge_overlap
 from planner.district.tiles import Tile, grow
+from planner.network.problem import CoverProblem
 from planner.params import PlanParameters
 from planner.site.model import Site
 from planner.site.walls import Segments, Walls
@@ -248,11 +250,11 @@ def wall_accounting(
 def no_overlap_coverage(cov: Coverage) -> Coverage:
     """``cov`` with a visibility of no intervals (same viewers), for a plain-cover problem.
 
-    :func:`cover_problem` builds the pairwise overlap of the kept viewers, the largest
-    transient of a tile (an entry per pair of intervals on a common wall, about 1.5 GiB for a
-    7 500-candidate tile); the plain set cover never reads it (only the connected network,
-    ``problem.edges()``, does), so without connectivity the problem gets an all-zero overlap.
-    Use only with ``reduce=False`` (dominance reads the visibility too).
+    :func:`cover_problem` builds the pairwise overlap of all kept viewers (every positive
+    pair); the plain set cover never reads it (only the connected network,
+    ``problem.edges()``, does), so the tile builds its problem from this and, with
+    connectivity, sets :func:`planner.district.edges.edge_overlap` (the edges only)
+    afterwards. Use only with ``reduce=False`` (dominance reads the visibility too).
     """
     n = cov.visibility.n_viewers
     e_i, e_f = np.zeros(0, np.int64), np.zeros(0)
@@ -260,20 +262,16 @@ def no_overlap_coverage(cov: Coverage) -> Coverage:
     return dataclasses.replace(cov, visibility=empty)
 
 
-def solve_tile(inp: TileInput) -> TileResult:
-    """Plan one tile: exact coverage of its candidates, then the network MILP.
+def tile_problem(inp: TileInput) -> tuple[CoverProblem, tuple[Intervals, Intervals, Intervals]]:
+    """The tile's network problem and its wall accounting (sub-site wall indices).
 
-    With connectivity the tile's connected network is solved; if the tile's walls cannot be
-    linked on their own, the plain cover is returned (status ``infeasible``) and the stitch
-    links it. The plain set-cover bound is always computed (it is what the global bound sums).
+    Rows: the reachable, undominated candidates. With connectivity the overlap matrix holds
+    only the overlap edges under the plan's registrability rule
+    (:func:`planner.district.edges.edge_overlap`); without it, none (the plain cover reads no
+    overlap).
     """
-    from planner.network.milp import NetworkOptions, solve_network
-
-    t0 = time.perf_counter()
     p = inp.params
     site = inp.site
-    n = len(inp.cand_xy)
-    reset_peak_rss()
     # memory: exact intervals of every candidate (compact), the accounting from them, then the
     # coverage matrix of the reachable undominated candidates only (the rows the set cover keeps,
     # see cover_problem): the dominated ones never enter a sparse matrix
@@ -289,10 +287,27 @@ def solve_tile(inp: TileInput) -> TileResult:
         np.zeros(0), np.zeros(k, np.int64), np.ones(k, bool), Polygon(),
     )  # fmt: skip
     cov = build_coverage(site, p, cands, visibility=vis, seed=inp.seed)
-    if not p.connectivity:
-        cov = no_overlap_coverage(cov)
-    problem = cover_problem(cov, p, n_walls=len(site.walls), reduce=False)
-    del cov, vis
+    problem = cover_problem(no_overlap_coverage(cov), p, n_walls=len(site.walls), reduce=False)
+    del cov
+    if p.connectivity:  # only the overlap edges, under the plan's registrability rule
+        problem = dataclasses.replace(problem, overlap_m=edge_overlap(vis, site, problem.xy, p))
+    return problem, accounting
+
+
+def solve_tile(inp: TileInput) -> TileResult:
+    """Plan one tile: exact coverage of its candidates, then the network MILP.
+
+    With connectivity the tile's connected network is solved; if the tile's walls cannot be
+    linked on their own, the plain cover is returned (status ``infeasible``) and the stitch
+    links it. The plain set-cover bound is always computed (it is what the global bound sums).
+    """
+    from planner.network.milp import NetworkOptions, solve_network
+
+    t0 = time.perf_counter()
+    p = inp.params
+    n = len(inp.cand_xy)
+    reset_peak_rss()
+    problem, accounting = tile_problem(inp)
     observable, unobservable, unreachable = (_global(inp.wall_ids, iv) for iv in accounting)
     common = {"observable": observable, "unobservable": unobservable, "unreachable": unreachable}
     worker = f"{socket.gethostname()}:{os.getpid()}"
@@ -317,7 +332,10 @@ def solve_tile(inp: TileInput) -> TileResult:
             problem, NetworkOptions(connectivity=True, **{**opts, "time_limit_s": left})
         )
         if net.status == "infeasible":
-            message = f"tile walls cannot be linked on their own ({net.message}); plain cover used"
+            # net.message's advice (the largest linking min_overlap_m) needs the overlaps below
+            # the threshold, which edge_overlap does not keep: only its first sentence is quoted
+            head = net.message.split(". ")[0]
+            message = f"tile walls cannot be linked on their own ({head}); plain cover used"
     use = cover if net.status == "infeasible" else net
     return TileResult(
         tile_id=inp.tile_id,

@@ -72,13 +72,10 @@ def run_district(
                         ("--start ID", isinstance(args.start, int))):  # fmt: skip
         if given:
             raise ParameterError(f"{flag} is not supported with --tiles yet; plan without tiles.")
-    unsupported = (("--objective", params.objective, "count"),
-                   ("--registrability", params.registrability, "length"))  # fmt: skip
-    for name, value, default in unsupported:
-        if value != default:  # the tile models plan the count with the paper's edge rule only
-            raise ParameterError(
-                f"{name} {value} is not supported with --tiles yet; plan without tiles."
-            )
+    if params.objective != "count":  # see planner.district.plan.check_district_parameters
+        raise ParameterError(
+            f"--objective {params.objective} is not supported with --tiles yet; plan without tiles."
+        )
     options = DistrictOptions(
         tiles=args.tiles,
         scheduler=args.scheduler,
