@@ -224,8 +224,8 @@ def test_tiled_geometry_plan_is_registrable_on_the_whole_site(grid):
     """Four 60 m tiles under geometry: the stitched plan, re-checked by the untiled code on the
     whole site (its coverage and its geometric edge set), covers every observable wall and is
     one network; its size is within the documented margin of the untiled plan's."""
-    untiled = make_plan(grid, GEO, route=False, time_limit_s=20).plan
-    opts = DistrictOptions(tiles=60.0, use_cache=False, route=False, time_limit_s=10, n_workers=1)
+    untiled = make_plan(grid, GEO, route=False, time_limit_s=10).plan
+    opts = DistrictOptions(tiles=60.0, use_cache=False, route=False, time_limit_s=5, n_workers=1)
     plan = plan_district(grid, GEO, opts)
     assert plan["parameters"]["registrability"] == "geometry"
     xy = np.array([[s["x"], s["y"]] for s in plan["standpoints"]])
@@ -249,3 +249,26 @@ def test_tiled_geometry_says_when_the_site_cannot_be_linked(row):
     assert not plan["network"]["connected"]
     assert msg.startswith("Connectivity is not achieved at min_overlap_m = 10 m")
     assert "registrability 'geometry'" in msg and "--min-constraint-m" in msg
+
+
+def test_survey_time_objective_is_refused_with_tiles(row, tmp_path, capfd):
+    """Its route term is one tour through the whole district: refused, saying why, before
+    any work (API and CLI)."""
+    from planner.cli.main import main
+    from planner.errors import ParameterError
+
+    st_params = PARAMS.replace(objective="survey-time")
+    with pytest.raises(ParameterError, match="route term"):
+        plan_district(row, st_params, DistrictOptions(tiles=100.0, use_cache=False))
+    path = tmp_path / "row.geojson"
+    ring = _lonlat_ring(box(X0, Y0, X0 + 25, Y0 + 15))
+    feats = [
+        {"type": "Feature", "properties": {"kind": "building", "height_m": 12},
+         "geometry": {"type": "Polygon", "coordinates": [ring]}}
+    ]  # fmt: skip
+    path.write_text(json.dumps({"type": "FeatureCollection", "features": feats}))
+    rc = main(["plan", str(path), "--crs", CRS, "--tiles", "auto", "--objective", "survey-time",
+               "--quiet"])  # fmt: skip
+    err = capfd.readouterr().err
+    assert rc != 0 and "--objective survey-time is not supported with --tiles" in err
+    assert "does not split into tiles" in err

@@ -120,6 +120,29 @@ def _tile_json(site: Site, tile: Tile, res: TileResult, in_bound: bool) -> dict[
     }
 
 
+def check_district_parameters(params: PlanParameters) -> None:
+    """Refuse what tiled planning cannot do faithfully.
+
+    The survey-time objective (:mod:`planner.network.survey_time`, eq. (0)) charges one
+    walking tour through *every* standpoint of the plan: that term does not split into tiles
+    (the sum of per-tile tours is not the district's tour, and the seam repair and windows
+    optimise the count), so a tiled plan would optimise a different objective than asked.
+
+    Raises
+    ------
+    ParameterError
+        ``params.objective`` is not ``count``.
+    """
+    if params.objective != "count":
+        raise ParameterError(
+            f"--objective {params.objective} is not supported with --tiles: its route term (one "
+            "walking tour through every standpoint of the district) does not split into "
+            "tiles, so tiles would optimise a different objective. Plan with --objective "
+            "count (the route through the stitched standpoints is still planned), or without "
+            "--tiles."
+        )
+
+
 def plan_district(
     site: Site,
     params: PlanParameters,
@@ -137,6 +160,7 @@ def plan_district(
     client : distributed.Client, optional
         Run on this client instead of starting one (tests, notebooks).
     """
+    check_district_parameters(params)
     timings: dict[str, float] = {}
     t = time.perf_counter()
     progress("global candidate grid and walking graph", None)

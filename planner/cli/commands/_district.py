@@ -65,6 +65,7 @@ def run_district(
 ) -> dict:
     """Plan with ``planner.district`` from the parsed ``planner plan`` arguments."""
     from planner.district import DistrictOptions, plan_district
+    from planner.district.plan import check_district_parameters
     from planner.errors import ParameterError
 
     for flag, given in (("--pin", args.pin), ("--forbid", args.forbid), ("--end", args.end),
@@ -72,10 +73,7 @@ def run_district(
                         ("--start ID", isinstance(args.start, int))):  # fmt: skip
         if given:
             raise ParameterError(f"{flag} is not supported with --tiles yet; plan without tiles.")
-    if params.objective != "count":  # see planner.district.plan.check_district_parameters
-        raise ParameterError(
-            f"--objective {params.objective} is not supported with --tiles yet; plan without tiles."
-        )
+    check_district_parameters(params)  # before any work: the survey-time objective is refused
     options = DistrictOptions(
         tiles=args.tiles,
         scheduler=args.scheduler,
