@@ -1,7 +1,8 @@
 """Benchmark of district planning (``planner.district``): tiled on Dask vs untiled.
 
 Run from the repository root: ``PYTHONPATH=. .venv/bin/python bench/bench_district.py
-[--sizes 300] [--workers 1,2] [--min-overlap-m 0] [--untiled] [--time-limit-s 120]``.
+[--sizes 300] [--workers 1,2] [--min-overlap-m 0] [--registrability length] [--untiled]
+[--time-limit-s 120]``.
 Prints a Markdown table.
 
 Sites are square cuts (side ``--sizes`` metres) of ``../shared/data/osm/
@@ -140,11 +141,16 @@ def main() -> None:
     ap.add_argument("--whole", action="store_true", help="the whole extracts instead of cuts")
     ap.add_argument("--no-seam-windows", action="store_true")
     ap.add_argument("--no-helsinki", action="store_true", help="only Munich (with --munich)")
+    ap.add_argument("--registrability", choices=("length", "geometry"), default="length",
+                    help="edge rule with connectivity (geometry: pose, ground)")  # fmt: skip
     args = ap.parse_args()
     if not HELSINKI.exists():
         raise SystemExit(f"real data not available: {HELSINKI}")
     conn = args.min_overlap_m > 0
-    params = PlanParameters(min_overlap_m=args.min_overlap_m or 50.0, connectivity=conn)
+    params = PlanParameters(
+        min_overlap_m=args.min_overlap_m or 50.0, connectivity=conn,
+        registrability=args.registrability,
+    )  # fmt: skip
     tiles = args.tiles if args.tiles == "auto" else float(args.tiles)
     sites = []
     if args.whole:
@@ -170,6 +176,8 @@ def main() -> None:
             rows.append(run_untiled(name, site, params, args.time_limit_s))
     print(f"load after: {os.getloadavg()}", file=sys.stderr)
     overlap = f"min overlap {args.min_overlap_m:g} m" if conn else "no connectivity"
+    if conn:
+        overlap += f", registrability {args.registrability}"
     print(f"Parameters: paper's, {overlap}; time limit {args.time_limit_s:g} s per tile.\n")
     print(table(HEADERS, rows))
 
