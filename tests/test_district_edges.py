@@ -198,9 +198,14 @@ def test_tile_edges_and_plans_match_the_full_overlap(row):
             assert len(a.chosen) == len(b.chosen)
 
 
-def test_geometry_edges_match_the_untiled_rule(grid):
+@pytest.mark.parametrize("max_pairs", [1_000_000, 2_000])
+def test_geometry_edges_match_the_untiled_rule(grid, max_pairs, monkeypatch):
     """edge_overlap under geometry (per cell pair, (E3) on the length edges only) gives the
-    edges of the untiled rule (registrable_overlap with ground on all viewers at once)."""
+    edges of the untiled rule (registrable_overlap with ground on all viewers at once); also
+    when the cell pairs are split down (a tiny MAX_INTERVAL_PAIRS forces the quartering)."""
+    import planner.district.edges as edges_mod
+
+    monkeypatch.setattr(edges_mod, "MAX_INTERVAL_PAIRS", max_pairs)
     cands = build_candidates(grid, GEO)
     xy = cands.xy[cands.reachable][::3]
     vis = compute_visibility(grid, xy, GEO)

@@ -222,6 +222,18 @@ def _symmetric_sum(
     return total
 
 
+def count_interval_pairs(vis: Visibility) -> int:
+    """Intersecting interval pairs of different viewers on a common wall (no memory beyond a
+    sort): the size of the pair lists that per-pair sweeps such as
+    :func:`planner.coverage.registrability.pair_geometry` build."""
+    order = np.lexsort((vis.t0, vis.wall))
+    e_i, e_f = np.zeros(0, np.int64), np.zeros(0)
+    return int(
+        _pair_sweep(vis.wall[order], vis.t0[order], vis.t1[order], vis.viewer[order], False,
+                    e_i, e_i, e_f)
+    )  # fmt: skip
+
+
 def _two_pass(kernel, n: int, *args):  # type: ignore[no-untyped-def]
     """Run a count-then-write numba ``kernel`` into a CSR triple of exactly the right size."""
     ptr = np.zeros(n + 1, np.int64)

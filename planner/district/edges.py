@@ -17,11 +17,11 @@ Memory: (E1) is summed row by row (:func:`planner.coverage.overlap.pairwise_over
 threshold), so only viewer pairs in contact are ever held, never their interval pairs. (E2)
 needs the shared pieces of each pair; :func:`planner.coverage.registrability.pair_geometry`
 lists every intersecting interval pair of the viewers it is given (several GiB for a
-5 000-viewer tile), so it is called per pair of *cells* (squares of ``max_range_m`` holding the
-viewers) that hold at least one (E1) pair, on the viewers of those two cells only: its memory
-follows the cell pair. A pair's shared pieces lie on the walls both viewers scan, so its sums
-are the same in the cell-pair call as in a call on all viewers. (E3) is evaluated only for the
-pairs passing (E1) and (E2).
+5 000-viewer tile), so it is called per pair of *cells* (squares of ``max_range_m``, quartered
+while a call would exceed :data:`MAX_INTERVAL_PAIRS`) that hold (E1) pairs, on the viewers of
+those pairs only: its memory follows the call, not the tile. A pair's sums depend only on the
+two viewers' intervals, so they are the same in any call that holds both viewers. (E3) is
+evaluated only for the pairs passing (E1) and (E2).
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
-from planner.coverage.overlap import pairwise_overlap
+from planner.coverage.overlap import count_interval_pairs, pairwise_overlap
 from planner.coverage.registrability import pair_geometry, shared_ground_m2
 from planner.coverage.visibility import Visibility
 from planner.params import PlanParameters
@@ -80,6 +80,11 @@ def edge_overlap(
     return sp.csr_matrix((np.concatenate([val, val, diag]), (rows, cols)), shape=(n, n))
 
 
+#: Largest number of intersecting interval pairs given to one ``pair_geometry`` call (it holds
+#: about 200 bytes per pair: 1 M pairs ~ 0.2 GiB); denser cell pairs are split into quarters.
+MAX_INTERVAL_PAIRS = 1_000_000
+
+
 def constrained_pairs(
     vis: Visibility,
     site: Site,
@@ -89,30 +94,42 @@ def constrained_pairs(
     params: PlanParameters,
 ) -> NDArray[np.bool_]:
     """(E2) for the viewer pairs ``(a[p], b[p])``, ``a < b``: one
-    :func:`~planner.coverage.registrability.pair_geometry` call per pair of ``max_range_m``
-    cells holding such pairs, on those cells' viewers only (see the module docstring)."""
+    :func:`~planner.coverage.registrability.pair_geometry` call per pair of cells (side
+    ``max_range_m``, halved while a call would list more than :data:`MAX_INTERVAL_PAIRS`
+    interval pairs) on the viewers of that cell pair's pairs only (see the module docstring)."""
     out = np.zeros(len(a), bool)
-    if len(a) == 0:
-        return out
-    n = vis.n_viewers
-    _, cell = np.unique(np.floor(xy / params.max_range_m).astype(np.int64), axis=0,
-                        return_inverse=True)  # fmt: skip
+    if len(a):
+        _cell_pairs(vis, site, np.asarray(xy, float), a, b, params, np.arange(len(a)),
+                    params.max_range_m, out)  # fmt: skip
+    return out
+
+
+def _cell_pairs(
+    vis: Visibility, site: Site, xy: NDArray[np.float64], a: NDArray[np.int64],
+    b: NDArray[np.int64], params: PlanParameters, idx: NDArray[np.int64], size: float,
+    out: NDArray[np.bool_],
+) -> None:  # fmt: skip
+    """Group the pairs ``idx`` by their pair of ``size`` cells and solve each group."""
+    ij = np.floor(xy / size).astype(np.int64)
+    _, cell = np.unique(ij, axis=0, return_inverse=True)
     cell = cell.ravel().astype(np.int64)
     n_cells = int(cell.max()) + 1
-    ca, cb = cell[a], cell[b]
+    ca, cb = cell[a[idx]], cell[b[idx]]
     key = np.minimum(ca, cb) * n_cells + np.maximum(ca, cb)
     order = np.argsort(key, kind="stable")
-    bounds = np.flatnonzero(np.diff(key[order])) + 1
-    for group in np.split(order, bounds):
-        x, y = divmod(int(key[group[0]]), n_cells)
-        members = np.flatnonzero((cell == x) | (cell == y))  # sorted: a < b survives the map
-        geo = pair_geometry(vis.subset(members), site.walls, max_range_m=params.max_range_m)
+    for group in np.split(idx[order], np.flatnonzero(np.diff(key[order])) + 1):
+        members = np.unique(np.concatenate([a[group], b[group]]))  # sorted: a < b survives
+        sub = vis.subset(members)
+        if size > 2 * params.grid_step_m and count_interval_pairs(sub) > MAX_INTERVAL_PAIRS:
+            _cell_pairs(vis, site, xy, a, b, params, group, size / 2, out)
+            continue
+        geo = pair_geometry(sub, site.walls, max_range_m=params.max_range_m)
         if len(geo.a) == 0:
             continue
+        n = vis.n_viewers
         have = members[geo.a] * n + members[geo.b]
         srt = np.argsort(have)
         have, fine = have[srt], geo.constrained(params.min_constraint_m)[srt]
         want = a[group] * n + b[group]
         at = np.minimum(np.searchsorted(have, want), len(have) - 1)
         out[group] = (have[at] == want) & fine[at]
-    return out
