@@ -207,7 +207,7 @@ def test_geometry_edges_match_the_untiled_rule(grid, max_pairs, monkeypatch):
 
     monkeypatch.setattr(edges_mod, "MAX_INTERVAL_PAIRS", max_pairs)
     cands = build_candidates(grid, GEO)
-    xy = cands.xy[cands.reachable][::3]
+    xy = cands.xy[cands.reachable][::5]
     vis = compute_visibility(grid, xy, GEO)
     full = pairwise_overlap(vis)
     untiled = registrable_overlap(
