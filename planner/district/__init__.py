@@ -1,7 +1,8 @@
 """District scale: square tiles that own whole buildings, solved on Dask and stitched.
 
 See :mod:`planner.district.plan` (entry point :func:`plan_district`), ``tiles``, ``task``,
-``cache``, ``dask_run``, ``stitch`` and ``bound`` (the proof of the global lower bound).
+``edges`` (the overlap edges of every district network problem), ``cache``, ``dask_run``,
+``stitch``, ``seams`` and ``bound`` (the proof of the global lower bound).
 """
 
 from planner.district.plan import DistrictOptions, plan_district

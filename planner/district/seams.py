@@ -35,6 +35,13 @@ network stays connected. Windows of one colour are solved at once, each assuming
 current standpoints, so the driver accepts their results one by one, each only if the whole
 network (exact overlap graph on the whole site) has no more components than before
 (:func:`planner.district.plan.improve_seams`).
+
+The window's edges are :func:`planner.district.edges.edge_overlap` on the window's walls (all
+walls within ``max_range_m`` of ``W``, which hold every wall a window candidate shares with
+anyone), so under ``registrability: geometry`` they are the untiled rule's edges for every pair
+with a window candidate; pin–pin pairs may see only part of their shared wall there, which can
+only drop edges (the terms of (7) grow with the shared pieces), and same-component pins are
+linked by (C4) anyway.
 """
 
 from __future__ import annotations
