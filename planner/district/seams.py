@@ -35,6 +35,13 @@ network stays connected. Windows of one colour are solved at once, each assuming
 current standpoints, so the driver accepts their results one by one, each only if the whole
 network (exact overlap graph on the whole site) has no more components than before
 (:func:`planner.district.plan.improve_seams`).
+
+The window's edges are :func:`planner.district.edges.edge_overlap` on the window's walls (all
+walls within ``max_range_m`` of ``W``, which hold every wall a window candidate shares with
+anyone), so under ``registrability: geometry`` they are the untiled rule's edges for every pair
+with a window candidate; pin–pin pairs may see only part of their shared wall there, which can
+only drop edges (the terms of (7) grow with the shared pieces), and same-component pins are
+linked by (C4) anyway.
 """
 
 from __future__ import annotations
@@ -56,6 +63,7 @@ from planner.coverage.grid import Candidates
 from planner.coverage.overlap import dominated_viewers
 from planner.coverage.pieces import build_coverage, cover_problem
 from planner.coverage.visibility import compute_visibility
+from planner.district.edges import edge_overlap
 from planner.district.task import no_overlap_coverage
 from planner.district.tiles import Tile, grow, tile_origin
 from planner.network.problem import CoverProblem
@@ -259,10 +267,15 @@ def solve_window(inp: WindowInput) -> WindowResult:
     pinned = np.arange(k, k + len(pins), dtype=np.int64)
     conn = inp.params.connectivity
     problem = cover_problem(
-        cov if conn else no_overlap_coverage(cov), inp.params, n_walls=len(inp.site.walls),
-        pinned=pinned, reduce=False,
+        no_overlap_coverage(cov), inp.params, n_walls=len(inp.site.walls), pinned=pinned,
+        reduce=False,
     )  # fmt: skip
-    del cov, vis
+    del cov
+    if conn:  # rows = the kept grid candidates, then the pins: vis's order
+        problem = dataclasses.replace(
+            problem, overlap_m=edge_overlap(vis, inp.site, problem.xy, inp.params)
+        )
+    del vis
     empty = np.zeros((0, 2))
     if len(problem.targets) == 0:
         # without connectivity the window's standpoints are not needed; with it they may be
