@@ -39,7 +39,13 @@ from planner.district.tiles import Tile
 from planner.errors import InfeasibleError
 from planner.network.greedy import prune, repair_connectivity
 from planner.params import PlanParameters
-from planner.plan.evaluate import Evaluation, clearance_violations, sliver_stretches
+from planner.plan.evaluate import (
+    Evaluation,
+    clearance_violations,
+    overlap_components,
+    sliver_stretches,
+)
+from planner.plan.links import link_geometry
 from planner.site.model import Site
 
 #: Largest number of extra candidates offered to the seam repair.
@@ -206,18 +212,10 @@ def evaluate_district(
     unc = subtract_intervals(acc.observable, scanned)
     k = len(xy)
     overlap = pairwise_overlap(vis).toarray() if k else np.zeros((0, 0))
-    iu, ju = np.triu_indices(k, 1)
-    keep = overlap[iu, ju] >= params.min_overlap_m - 1e-9
+    allowed = None
     if k and params.registrability != "length":  # (E2)-(E3) of planner.district.edges
-        keep &= edge_overlap(vis, site, xy, params).toarray()[iu, ju] > 0
-    edges = np.stack([iu[keep], ju[keep]], axis=1).astype(np.int64)
-    comps: list[NDArray[np.int64]] = []
-    if k:
-        adj = sp.coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(k, k))
-        _, labels = connected_components(adj, directed=False)
-        comps = sorted(
-            (np.flatnonzero(labels == c) for c in np.unique(labels)), key=lambda c: (-len(c), c[0])
-        )
+        allowed = edge_overlap(vis, site, xy, params).toarray()
+    edges, comps = overlap_components(overlap, params.min_overlap_m, allowed)
     observable = _length(acc.observable)
     segs = _segments(site, unc)
     seg_len = np.hypot(*(segs[:, 2:] - segs[:, :2]).T) if len(segs) else np.zeros(0)
@@ -240,4 +238,5 @@ def evaluate_district(
         clearance_violations=clearance_violations(site, xy, params),
         unobservable=_segments(site, acc.unobservable),
         unreachable=_segments(site, acc.unreachable),
+        links=link_geometry(site, params, vis, xy, edges) if len(edges) else None,
     )

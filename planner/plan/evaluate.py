@@ -349,6 +349,38 @@ def sliver_stretches(
     return short[label], int(short.sum())
 
 
+def overlap_components(
+    overlap_m: NDArray[np.float64],
+    min_overlap_m: float,
+    allowed: NDArray[np.float64] | None = None,
+) -> tuple[NDArray[np.int64], list[NDArray[np.int64]]]:
+    """The overlap graph of ``k`` standpoints and its components.
+
+    Parameters
+    ----------
+    overlap_m : ndarray, shape (k, k)
+        Shared scanned wall length, metres.
+    min_overlap_m : float
+        An edge needs at least this (1e-9 m tolerance).
+    allowed : ndarray, shape (k, k), optional
+        Under ``registrability: geometry``: an edge also needs ``allowed[a, b] > 0``.
+
+    Returns
+    -------
+    edges : ndarray, shape (e, 2), int64
+        Pairs ``a < b``.
+    components : list of ndarray (int64)
+        Largest first (ties: smallest member first).
+    """
+    k = len(overlap_m)
+    iu, ju = np.triu_indices(k, 1)
+    keep = overlap_m[iu, ju] >= min_overlap_m - 1e-9
+    if allowed is not None:
+        keep &= allowed[iu, ju] > 0
+    edges = np.stack([iu[keep], ju[keep]], axis=1).astype(np.int64)
+    return edges, list(rigid_groups(k, edges, np.ones(len(edges), bool)))
+
+
 def evaluate_standpoints(
     site: Site,
     params: PlanParameters,
@@ -379,10 +411,9 @@ def evaluate_standpoints(
     segs = np.concatenate([p0, p1], axis=1) if len(unc_w) else np.zeros((0, 4))
     k = len(xy)
     overlap = pairwise_overlap(vis).toarray() if k else np.zeros((0, 0))
-    iu, ju = np.triu_indices(k, 1)
-    keep = overlap[iu, ju] >= params.min_overlap_m - 1e-9
+    allowed = None
     if k and params.registrability != "length":  # registrability criteria (7), (10)
-        geo = registrable_overlap(
+        allowed = registrable_overlap(
             sp.csr_matrix(overlap),
             vis,
             walls,
@@ -391,9 +422,7 @@ def evaluate_standpoints(
             max_range_m=params.max_range_m,
             ground=(site, xy, params.min_range_m, params.min_ground_m2),
         ).toarray()
-        keep &= geo[iu, ju] > 0
-    edges = np.stack([iu[keep], ju[keep]], axis=1).astype(np.int64)
-    comps = list(rigid_groups(k, edges, np.ones(len(edges), bool)))  # the components
+    edges, comps = overlap_components(overlap, params.min_overlap_m, allowed)
     return Evaluation(
         xy=xy,
         wall_length_m=coverage.wall_length_m,
