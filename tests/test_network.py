@@ -64,8 +64,10 @@ def random_problem(
     return problem_from_matrix(scan, length, xy=cand, min_overlap_m=min_overlap_m, pinned=pins)
 
 
-def exhaustive_optimum(problem: CoverProblem, *, connectivity: bool) -> int | None:
-    """Fewest standpoints by enumerating subsets in increasing size (``None``: infeasible)."""
+def bitmasks(problem: CoverProblem) -> tuple[list[int], int, list[int], int]:
+    """The problem as bit masks for enumeration (written here, independent of the planner):
+    the targets each candidate scans, all targets, each candidate's overlap-graph
+    neighbours, the pinned candidates."""
     n = problem.n_candidates
     scan = sp.csr_matrix(problem.scan)[:, problem.targets]
     cover = [sum(1 << int(j) for j in scan[i].indices) for i in range(n)]
@@ -77,6 +79,13 @@ def exhaustive_optimum(problem: CoverProblem, *, connectivity: bool) -> int | No
     pins = 0
     for p in problem.pinned:
         pins |= 1 << int(p)
+    return cover, full, nb, pins
+
+
+def exhaustive_optimum(problem: CoverProblem, *, connectivity: bool) -> int | None:
+    """Fewest standpoints by enumerating subsets in increasing size (``None``: infeasible)."""
+    n = problem.n_candidates
+    cover, full, nb, pins = bitmasks(problem)
 
     def connected(mask: int) -> bool:
         seen = frontier = mask & -mask

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 from scipy.optimize import linprog
-from test_network import exhaustive_optimum, random_problem
+from test_network import bitmasks, exhaustive_optimum, random_problem
 from test_network_scale import FAR_SEEDS, _far_above, _presolved, strip_problem
 
 from planner.network.bounds import excess_bound, excess_row
@@ -56,14 +56,7 @@ def connected_cover_masks(problem: CoverProblem) -> list[np.ndarray]:
     for connectivity (written here, independent of the planner's checks).
     """
     n = problem.n_candidates
-    scan = sp.csr_matrix(problem.scan)[:, problem.targets]
-    cover = [sum(1 << int(j) for j in scan[i].indices) for i in range(n)]
-    full = (1 << len(problem.targets)) - 1
-    nb = [0] * n
-    for a, b in problem.edges():
-        nb[a] |= 1 << int(b)
-        nb[b] |= 1 << int(a)
-    pins = sum(1 << int(p) for p in problem.pinned)
+    cover, full, nb, pins = bitmasks(problem)
     out = []
     for mask in range(1, 1 << n):
         if mask & pins != pins:
