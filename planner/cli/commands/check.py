@@ -24,7 +24,9 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         description=(
             "Report what a given set of standpoints achieves: coverage of the observable walls "
             "(%), every uncovered wall stretch with coordinates, the overlap graph between the "
-            "standpoints and its connected components, and standpoints that break clearance. "
+            "standpoints and its connected components, each link rated by the geometry of the "
+            "walls and ground it shares (links predicted to let ICP slide, and the rigid groups "
+            "they leave), and standpoints that break clearance. "
             "The report uses the plan format with solver.status = 'given' and route = null."
         ),
     )
