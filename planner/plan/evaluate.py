@@ -162,8 +162,7 @@ class Evaluation:
         if lg is None:
             return []
         return link_lines(
-            np.arange(len(self.xy)), self.edges, lg.constraint_m, lg.rotation_m, lg.ground_m2,
-            lg.slide_bearing_deg, lg.pose_fixed, lg.rigid_groups,
+            np.arange(len(self.xy)), self.edges, lg, lg.rigid_groups,
             min_constraint_m=lg.min_constraint_m, min_ground_m2=lg.min_ground_m2,
         )  # fmt: skip
 
@@ -262,8 +261,7 @@ def plan_summary(plan: Plan) -> str:
     if lk is not None and params is not None:
         rigid = net.rigid_groups if net is not None else None
         lines += link_lines(
-            plan.ids, plan.edges, lk.constraint_m, lk.rotation_m, lk.ground_m2,
-            lk.slide_bearing_deg, lk.pose_fixed,
+            plan.ids, plan.edges, lk,
             rigid_groups(len(plan.ids), plan.edges, lk.pose_fixed) if rigid is None else rigid,
             min_constraint_m=params.min_constraint_m, min_ground_m2=params.min_ground_m2,
         )  # fmt: skip

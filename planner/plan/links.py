@@ -31,6 +31,7 @@ scans afterwards.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 import scipy.sparse as sp
@@ -172,14 +173,26 @@ def _weakness(
     return ", ".join(why)
 
 
+class LinkArrays(Protocol):
+    """The per-link arrays :func:`link_lines` reads: :class:`LinkGeometry` (computed) and
+    :class:`planner.plan.model.PlanLinks` (read from a plan) both have them."""
+
+    @property
+    def constraint_m(self) -> NDArray[np.float64]: ...
+    @property
+    def rotation_m(self) -> NDArray[np.float64]: ...
+    @property
+    def ground_m2(self) -> NDArray[np.float64]: ...
+    @property
+    def slide_bearing_deg(self) -> NDArray[np.float64]: ...
+    @property
+    def pose_fixed(self) -> NDArray[np.bool_]: ...
+
+
 def link_lines(
     ids: NDArray[np.int64],
     edges: NDArray[np.int64],
-    constraint_m: NDArray[np.float64],
-    rotation_m: NDArray[np.float64],
-    ground_m2: NDArray[np.float64],
-    slide_bearing_deg: NDArray[np.float64],
-    pose_fixed: NDArray[np.bool_],
+    links: LinkArrays,
     groups: tuple[NDArray[np.int64], ...],
     *,
     min_constraint_m: float,
@@ -187,7 +200,10 @@ def link_lines(
     max_links: int = 8,
 ) -> list[str]:
     """The summary lines of ``planner plan`` / ``planner check`` about the links' geometry
-    (standpoints named by ``ids``; ``groups`` hold rows of ``ids``)."""
+    (standpoints named by ``ids``; ``links`` row ``j`` for ``edges[j]``; ``groups`` hold rows
+    of ``ids``)."""
+    constraint_m, rotation_m, ground_m2 = links.constraint_m, links.rotation_m, links.ground_m2
+    slide_bearing_deg, pose_fixed = links.slide_bearing_deg, links.pose_fixed
     n_e = len(edges)
     if n_e == 0:
         return []
