@@ -20,7 +20,7 @@ import pytest
 import viser
 import workbench_fixtures
 from viser import _messages
-from workbench_fixtures import FAST, SQUARE
+from workbench_fixtures import FAST, SQUARE, second_tab
 
 from planner.params import PlanParameters
 from workbench.__main__ import main
@@ -167,10 +167,10 @@ def test_read_site_names_the_file_not_a_temporary_path(samples):
 
 def test_sessions_are_isolated(square):
     opts = AppOptions(backend="thread", debounce_s=0.0, shared=False, plan_on_start=False)
-    with running_app(square, params=SQUARE, options=opts) as a:
+    with running_app(square, params=SQUARE, options=opts) as a, second_tab() as other:
         assert a.shared_session is None and a.sessions == {}
         s1 = Session(a, a.server, square, params=SQUARE)
-        s2 = Session(a, a.server, square, params=SQUARE)
+        s2 = Session(a, other, square, params=SQUARE)
         try:
             assert s1.wait_idle(120) and s2.wait_idle(120)
             s1.gui.params["min_overlap_m"].value = 15.0

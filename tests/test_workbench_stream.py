@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from workbench_fixtures import second_tab
 
 from planner.params import PlanParameters
 from planner.pipeline import check
@@ -94,10 +95,10 @@ def test_a_stream_never_reaches_another_session(campus):
         backend="process", debounce_s=0.0, time_limit_s=LIMIT_S, shared=False, plan_on_start=False
     )
     p = defaults_for(campus.name)
-    with running_app(campus, options=opts) as a:
+    with running_app(campus, options=opts) as a, second_tab() as other:
         s1 = Session(a, a.server, campus, params=p, plan_on_start=False)
         s2 = Session(
-            a, a.server, campus, params=PlanParameters(connectivity=False), plan_on_start=False
+            a, other, campus, params=PlanParameters(connectivity=False), plan_on_start=False
         )
         try:
             s1.request_plan(debounce_s=0.0)

@@ -52,6 +52,28 @@ def e2e_app(samples: Path) -> Iterator[App]:
 
 
 @contextlib.contextmanager
+def second_tab() -> Iterator[Any]:
+    """A second viser server to host a second session of one app.
+
+    Each browser tab gets its own scene and GUI; two sessions drawing into one server's scene
+    would replace each other's nodes (they use the same names), so a test that wants two
+    isolated sessions of one app gives the second one this server as its target.
+    """
+    import socket
+
+    import viser
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = int(sock.getsockname()[1])
+    server = viser.ViserServer(host="127.0.0.1", port=port, verbose=False)
+    try:
+        yield server
+    finally:
+        server.stop()
+
+
+@contextlib.contextmanager
 def chromium(viewport: dict[str, int] | None = None) -> Iterator[Any]:
     """A headless Debian chromium (software WebGL flags) as a Playwright persistent context."""
     from playwright.sync_api import sync_playwright
