@@ -69,3 +69,17 @@ def test_no_free_space():
     site = site_from_metric([box(0, 0, 10, 10)], boundary=box(-0.5, -0.5, 10.5, 10.5))
     with pytest.raises(SiteGeometryError, match=r"no free space|No grid point"):
         build_candidates(site, PAPER)
+
+
+def test_grid_built_in_chunks_is_the_grid_built_at_once(monkeypatch):
+    # the clearance test and the walking moves run in chunks of CHUNK_POINTS geometries (to
+    # bound a district's transient memory): chunk borders must not change a single point or move
+    import planner.coverage.grid as grid
+
+    site = load_site(SAMPLES / "block.geojson")
+    whole = build_candidates(site, PAPER)
+    assert len(whole) > 5 * 997 and len(whole.edges) > 5 * 997
+    monkeypatch.setattr(grid, "CHUNK_POINTS", 997)  # a prime: borders fall everywhere
+    chunked = build_candidates(site, PAPER)
+    for name in ("xy", "ij", "edges", "edge_length_m", "component", "reachable"):
+        assert np.array_equal(getattr(whole, name), getattr(chunked, name)), name

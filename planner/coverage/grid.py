@@ -46,6 +46,10 @@ PART_SNAP_M = 1e-3
 #: Octilinear neighbour offsets (di, dj); the other four are their reverses.
 _OFFSETS = np.array([[1, 0], [0, 1], [1, 1], [1, -1]])
 
+#: Grid points (or walking moves) turned into shapely geometries at once while building the
+#: grid: bounds the transient memory of a district's grid (~0.3 kB per geometry).
+CHUNK_POINTS = 100_000
+
 
 @dataclass(frozen=True, slots=True, eq=False)
 class Candidates:
@@ -242,9 +246,18 @@ def build_candidates(
     inner_m = 0.97 * params.clearance_m - 2 * PART_SNAP_M
     if inner_m > 0:
         inner = shapely.buffer(site.blocked(), inner_m, quad_segs=BUFFER_QUAD_SEGS)
+        shapely.prepare(inner)
         keep = ~shapely.contains_xy(inner, xy[:, 0], xy[:, 1])
         ij, xy = ij[keep], xy[keep]
-    ok = keeps_clearance(site, xy, params.clearance_m)
+    # in chunks: the test makes a shapely point per grid point (~0.3 kB each), so a district's
+    # million points at once would cost far more than the arrays they are tested for
+    ok = np.concatenate(
+        [
+            keeps_clearance(site, xy[k : k + CHUNK_POINTS], params.clearance_m)
+            for k in range(0, len(xy), CHUNK_POINTS)
+        ]
+        or [np.zeros(0, bool)]
+    )
     ij, xy = ij[ok], xy[ok]
     if len(xy) == 0:
         raise SiteGeometryError(
@@ -303,10 +316,12 @@ def _walking_edges(
     b = np.concatenate(b_all)
     if len(a) == 0:
         return np.zeros((0, 2), np.int64), np.zeros(0)
-    segs = shapely.linestrings(np.stack([xy[a], xy[b]], axis=1))
     grown = shapely.buffer(free, PART_SNAP_M, join_style="mitre")
     shapely.prepare(grown)
-    ok = shapely.covers(grown, segs)
+    ok = np.zeros(len(a), bool)
+    for k in range(0, len(a), CHUNK_POINTS):  # in chunks: one shapely segment per move
+        s = slice(k, k + CHUNK_POINTS)
+        ok[s] = shapely.covers(grown, shapely.linestrings(np.stack([xy[a[s]], xy[b[s]]], axis=1)))
     a, b = a[ok], b[ok]
     e = np.sort(np.stack([a, b], axis=1), axis=1).astype(np.int64)
     length = np.hypot(*(xy[e[:, 1]] - xy[e[:, 0]]).T)
