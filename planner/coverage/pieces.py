@@ -19,6 +19,7 @@ pairs that share a piece are ever formed.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numba
 import numpy as np
@@ -199,13 +200,14 @@ def _members(
     rep_piece: NDArray[np.int64],
     rep_ptr: NDArray[np.int64],
     n_viewers: int,
-) -> NDArray[np.int64]:
-    """Sweep critical points in order; emit the active viewers at each representative piece.
+    out: NDArray[np.integer[Any]],
+) -> None:
+    """Sweep critical points in order; write the active viewers at each representative piece
+    into ``out`` (shape ``(rep_ptr[-1],)``, int32 or int64).
 
     Events are sorted by position, removals before additions at equal positions. Piece ``j``
     lies between critical points ``j`` and ``j + 1``.
     """
-    out = np.empty(rep_ptr[-1], np.int64)
     pos = np.full(n_viewers, -1, np.int64)
     active = np.empty(n_viewers, np.int64)
     size = 0
@@ -234,7 +236,6 @@ def _members(
             for k in range(size):
                 out[s + k] = active[k]
             r += 1
-    return out
 
 
 def build_coverage(
@@ -274,9 +275,13 @@ def build_coverage(
     n_groups = len(rep_piece)
     rep_ptr = np.concatenate([[0], np.cumsum(rep_count)]).astype(np.int64)
     members = _group_members(vis, pc, rep_piece, rep_ptr, n)
-    scan = sp.csc_matrix(
-        (np.ones(len(members), bool), members, rep_ptr), shape=(n, n_groups)
-    ).tocsr()
+    # int32 indices whenever they fit (scipy's own choice): the matrix holds one entry per
+    # (viewer, group) pair, 51 M on a 300 m city box, so int64 would double its peak
+    ptr: NDArray[np.integer[Any]] = rep_ptr.astype(members.dtype)
+    csc = sp.csc_matrix((np.ones(len(members), bool), members, ptr), shape=(n, n_groups))
+    del members, ptr
+    scan = csc.tocsr()
+    del csc
     scanned = pc.count > 0
     length = pc.t1 - pc.t0
     target = walls.target[pc.wall]
@@ -399,8 +404,9 @@ def _group_members(
     rep_piece: NDArray[np.int64],
     rep_ptr: NDArray[np.int64],
     n: int,
-) -> NDArray[np.int64]:
-    """Viewers of each group (CSC row indices, group ``g`` at ``rep_ptr[g]:rep_ptr[g+1]``).
+) -> NDArray[np.integer[Any]]:
+    """Viewers of each group (CSC row indices, group ``g`` at ``rep_ptr[g]:rep_ptr[g+1]``;
+    int32 when the viewers and the entries fit, else int64).
 
     One sweep over the interval start/end events along the critical points, reading the
     active viewers at each group's representative piece.
@@ -409,7 +415,9 @@ def _group_members(
     ev_add = np.concatenate([np.zeros(len(pc.i1), bool), np.ones(len(pc.i0), bool)])
     ev_viewer = np.concatenate([vis.viewer, vis.viewer])
     ev_order = np.lexsort((ev_add, ev_pos))  # removals first at equal positions
-    return _members(
+    small = max(n, int(rep_ptr[-1])) < np.iinfo(np.int32).max
+    out: NDArray[np.integer[Any]] = np.empty(int(rep_ptr[-1]), np.int32 if small else np.int64)
+    _members(
         len(pc.crit),
         ev_pos[ev_order],
         ev_viewer[ev_order],
@@ -417,7 +425,9 @@ def _group_members(
         pc.first[rep_piece],
         rep_ptr,
         n,
+        out,
     )
+    return out
 
 
 def cover_problem(
