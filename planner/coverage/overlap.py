@@ -16,6 +16,8 @@ acyclic (strict length, then index), so each dropped candidate has an undominate
 
 from __future__ import annotations
 
+from typing import Any
+
 import numba
 import numpy as np
 import scipy.sparse as sp
@@ -125,7 +127,7 @@ def _forward_rows(
     viewer: NDArray[np.int64],
     write: bool,
     ptr: NDArray[np.int64],
-    col: NDArray[np.int64],
+    col: NDArray[np.integer[Any]],
     dat: NDArray[np.float64],
 ) -> int:
     """Row ``u`` of ``A``, where ``A[u, v]`` sums the overlaps of the sweep pairs ``(i, j)`` of
@@ -177,8 +179,8 @@ def _forward_rows(
 
 @numba.njit(cache=True)
 def _transpose(
-    ptr: NDArray[np.int64], col: NDArray[np.int64], dat: NDArray[np.float64], n: int
-) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64]]:
+    ptr: NDArray[np.int64], col: NDArray[np.integer[Any]], dat: NDArray[np.float64], n: int
+) -> tuple[NDArray[np.int64], NDArray[np.integer[Any]], NDArray[np.float64]]:
     """CSR of the transpose (columns sorted: rows are visited in order)."""
     cnt = np.zeros(n + 1, np.int64)
     for k in range(col.shape[0]):
@@ -186,7 +188,7 @@ def _transpose(
     for i in range(n):
         cnt[i + 1] += cnt[i]
     fill = cnt[:-1].copy()
-    t_col = np.empty(col.shape[0], np.int64)
+    t_col = np.empty_like(col)
     t_dat = np.empty(col.shape[0])
     for u in range(n):
         for k in range(ptr[u], ptr[u + 1]):
@@ -200,16 +202,16 @@ def _transpose(
 @numba.njit(cache=True)
 def _symmetric_sum(
     a_ptr: NDArray[np.int64],
-    a_col: NDArray[np.int64],
+    a_col: NDArray[np.integer[Any]],
     a_dat: NDArray[np.float64],
     b_ptr: NDArray[np.int64],
-    b_col: NDArray[np.int64],
+    b_col: NDArray[np.integer[Any]],
     b_dat: NDArray[np.float64],
     diag: NDArray[np.float64],
     keep_from: float,
     write: bool,
     ptr: NDArray[np.int64],
-    col: NDArray[np.int64],
+    col: NDArray[np.integer[Any]],
     dat: NDArray[np.float64],
 ) -> int:
     """``A + B + diag(diag)`` row by row (merge of sorted rows), off-diagonal entries below
@@ -266,10 +268,13 @@ def count_interval_pairs(vis: Visibility) -> int:
 def _two_pass(kernel, n: int, *args):  # type: ignore[no-untyped-def]
     """Run a count-then-write numba ``kernel`` into a CSR triple of exactly the right size."""
     ptr = np.zeros(n + 1, np.int64)
-    e_i, e_f = np.zeros(0, np.int64), np.zeros(0)
+    # int32 columns whenever the viewers fit (what scipy stores anyway): half the memory of the
+    # three CSR copies that make the peak of the row-by-row overlap
+    idx = np.int32 if n < np.iinfo(np.int32).max else np.int64
+    e_i, e_f = np.zeros(0, idx), np.zeros(0)
     kernel(*args, False, ptr, e_i, e_f)
     np.cumsum(ptr, out=ptr)
-    col = np.empty(int(ptr[-1]), np.int64)
+    col = np.empty(int(ptr[-1]), idx)
     dat = np.empty(int(ptr[-1]))
     kernel(*args, True, ptr, col, dat)
     return ptr, col, dat
