@@ -70,6 +70,24 @@ def estimate(plan: dict, workers: int) -> float:
     return tm["candidates"] + tm["tiling"] + tiles + windows + tm["stitch"]
 
 
+def window_summary(plan: dict) -> str:
+    """One line on the seam windows: counts by status, improved, seconds by part."""
+    log = plan["solver"].get("seam_windows", [])
+    tm = plan["timings_s"]
+    status: dict[str, int] = {}
+    for w in log:
+        status[w["status"]] = status.get(w["status"], 0) + 1
+    improved = sum(w["after"] < w["before"] for w in log)
+    saved = sum(w["before"] - w["after"] for w in log)
+    solve = sum(w["seconds"] for w in log)
+    parts = ", ".join(f"{k} {tm[k]:.1f} s" for k in tm if k.startswith("seams"))
+    return (
+        f"seam windows: {len(log)} logged {status}, {improved} improved, {saved} saved; "
+        f"sum of window solve seconds {solve:.1f}; {parts}; tiles cached "
+        f"{plan['solver']['tiles_cached']}"
+    )
+
+
 def _load() -> str:
     return "/".join(f"{v:.1f}" for v in os.getloadavg())
 
@@ -84,18 +102,19 @@ def _progress(message: str, fraction: float | None = None) -> None:
     print("  ..", message, file=sys.stderr, flush=True)
 
 
-def run_tiled(name, site, params, tiles, workers, time_limit_s, seam_windows=True):
+def run_tiled(name, site, params, tiles, workers, time_limit_s, seam_windows=True, cache_dir=None):
     load0 = _load()
     reset_peak_rss()
     t = time.perf_counter()
     opts = DistrictOptions(
-        tiles=tiles, n_workers=workers, use_cache=False, route=False, time_limit_s=time_limit_s,
-        seam_windows=seam_windows,
+        tiles=tiles, n_workers=workers, use_cache=cache_dir is not None, cache_dir=cache_dir,
+        route=False, time_limit_s=time_limit_s, seam_windows=seam_windows,
     )  # fmt: skip
     plan = plan_district(site, params, opts, progress=_progress)
     wall = time.perf_counter() - t
     driver = peak_rss_mb()
     s = plan["solver"]
+    print(window_summary(plan), file=sys.stderr)
     tl = s["tiles"]
     tm = plan["timings_s"]
     repair = tm.get("seam_repair", 0.0)
@@ -140,6 +159,8 @@ def main() -> None:
     ap.add_argument("--time-limit-s", type=float, default=120.0)
     ap.add_argument("--whole", action="store_true", help="the whole extracts instead of cuts")
     ap.add_argument("--no-seam-windows", action="store_true")
+    ap.add_argument("--cache-dir", default=None,
+                    help="read/write the tile cache here (default: no cache)")  # fmt: skip
     ap.add_argument("--no-helsinki", action="store_true", help="only Munich (with --munich)")
     ap.add_argument("--registrability", choices=("length", "geometry"), default="length",
                     help="edge rule with connectivity (geometry: pose, ground)")  # fmt: skip
@@ -169,7 +190,16 @@ def main() -> None:
         site = load_site(path, bbox=bbox, max_range_m=params.max_range_m)
         for w in (int(v) for v in args.workers.split(",")):
             rows.append(
-                run_tiled(name, site, params, tiles, w, args.time_limit_s, not args.no_seam_windows)
+                run_tiled(
+                    name,
+                    site,
+                    params,
+                    tiles,
+                    w,
+                    args.time_limit_s,
+                    not args.no_seam_windows,
+                    args.cache_dir,
+                )
             )
             print(table(HEADERS, rows[-1:]), file=sys.stderr)
         if args.untiled:

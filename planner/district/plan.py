@@ -197,7 +197,7 @@ def plan_district(
             timings["seam_repair"] = time.perf_counter() - t
         if options.seam_windows:
             xy, seam_log = improve_seams(site, params, cands, tiles, float(size), xy, lazy.get,
-                                         options.time_limit_s, progress)  # fmt: skip
+                                         options.time_limit_s, progress, timings)  # fmt: skip
         timings["seams"] = time.perf_counter() - t
     finally:
         lazy.close()
@@ -239,6 +239,7 @@ def plan_district(
 def improve_seams(
     site: Site, params: PlanParameters, cands: Any, tiles: list[Tile], size_m: float,
     xy: NDArray[np.float64], get_client: Any, time_limit_s: float, progress: ProgressFn,
+    timings: dict[str, float] | None = None,
 ) -> tuple[NDArray[np.float64], list[dict[str, Any]]]:  # fmt: skip
     """Re-solve the seam windows colour by colour (each colour's windows in parallel).
 
@@ -249,7 +250,9 @@ def improve_seams(
     groups = [g for sh in SHIFTS for g in windows(site, params, size_m, tiles, sh)]
     wid = 0
     conn = params.connectivity
+    tm = {"seams_inputs": 0.0, "seams_solve": 0.0, "seams_accept": 0.0}
     for g, group in enumerate(groups):
+        t = time.perf_counter()
         inputs = []
         adj = overlap_graph(site, params, xy) if conn else None
         for w in group:
@@ -259,9 +262,13 @@ def improve_seams(
             )  # fmt: skip
             wid += 1
         todo = [inp for inp in inputs if inp.current > 0]
+        tm["seams_inputs"] += time.perf_counter() - t
         if not todo:
             continue
+        t = time.perf_counter()
         results = map_tasks(get_client(), solve_window, todo, "scanplan-window")
+        tm["seams_solve"] += time.perf_counter() - t
+        t = time.perf_counter()
         parts = n_components(site, params, xy) if conn else 0
         for inp, res in zip(todo, results, strict=True):
             new = apply(xy, inp.site.boundary, res)
@@ -279,6 +286,9 @@ def improve_seams(
                         "seconds": round(res.seconds, 3)})  # fmt: skip
             if after < res.current:
                 progress(f"seam window {res.window_id}: {res.current} -> {after} standpoints", None)
+        tm["seams_accept"] += time.perf_counter() - t
+    if timings is not None:
+        timings.update({k: round(v, 3) for k, v in tm.items()})
     return xy, log
 
 
