@@ -24,7 +24,15 @@ from planner.coverage.grid import build_candidates
 from planner.district.bound import global_bound
 from planner.district.cache import TileCache, default_cache_dir
 from planner.district.dask_run import LazyClient, ProgressFn, _quiet, map_tasks, run_tiles
-from planner.district.seams import SHIFTS, apply, solve_window, window_input, windows
+from planner.district.seams import (
+    SHIFTS,
+    Network,
+    SiteIndex,
+    apply,
+    solve_window,
+    window_input,
+    windows,
+)
 from planner.district.stitch import (
     Accounting,
     evaluate_district,
@@ -239,29 +247,50 @@ def plan_district(
 def improve_seams(
     site: Site, params: PlanParameters, cands: Any, tiles: list[Tile], size_m: float,
     xy: NDArray[np.float64], get_client: Any, time_limit_s: float, progress: ProgressFn,
-    timings: dict[str, float] | None = None,
+    timings: dict[str, float] | None = None, *, incremental: bool = True,
 ) -> tuple[NDArray[np.float64], list[dict[str, Any]]]:  # fmt: skip
     """Re-solve the seam windows colour by colour (each colour's windows in parallel).
 
     With connectivity a window's result is accepted only if the whole network keeps at most
     as many components (exact overlap graph on the whole site, see :mod:`seams`).
+
+    ``incremental`` (default): the driver cuts windows through spatial indexes
+    (:class:`~planner.district.seams.SiteIndex`), keeps the overlap graph of the current
+    standpoints and updates it for each accepted window
+    (:meth:`~planner.district.seams.Network.replaced`), and windows skip their solve when
+    their lower bound proves they cannot gain (status ``bound``). ``False``: the reference
+    (every window cut by scanning the whole site, the overlap graph recomputed on the whole
+    site per colour and per accepted window, every window solved); both accept the same
+    windows with the same standpoints (tests/test_district.py).
+    ``timings`` receives ``seams_inputs`` / ``seams_solve`` / ``seams_accept`` (driver cut,
+    Dask solves, acceptance; seconds) and ``seams_skipped_empty`` (windows with no standpoint).
     """
     log: list[dict[str, Any]] = []
     groups = [g for sh in SHIFTS for g in windows(site, params, size_m, tiles, sh)]
     wid = 0
     conn = params.connectivity
     tm = {"seams_inputs": 0.0, "seams_solve": 0.0, "seams_accept": 0.0}
+    empty = 0
+    t = time.perf_counter()
+    index = SiteIndex.of(site, cands) if incremental else None
+    net = Network.of(site, params, xy) if conn and incremental else None
+    tm["seams_inputs"] += time.perf_counter() - t
     for g, group in enumerate(groups):
         t = time.perf_counter()
-        inputs = []
-        adj = overlap_graph(site, params, xy) if conn else None
-        for w in group:
-            inputs.append(
-                window_input(site, cands, w, xy, params, window_id=wid,
-                             time_limit_s=time_limit_s, adjacency=adj)
-            )  # fmt: skip
-            wid += 1
+        if conn:
+            adj = net.adjacency if net is not None else overlap_graph(site, params, xy)
+        inputs = [
+            dataclasses.replace(
+                window_input(site, cands, w, xy, params, window_id=wid + i,
+                             time_limit_s=time_limit_s, adjacency=adj if conn else None,
+                             index=index),
+                use_bound=incremental,
+            )
+            for i, w in enumerate(group)
+        ]  # fmt: skip
+        wid += len(group)
         todo = [inp for inp in inputs if inp.current > 0]
+        empty += len(inputs) - len(todo)
         tm["seams_inputs"] += time.perf_counter() - t
         if not todo:
             continue
@@ -269,27 +298,48 @@ def improve_seams(
         results = map_tasks(get_client(), solve_window, todo, "scanplan-window")
         tm["seams_solve"] += time.perf_counter() - t
         t = time.perf_counter()
-        parts = n_components(site, params, xy) if conn else 0
-        for inp, res in zip(todo, results, strict=True):
-            new = apply(xy, inp.site.boundary, res)
-            if conn and res.improved:
-                k = n_components(site, params, new)
-                if k > parts:
-                    res = dataclasses.replace(res, improved=False, status="rejected")
-                    new = xy
-                else:
-                    parts = k
-            xy = new
-            after = len(res.chosen_xy) if res.improved else res.current
-            log.append({"id": res.window_id, "round": g, "status": res.status,
-                        "before": res.current, "after": after,
-                        "seconds": round(res.seconds, 3)})  # fmt: skip
-            if after < res.current:
-                progress(f"seam window {res.window_id}: {res.current} -> {after} standpoints", None)
+        xy, net = _accept(site, params, xy, net, todo, results, g, log, progress, incremental)
         tm["seams_accept"] += time.perf_counter() - t
     if timings is not None:
         timings.update({k: round(v, 3) for k, v in tm.items()})
+        timings["seams_skipped_empty"] = empty
     return xy, log
+
+
+def _accept(
+    site: Site, params: PlanParameters, xy: NDArray[np.float64], net: Network | None,
+    todo: list[Any], results: list[Any], g: int, log: list[dict[str, Any]],
+    progress: ProgressFn, incremental: bool,
+) -> tuple[NDArray[np.float64], Network | None]:  # fmt: skip
+    """Apply one colour's window results one by one (with connectivity: only those that keep
+    the number of components); appends to ``log``."""
+    conn = params.connectivity
+    if conn:
+        parts = net.n_components() if net is not None else n_components(site, params, xy)
+    for inp, res in zip(todo, results, strict=True):
+        window = inp.site.boundary
+        if conn and res.improved:
+            if net is not None:
+                cand = net.replaced(site, params, window, res.chosen_xy)
+                new, k = cand.xy, cand.n_components()
+            else:
+                new = apply(xy, window, res)
+                k = n_components(site, params, new)
+            if k > parts:
+                res = dataclasses.replace(res, improved=False, status="rejected")
+            else:
+                parts, xy = k, new
+                net = cand if net is not None else None
+        else:
+            xy = apply(xy, window, res)
+        after = len(res.chosen_xy) if res.improved else res.current
+        log.append({"id": res.window_id, "round": g, "status": res.status,
+                    "before": res.current, "after": after, "bound": res.bound,
+                    "seconds": round(res.seconds, 3),
+                    "prep_seconds": round(res.prep_seconds, 3)})  # fmt: skip
+        if after < res.current:
+            progress(f"seam window {res.window_id}: {res.current} -> {after} standpoints", None)
+    return xy, net
 
 
 def disconnected_message(params: PlanParameters, n_parts: int) -> str:

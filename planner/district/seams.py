@@ -51,21 +51,26 @@ import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any, cast
 
 import numpy as np
 import scipy.sparse as sp
 import shapely
 from numpy.typing import NDArray
+from scipy.optimize import linprog
 from scipy.sparse.csgraph import connected_components
 from shapely.geometry import Polygon, box
+from shapely.geometry.base import BaseGeometry
 
 from planner.coverage.grid import Candidates
 from planner.coverage.overlap import dominated_viewers
 from planner.coverage.pieces import build_coverage, cover_problem
 from planner.coverage.visibility import compute_visibility
 from planner.district.edges import edge_overlap
+from planner.district.stitch import overlap_graph
 from planner.district.task import no_overlap_coverage
 from planner.district.tiles import Tile, grow, tile_origin
+from planner.network.bounds import packing_bound
 from planner.network.problem import CoverProblem
 from planner.params import PlanParameters
 from planner.site.model import Site
@@ -100,6 +105,9 @@ class WindowInput:
         Current standpoints inside the window.
     params : PlanParameters
     time_limit_s : float
+    use_bound : bool
+        Skip the solve when :func:`window_bound` proves the window cannot gain (the result is
+        the same: a window is only ever accepted with fewer standpoints than ``current``).
     """
 
     window_id: int
@@ -113,11 +121,18 @@ class WindowInput:
     pin_component: NDArray[np.int64] = dataclasses.field(
         default_factory=lambda: np.zeros(0, np.int64)
     )
+    use_bound: bool = True
 
 
 @dataclass(frozen=True, slots=True, eq=False)
 class WindowResult:
-    """Outcome of a window: ``chosen_xy`` replaces the window's standpoints when ``improved``."""
+    """Outcome of a window: ``chosen_xy`` replaces the window's standpoints when ``improved``.
+
+    ``status`` is the solver's, or ``"bound"`` when the lower bound (:func:`window_bound`)
+    proved before the solve that the window cannot gain (then the solver did not run);
+    ``bound``: that lower bound on the window's standpoints (−1 when not computed);
+    ``prep_seconds``: visibility, coverage and problem (of ``seconds``, the whole task).
+    """
 
     window_id: int
     status: str
@@ -125,6 +140,8 @@ class WindowResult:
     current: int
     improved: bool
     seconds: float
+    bound: int = -1
+    prep_seconds: float = 0.0
 
 
 def windows(
@@ -160,6 +177,55 @@ def windows(
     return [groups[c] for c in sorted(groups)]
 
 
+@dataclass(frozen=True, slots=True, eq=False)
+class SiteIndex:
+    """Spatial indexes of the global site and grid, built once for all windows.
+
+    Attributes
+    ----------
+    walls, occluders : shapely.STRtree
+        Over ``site.walls.lines()`` and ``site.occluders.lines()`` (tree index = segment index).
+    order : ndarray, shape (n,), int64
+        The grid candidates sorted by x.
+    x_sorted : ndarray, shape (n,)
+        Their x (site CRS, metres), ascending.
+    """
+
+    walls: shapely.STRtree
+    occluders: shapely.STRtree
+    order: NDArray[np.int64]
+    x_sorted: NDArray[np.float64]
+
+    @classmethod
+    def of(cls, site: Site, cands: Candidates) -> SiteIndex:
+        order = np.argsort(cands.xy[:, 0], kind="stable").astype(np.int64)
+        return cls(
+            shapely.STRtree(site.walls.lines()),
+            shapely.STRtree(site.occluders.lines()),
+            order,
+            cands.xy[order, 0],
+        )
+
+    def candidates_in(self, cands: Candidates, polygon: Polygon) -> NDArray[np.int64]:
+        """Indices (ascending) of the candidates in ``polygon`` (``shapely.contains_xy``)."""
+        x0, y0, x1, y1 = polygon.bounds
+        a = int(np.searchsorted(self.x_sorted, x0, side="left"))
+        b = int(np.searchsorted(self.x_sorted, x1, side="right"))
+        idx = self.order[a:b]
+        y = cands.xy[idx, 1]
+        idx = np.sort(idx[(y >= y0) & (y <= y1)])  # the bounding box, then the exact test
+        return idx[shapely.contains_xy(polygon, cands.xy[idx, 0], cands.xy[idx, 1])]
+
+
+def _hits(
+    lines: Segments, geometry: BaseGeometry, tree: shapely.STRtree | None
+) -> NDArray[np.int64]:
+    """Indices (ascending) of the segments of ``lines`` that intersect ``geometry``."""
+    if tree is None:
+        return np.flatnonzero(shapely.intersects(geometry, lines.lines()))
+    return np.sort(tree.query(geometry, predicate="intersects")).astype(np.int64)
+
+
 def window_input(
     site: Site,
     cands: Candidates,
@@ -170,16 +236,19 @@ def window_input(
     window_id: int,
     time_limit_s: float,
     adjacency: sp.csr_matrix | None = None,
+    index: SiteIndex | None = None,
 ) -> WindowInput:
     """Cut a window's problem out of the global site, grid and current standpoints.
 
     ``adjacency`` (with connectivity): the overlap graph of ``xy`` (``overlap >= min_overlap_m``),
-    from which the pins' components outside the window are taken.
+    from which the pins' components outside the window are taken. ``index``: spatial indexes
+    (:class:`SiteIndex`), so the cut costs what the window holds, not the district; without it
+    every wall, occluder and candidate is tested (same result).
     """
     r = params.max_range_m
     near, far = grow(window, r), grow(window, 2 * r)
-    w_hit = np.flatnonzero(shapely.intersects(near, site.walls.lines()))
-    o_hit = np.flatnonzero(shapely.intersects(far, site.occluders.lines()))
+    w_hit = _hits(site.walls, near, None if index is None else index.walls)
+    o_hit = _hits(site.occluders, far, None if index is None else index.occluders)
     w = site.walls
     walls = Walls(
         w.start[w_hit],
@@ -198,7 +267,10 @@ def window_input(
         restricted=np.zeros(0, dtype=object),
         name=f"{site.name}-window{window_id}",
     )
-    inside = shapely.contains_xy(window, cands.xy[:, 0], cands.xy[:, 1])
+    if index is None:
+        inside = np.flatnonzero(shapely.contains_xy(window, cands.xy[:, 0], cands.xy[:, 1]))
+    else:
+        inside = index.candidates_in(cands, window)
     in_w = shapely.contains_xy(window, xy[:, 0], xy[:, 1])
     in_far = shapely.contains_xy(far, xy[:, 0], xy[:, 1])
     pin = in_far & ~in_w
@@ -222,6 +294,65 @@ def window_input(
     )
 
 
+@dataclass(frozen=True, slots=True, eq=False)
+class Network:
+    """The current standpoints and their exact overlap graph on the whole site (connectivity).
+
+    Attributes
+    ----------
+    xy : ndarray, shape (n, 2)
+        Standpoints (site CRS, metres).
+    adjacency : scipy.sparse.csr_matrix, shape (n, n)
+        :func:`planner.district.stitch.overlap_graph` of ``xy``.
+    """
+
+    xy: NDArray[np.float64]
+    adjacency: sp.csr_matrix
+
+    @classmethod
+    def of(cls, site: Site, params: PlanParameters, xy: NDArray[np.float64]) -> Network:
+        return cls(xy, overlap_graph(site, params, xy))
+
+    def n_components(self) -> int:
+        """Connected components (:func:`planner.district.stitch.n_components`)."""
+        if len(self.xy) <= 1:
+            return len(self.xy)
+        return int(connected_components(self.adjacency, directed=False)[0])
+
+    def replaced(
+        self, site: Site, params: PlanParameters, window: Polygon, chosen_xy: NDArray[np.float64]
+    ) -> Network:
+        """The network with the standpoints in ``window`` replaced by ``chosen_xy`` (in it).
+
+        Same standpoints in the same order as :func:`apply`, and the same graph as
+        :func:`planner.district.stitch.overlap_graph` of them: an edge is a property of its
+        pair (:mod:`planner.district.edges`), so the kept pairs keep theirs; a new standpoint
+        scans only points within ``max_range_m`` of it, so it can only share wall with kept
+        standpoints within ``2 max_range_m`` of the window, and only those pairs are computed.
+        """
+        xy = self.xy
+        in_w = shapely.contains_xy(window, xy[:, 0], xy[:, 1])
+        keep = np.flatnonzero(~in_w)
+        far = grow(window, 2 * params.max_range_m)
+        near = keep[shapely.contains_xy(far, xy[keep, 0], xy[keep, 1])]
+        m = len(chosen_xy)
+        new_xy = np.concatenate([xy[keep], chosen_xy])
+        kept = self.adjacency[keep][:, keep]
+        if m == 0:
+            return Network(new_xy, kept.tocsr())
+        if len(keep) == 0:
+            return Network(new_xy, overlap_graph(site, params, new_xy).tocsr())
+        local = overlap_graph(site, params, np.concatenate([chosen_xy, xy[near]])).tocsr()
+        cross = local[:m, m:].tocoo()  # new x near
+        pos = np.searchsorted(keep, near)
+        c = sp.csr_matrix(
+            (cross.data, (pos[cross.col], cross.row)), shape=(len(keep), m)
+        )  # kept x new
+        blocks: Any = [[kept, c], [c.T, local[:m, :m]]]
+        adj: Any = sp.bmat(blocks, format="csr")
+        return Network(new_xy, adj)
+
+
 def link_pins(
     problem: CoverProblem, pinned: NDArray[np.int64], component: NDArray[np.int64]
 ) -> CoverProblem:
@@ -236,6 +367,46 @@ def link_pins(
     big = np.full(len(a), LINK_M)
     virtual = sp.csr_matrix((np.r_[big, big], (np.r_[a, b], np.r_[b, a])), shape=(n, n))
     return dataclasses.replace(problem, overlap_m=(problem.overlap_m + virtual).tocsr())
+
+
+def window_bound(problem: CoverProblem, current: int, time_limit_s: float = 10.0) -> int:
+    """A lower bound on the window standpoints of every cover of ``problem`` with its pins.
+
+    The pieces a pin scans are covered; the rest ``R'`` must be covered by window rows ``V``
+    (``A[p, t]``: row ``p`` scans piece ``t``). Two bounds, the second only when the first is
+    below ``current`` (what an improvement must beat):
+
+    (B1) a packing: pieces of ``R'`` with pairwise disjoint scanners
+         (:func:`planner.network.bounds.packing_bound`) each need their own row;
+    (B2) the cover LP ``min Σ x_p`` s.t. ``Σ_{p scans t} x_p >= 1`` (t ∈ R'), ``x >= 0``, by
+         its dual: for any ``y >= 0`` with ``Σ_{t scanned by p} y_t <= 1`` for every ``p``
+         (the solver's duals, clipped at 0 and divided by their largest row sum, so this holds
+         whatever the solver's tolerances), every integer cover has
+         ``Σ x_p >= Σ_p x_p Σ_t A[p, t] y_t = Σ_t y_t Σ_p A[p, t] x_p >= Σ_t y_t``,
+         hence at least ``ceil(Σ y_t − 1e-6)`` rows.
+
+    A connected window's solution is such a cover too, so the bound holds with connectivity.
+    """
+    cover = problem.scan[:, problem.targets].tocsr()
+    grid = np.ones(problem.n_candidates, bool)
+    grid[problem.pinned] = False
+    by_pin = np.asarray(cover[~grid].sum(axis=0)).ravel() > 0
+    a = cover[grid][:, ~by_pin].tocsc()
+    if a.shape[1] == 0:
+        return 0
+    best = packing_bound(a, np.zeros(a.shape[0], bool))  # (B1)
+    if best >= current:
+        return best
+    res = linprog(  # (B2)
+        np.ones(a.shape[0]), A_ub=cast(Any, -a.T.astype(float)), b_ub=-np.ones(a.shape[1]),
+        bounds=(0, None), method="highs", options={"time_limit": float(time_limit_s)},
+    )  # fmt: skip
+    if res.status != 0 or res.ineqlin is None:
+        return best
+    y = np.clip(-np.asarray(res.ineqlin.marginals, float), 0.0, None)
+    load = a.astype(float) @ y  # Σ_{t scanned by p} y_t, per row
+    scale = max(1.0, float(load.max()) if len(load) else 1.0)
+    return max(best, math.ceil(float(y.sum()) / scale - 1e-6))
 
 
 def solve_window(inp: WindowInput) -> WindowResult:
@@ -277,27 +448,30 @@ def solve_window(inp: WindowInput) -> WindowResult:
         )
     del vis
     empty = np.zeros((0, 2))
+    prep = time.perf_counter() - t0
+
+    def result(status: str, chosen: NDArray[np.float64], improved: bool, bound: int = -1):
+        return WindowResult(inp.window_id, status, chosen, inp.current, improved,
+                            time.perf_counter() - t0, bound, prep)  # fmt: skip
+
     if len(problem.targets) == 0:
         # without connectivity the window's standpoints are not needed; with it they may be
         # the links between the pins, so the window is left as it is
-        improved = inp.current > 0 and not conn
-        return WindowResult(
-            inp.window_id, "optimal", empty, inp.current, improved, time.perf_counter() - t0
-        )
+        return result("optimal", empty, inp.current > 0 and not conn)
+    bound = (
+        window_bound(problem, inp.current, min(10.0, inp.time_limit_s / 4)) if inp.use_bound else -1
+    )
+    if bound >= inp.current:  # no cover with fewer window standpoints exists
+        return result("bound", empty, False, bound)
     if conn:
         problem = link_pins(problem, problem.pinned, inp.pin_component)
     opts = NetworkOptions(connectivity=conn, time_limit_s=inp.time_limit_s)
     net = solve_network(problem, opts)
     if net.status == "infeasible":
-        return WindowResult(
-            inp.window_id, net.status, empty, inp.current, False, time.perf_counter() - t0
-        )
+        return result(net.status, empty, False, bound)
     rows = problem.candidate[net.chosen]
     chosen = inp.cand_xy[grid_rows[rows[rows < k]]]
-    improved = len(chosen) < inp.current
-    return WindowResult(
-        inp.window_id, net.status, chosen, inp.current, improved, time.perf_counter() - t0
-    )
+    return result(net.status, chosen, len(chosen) < inp.current, bound)
 
 
 def apply(xy: NDArray[np.float64], window: Polygon, res: WindowResult) -> NDArray[np.float64]:
