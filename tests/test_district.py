@@ -223,7 +223,8 @@ def test_connected_seam_windows_keep_the_network_connected(row, client, untiled)
     assert with_w <= math.floor((1 + TILED_MARGIN) * len(untiled["standpoints"])) + 1
     log = plans[1]["solver"]["seam_windows"]
     assert log and all(w["after"] <= w["before"] for w in log)
-    assert {w["status"] for w in log} <= {"optimal", "feasible", "infeasible", "rejected"}
+    statuses = {"optimal", "feasible", "infeasible", "rejected", "bound"}
+    assert {w["status"] for w in log} <= statuses
 
 
 def test_link_pins_joins_pins_of_one_component_only():

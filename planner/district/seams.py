@@ -36,6 +36,17 @@ current standpoints, so the driver accepts their results one by one, each only i
 network (exact overlap graph on the whole site) has no more components than before
 (:func:`planner.district.plan.improve_seams`).
 
+**Skipping by bound**: a window is accepted only with fewer standpoints than its current
+``c``; a lower bound ``L >= c`` on the window standpoints of every cover with its pins
+(:func:`window_bound`: packing, then the cover LP's dual; a connected solution is a cover too)
+proves that no solution is accepted, so the solve is skipped (status ``bound``) and the plan
+is the one the solve would have left. **Driver cost**: windows are cut through spatial indexes
+(:class:`SiteIndex`) and, with connectivity, the overlap graph of the current standpoints is
+kept and updated per accepted window (:meth:`Network.replaced`: only pairs with a new
+standpoint are computed, on the whole site, as :func:`planner.district.stitch.overlap_graph`
+would), so components are counted on the same exact graph as before at the cost of the
+window's neighbourhood.
+
 The window's edges are :func:`planner.district.edges.edge_overlap` on the window's walls (all
 walls within ``max_range_m`` of ``W``, which hold every wall a window candidate shares with
 anyone), so under ``registrability: geometry`` they are the untiled rule's edges for every pair
