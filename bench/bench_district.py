@@ -22,12 +22,18 @@ parts (grid + tiling + LPT schedule of the tile seconds + LPT schedule of each s
 + stitch); the peak RSS of the busiest worker while running a tile and of the driver process
 during the run (Linux ``VmHWM``, reset at the start, MiB); the load average (1/5/15 min) before
 and after. ``--whole`` plans the whole extracts (Helsinki; Munich with ``--munich``).
-Every tiled run uses no cache (``use_cache=False``).
+Every tiled run uses no cache (``use_cache=False``) unless ``--cache-dir DIR`` is given (the tile
+cache there is read and written: a second run re-solves only the seam windows). After each
+tiled run a line on the seam windows goes to stderr (windows by status, improved, standpoints
+saved, the sum of the window task seconds, ``timings_s.seams_*``: the driver's cut, the Dask
+solves, the acceptance); ``--log-out FILE`` appends the run's ``timings_s`` and
+``solver.seam_windows`` to FILE (JSON lines).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import os
 import sys
@@ -102,7 +108,10 @@ def _progress(message: str, fraction: float | None = None) -> None:
     print("  ..", message, file=sys.stderr, flush=True)
 
 
-def run_tiled(name, site, params, tiles, workers, time_limit_s, seam_windows=True, cache_dir=None):
+def run_tiled(
+    name, site, params, tiles, workers, time_limit_s, seam_windows=True, cache_dir=None,
+    log_out=None,
+):  # fmt: skip
     load0 = _load()
     reset_peak_rss()
     t = time.perf_counter()
@@ -115,6 +124,10 @@ def run_tiled(name, site, params, tiles, workers, time_limit_s, seam_windows=Tru
     driver = peak_rss_mb()
     s = plan["solver"]
     print(window_summary(plan), file=sys.stderr)
+    if log_out:
+        with open(log_out, "a") as f:
+            f.write(json.dumps({"site": name, "workers": workers, "timings_s": plan["timings_s"],
+                                "seam_windows": s.get("seam_windows", [])}) + "\n")  # fmt: skip
     tl = s["tiles"]
     tm = plan["timings_s"]
     repair = tm.get("seam_repair", 0.0)
@@ -159,6 +172,11 @@ def main() -> None:
     ap.add_argument("--time-limit-s", type=float, default=120.0)
     ap.add_argument("--whole", action="store_true", help="the whole extracts instead of cuts")
     ap.add_argument("--no-seam-windows", action="store_true")
+    ap.add_argument(
+        "--log-out",
+        default=None,
+        help="append each run's timings and seam-window log here (JSON lines)",
+    )
     ap.add_argument("--cache-dir", default=None,
                     help="read/write the tile cache here (default: no cache)")  # fmt: skip
     ap.add_argument("--no-helsinki", action="store_true", help="only Munich (with --munich)")
@@ -199,6 +217,7 @@ def main() -> None:
                     args.time_limit_s,
                     not args.no_seam_windows,
                     args.cache_dir,
+                    args.log_out,
                 )
             )
             print(table(HEADERS, rows[-1:]), file=sys.stderr)
