@@ -336,7 +336,8 @@ def _accept(
         log.append({"id": res.window_id, "round": g, "status": res.status,
                     "before": res.current, "after": after, "bound": res.bound,
                     "seconds": round(res.seconds, 3),
-                    "prep_seconds": round(res.prep_seconds, 3)})  # fmt: skip
+                    "prep_seconds": round(res.prep_seconds, 3),
+                    "bound_seconds": round(res.bound_seconds, 3)})  # fmt: skip
         if after < res.current:
             progress(f"seam window {res.window_id}: {res.current} -> {after} standpoints", None)
     return xy, net

@@ -142,7 +142,8 @@ class WindowResult:
     ``status`` is the solver's, or ``"bound"`` when the lower bound (:func:`window_bound`)
     proved before the solve that the window cannot gain (then the solver did not run);
     ``bound``: that lower bound on the window's standpoints (−1 when not computed);
-    ``prep_seconds``: visibility, coverage and problem (of ``seconds``, the whole task).
+    ``prep_seconds``: visibility, coverage and problem; ``bound_seconds``: the bound (both of
+    ``seconds``, the whole task).
     """
 
     window_id: int
@@ -153,6 +154,7 @@ class WindowResult:
     seconds: float
     bound: int = -1
     prep_seconds: float = 0.0
+    bound_seconds: float = 0.0
 
 
 def windows(
@@ -389,7 +391,9 @@ def window_bound(problem: CoverProblem, current: int, time_limit_s: float = 10.0
 
     (B1) a packing: pieces of ``R'`` with pairwise disjoint scanners
          (:func:`planner.network.bounds.packing_bound`) each need their own row;
-    (B2) the cover LP ``min Σ x_p`` s.t. ``Σ_{p scans t} x_p >= 1`` (t ∈ R'), ``x >= 0``, by
+    (B2) (only when (B1) is exactly ``current − 1``: the LP costs seconds on a large window,
+         and it rarely closes more than one) the cover LP ``min Σ x_p`` s.t.
+         ``Σ_{p scans t} x_p >= 1`` (t ∈ R'), ``x >= 0``, by
          its dual: for any ``y >= 0`` with ``Σ_{t scanned by p} y_t <= 1`` for every ``p``
          (the solver's duals, clipped at 0 and divided by their largest row sum, so this holds
          whatever the solver's tolerances), every integer cover has
@@ -406,7 +410,7 @@ def window_bound(problem: CoverProblem, current: int, time_limit_s: float = 10.0
     if a.shape[1] == 0:
         return 0
     best = packing_bound(a, np.zeros(a.shape[0], bool))  # (B1)
-    if best >= current:
+    if best >= current or best < current - 1:  # (B2) only to close the last standpoint
         return best
     res = linprog(  # (B2)
         np.ones(a.shape[0]), A_ub=cast(Any, -a.T.astype(float)), b_ub=-np.ones(a.shape[1]),
@@ -461,17 +465,21 @@ def solve_window(inp: WindowInput) -> WindowResult:
     empty = np.zeros((0, 2))
     prep = time.perf_counter() - t0
 
+    bound_s = 0.0
+
     def result(status: str, chosen: NDArray[np.float64], improved: bool, bound: int = -1):
         return WindowResult(inp.window_id, status, chosen, inp.current, improved,
-                            time.perf_counter() - t0, bound, prep)  # fmt: skip
+                            time.perf_counter() - t0, bound, prep, bound_s)  # fmt: skip
 
     if len(problem.targets) == 0:
         # without connectivity the window's standpoints are not needed; with it they may be
         # the links between the pins, so the window is left as it is
         return result("optimal", empty, inp.current > 0 and not conn)
+    tb = time.perf_counter()
     bound = (
-        window_bound(problem, inp.current, min(10.0, inp.time_limit_s / 4)) if inp.use_bound else -1
+        window_bound(problem, inp.current, min(2.0, inp.time_limit_s / 4)) if inp.use_bound else -1
     )
+    bound_s = time.perf_counter() - tb
     if bound >= inp.current:  # no cover with fewer window standpoints exists
         return result("bound", empty, False, bound)
     if conn:
