@@ -261,7 +261,7 @@ def improve_seams(
     their lower bound proves they cannot gain (status ``bound``). ``False``: the reference
     (every window cut by scanning the whole site, the overlap graph recomputed on the whole
     site per colour and per accepted window, every window solved); both accept the same
-    windows with the same standpoints (tests/test_district.py).
+    windows with the same standpoints (tests/test_district_seams.py).
     ``timings`` receives ``seams_inputs`` / ``seams_solve`` / ``seams_accept`` (driver cut,
     Dask solves, acceptance; seconds) and ``seams_skipped_empty`` (windows with no standpoint).
     """
