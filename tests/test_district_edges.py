@@ -16,6 +16,7 @@ import math
 import numpy as np
 import pytest
 import scipy.sparse as sp
+from district_sites import CRS, X0, Y0, lonlat_ring
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from shapely.geometry import box
@@ -35,8 +36,6 @@ from planner.pipeline import make_plan, prepare
 from planner.plan.evaluate import evaluate_standpoints
 from planner.site.model import load_site
 
-X0, Y0 = 500_000.0, 6_000_000.0
-CRS = "EPSG:32632"
 PARAMS = PlanParameters(grid_step_m=2.0, max_range_m=30.0, min_overlap_m=10.0)  # test_district's
 GEO = PlanParameters(
     grid_step_m=2.0, max_range_m=50.0, min_overlap_m=10.0, registrability="geometry",
@@ -113,22 +112,13 @@ def test_row_by_row_overlap_matches_brute_force(raw, threshold):
 # --- the tile's edges and plans against the untiled formulation ----------------------------
 
 
-def _lonlat_ring(poly):
-    from planner.site.model import _transformer
-
-    t = _transformer(CRS, "EPSG:4326")
-    xy = np.asarray(poly.exterior.coords)
-    lon, lat = t.transform(xy[:, 0], xy[:, 1])
-    return [[float(a), float(b)] for a, b in zip(lon, lat, strict=True)]
-
-
 def _site(boxes, max_range_m):
     import tempfile
     from pathlib import Path
 
     feats = [
         {"type": "Feature", "properties": {"kind": "building", "height_m": 12},
-         "geometry": {"type": "Polygon", "coordinates": [_lonlat_ring(b)]}}
+         "geometry": {"type": "Polygon", "coordinates": [lonlat_ring(b)]}}
         for b in boxes
     ]  # fmt: skip
     path = Path(tempfile.mkdtemp()) / "site.geojson"
@@ -266,7 +256,7 @@ def test_survey_time_objective_is_refused_with_tiles(row, tmp_path, capfd):
     with pytest.raises(ParameterError, match="route term"):
         plan_district(row, st_params, DistrictOptions(tiles=100.0, use_cache=False))
     path = tmp_path / "row.geojson"
-    ring = _lonlat_ring(box(X0, Y0, X0 + 25, Y0 + 15))
+    ring = lonlat_ring(box(X0, Y0, X0 + 25, Y0 + 15))
     feats = [
         {"type": "Feature", "properties": {"kind": "building", "height_m": 12},
          "geometry": {"type": "Polygon", "coordinates": [ring]}}

@@ -8,12 +8,12 @@ Site: the row of four 25 m x 15 m buildings of tests/test_district.py (15 m apar
 from __future__ import annotations
 
 import itertools
-import json
 
 import numpy as np
 import pytest
 import scipy.sparse as sp
 import shapely
+from district_sites import CRS, X0, Y0, write_row
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from shapely.geometry import Polygon, box
@@ -38,31 +38,14 @@ from planner.network.problem import CoverProblem
 from planner.params import PlanParameters
 from planner.site.model import load_site
 
-X0, Y0 = 500_000.0, 6_000_000.0
-CRS = "EPSG:32632"
 TILE_M = 60.0
 PARAMS = PlanParameters(grid_step_m=2.0, max_range_m=30.0, min_overlap_m=10.0)
-
-
-def _lonlat_ring(poly):
-    from planner.site.model import _transformer
-
-    t = _transformer(CRS, "EPSG:4326")
-    xy = np.asarray(poly.exterior.coords)
-    lon, lat = t.transform(xy[:, 0], xy[:, 1])
-    return [[float(a), float(b)] for a, b in zip(lon, lat, strict=True)]
 
 
 @pytest.fixture(scope="module")
 def row(tmp_path_factory):
     path = tmp_path_factory.mktemp("seams") / "row.geojson"
-    feats = [
-        {"type": "Feature", "properties": {"kind": "building", "height_m": 12},
-         "geometry": {"type": "Polygon", "coordinates": [_lonlat_ring(
-             box(X0 + 40 * i, Y0, X0 + 40 * i + 25, Y0 + 15))]}}
-        for i in range(4)
-    ]  # fmt: skip
-    path.write_text(json.dumps({"type": "FeatureCollection", "features": feats}))
+    write_row(path)
     return load_site(path, crs=CRS, max_range_m=PARAMS.max_range_m)
 
 
