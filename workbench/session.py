@@ -429,8 +429,9 @@ class Session(Editing, PlanDrawing):
             self.gui.pending.content = ""
 
     def on_param_widget(self, _event: Any) -> None:
-        if self._syncing:
-            return
+        with self._lock:  # a sync in another thread finishes first; its own callbacks are ignored
+            if self._syncing:
+                return
         try:
             params = self.params_from_gui()
             limit = float(self.gui.time_limit.value)
@@ -582,7 +583,10 @@ class Session(Editing, PlanDrawing):
         )
         self.check_report = None
         self.show_plan_standpoints(xy, pinned, route, job.params)
-        self.sync_controls(job.params)
+        if gen == self.runner.generation:
+            # only when no newer request was made meanwhile: a user who moved a slider while
+            # this plan was being drawn keeps the value (its own plan follows)
+            self.sync_controls(job.params)
         self._show_plan_status()
         self.gui.status.content += f", {outcome.seconds:.1f} s."
         if self._stop_requested and solver_status(plan) == "feasible":
