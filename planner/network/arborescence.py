@@ -58,6 +58,7 @@ from scipy.sparse.csgraph import maximum_flow
 from planner.errors import ParameterError, SolverError
 from planner.network.lp import LpBuilder
 from planner.network.presolve import ExcessRow, Presolved
+from planner.network.separation import reachable
 
 #: Max-flow capacities are ``floor(value · FLOW_SCALE)`` (scipy's max-flow takes integers).
 FLOW_SCALE = 1_000_000
@@ -222,26 +223,14 @@ def _with_sink(sup: _Support, sinks: NDArray[np.int64]) -> sp.csr_matrix:
     return (sup.graph + extra).tocsr()
 
 
-def _reach(graph: sp.csr_matrix, start: int) -> NDArray[np.bool_]:
-    seen = np.zeros(graph.shape[0], bool)
-    seen[start] = True
-    frontier = np.array([start])
-    while len(frontier):
-        nbr = np.unique(graph[frontier].indices)
-        nbr = nbr[~seen[nbr]]
-        seen[nbr] = True
-        frontier = nbr
-    return seen
-
-
 def _sides(graph: sp.csr_matrix, m: int) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
     """(far, back) sink sides over ``V`` of a minimum ``r``–sink cut of ``graph``."""
     res = maximum_flow(_any(graph), m, m + 1, method="dinic")
     resid = (graph - res.flow.tocsr()).tocsr()
     resid.data = (resid.data > 0).astype(np.int8)
     resid.eliminate_zeros()
-    far = ~_reach(resid, m)[:m]
-    back = _reach(resid.T.tocsr(), m + 1)[:m]
+    far = ~reachable(resid, m)[:m]
+    back = reachable(resid.T.tocsr(), m + 1)[:m]
     return far, back
 
 

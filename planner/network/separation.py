@@ -216,11 +216,17 @@ def _residual_side(net: _FlowNet, flow: Any, start: int, *, forward: bool):
     res.eliminate_zeros()
     if not forward:
         res = res.T.tocsr()
-    seen = np.zeros(res.shape[0], bool)
+    return reachable(res, start)
+
+
+def reachable(graph: sp.csr_matrix, start: int) -> NDArray[np.bool_]:
+    """Nodes reachable from ``start`` along the stored entries of ``graph`` (rows = tails),
+    shape (n,): breadth-first, one sparse row slice per level."""
+    seen = np.zeros(graph.shape[0], bool)
     seen[start] = True
     frontier = np.array([start])
     while len(frontier):
-        nbr = np.unique(res[frontier].indices)
+        nbr = np.unique(graph[frontier].indices)
         nbr = nbr[~seen[nbr]]
         seen[nbr] = True
         frontier = nbr
