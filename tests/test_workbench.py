@@ -484,6 +484,28 @@ def test_concurrent_drags_and_slider_moves_end_consistent(app):
     assert sorted(app._markers) == list(range(len(planned)))
 
 
+def test_adopting_a_plan_never_writes_over_a_value_on_its_way(app):
+    """viser sets a widget's value before its callback runs; a plan adopted in between must
+    not put the old value back (the race behind a once-flaky test above)."""
+    assert app.wait_idle(120)
+    s, h = app.session, app.gui.params["min_overlap_m"]
+    planned = app.plan_params
+    new = planned.min_overlap_m + 1.0
+    with s._lock:
+        s._syncing = True  # the value is set, its callback has not run yet
+        try:
+            h.value = new
+        finally:
+            s._syncing = False
+    s._settle_controls(planned)  # what adopting the newest plan does
+    assert h.value == new
+    assert app.params.min_overlap_m == planned.min_overlap_m  # not read yet: callback's job
+    s.on_param_widget(None)  # the callback arrives and plans the user's value
+    assert app.wait_idle(120)
+    assert app.plan["parameters"]["min_overlap_m"] == new
+    assert h.value == new and not app.pending
+
+
 # --------------------------------------------------------------------------------------------
 # runner
 # --------------------------------------------------------------------------------------------

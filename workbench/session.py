@@ -417,6 +417,23 @@ class Session(Editing, PlanDrawing):
             self.params = params
             self._set_pending(self.plan_params is not None and params != self.plan_params)
 
+    def _settle_controls(self, params: PlanParameters) -> None:
+        """After the newest plan is adopted: the controls are planned, if they still show it.
+
+        A request reads its parameters from the controls, so they show ``params`` unless a
+        change is on its way: viser sets a widget's value before its callback runs. Then the
+        controls are never written here (writing ``params`` back would overwrite the user's new
+        value before its callback reads it); that callback plans the new value.
+        """
+        with self._lock:
+            try:
+                shown = self.params_from_gui()
+            except ParameterError:
+                return  # invalid values on their way: their callback says so
+            if shown == params:  # nothing to write: only the "pending" note goes
+                self.params = params
+                self._set_pending(self.plan_params is not None and params != self.plan_params)
+
     def _set_pending(self, pending: bool, text: str | None = None) -> None:
         self.pending = pending
         if text is not None:
@@ -584,9 +601,7 @@ class Session(Editing, PlanDrawing):
         self.check_report = None
         self.show_plan_standpoints(xy, pinned, route, job.params)
         if gen == self.runner.generation:
-            # only when no newer request was made meanwhile: a user who moved a slider while
-            # this plan was being drawn keeps the value (its own plan follows)
-            self.sync_controls(job.params)
+            self._settle_controls(job.params)
         self._show_plan_status()
         self.gui.status.content += f", {outcome.seconds:.1f} s."
         if self._stop_requested and solver_status(plan) == "feasible":
