@@ -6,6 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import scipy.sparse as sp
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.sparse.csgraph import connected_components
 from test_network import exhaustive_optimum, random_problem, unscanned_target_problem
 
@@ -19,6 +21,7 @@ from planner.network.greedy import (
     improve_connected,
     is_connected,
     prune,
+    row_sums,
     shortest_link,
 )
 from planner.network.milp import check_solution
@@ -155,3 +158,79 @@ def test_local_search_keeps_a_valid_connected_cover(seed: int) -> None:
     for u in got:
         if not forced[u]:
             assert check_solution(problem, got[got != u]) != []
+
+
+# --------------------------------------------------------------------------------------------
+# Memory-lean kernels of the greedy (session 6): identical to the scipy/bincount forms
+# --------------------------------------------------------------------------------------------
+
+
+def _random_bool_csr(seed: int, m: int, q: int, density: float, int64: bool) -> sp.csr_matrix:
+    rng = np.random.default_rng(seed)
+    mat = sp.random(m, q, density=density, format="csr", random_state=rng, dtype=float)
+    mat.data = rng.random(mat.nnz) < 0.8  # some explicitly stored False entries
+    out = sp.csr_matrix((mat.data, mat.indices, mat.indptr), shape=(m, q))
+    if int64:
+        out.indices = out.indices.astype(np.int64)
+        out.indptr = out.indptr.astype(np.int64)
+    return out
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.integers(0, 10_000),
+    st.integers(1, 40),
+    st.integers(1, 40),
+    st.floats(0.0, 0.6),
+    st.booleans(),
+)
+def test_row_sums_equal_the_dense_product(seed, m, q, density, int64):
+    mat = _random_bool_csr(seed, m, q, density, int64)
+    values = np.random.default_rng(seed + 1).integers(-(10**12), 10**12, q)
+    expected = mat.toarray().astype(np.int64) @ values  # stored False entries add nothing
+    got = row_sums(mat, values)
+    assert got.dtype == np.int64 and np.array_equal(got, expected)
+    with pytest.raises(ParameterError, match="shape"):
+        row_sums(mat, values[:-1])
+
+
+def _old_cover_then_repair(cover, weight, forced):
+    """The greedy loop as it was before session 6 (scipy product, bincount update)."""
+    chosen = np.flatnonzero(forced).astype(np.int64)
+    counts = np.zeros(cover.shape[1], np.int64)
+    if len(chosen):
+        np.add.at(counts, cover[chosen].indices, 1)
+    uncovered = counts == 0
+    w_um = np.rint(np.asarray(weight, float) * 1e6).astype(np.int64)
+    key = w_um * (cover.shape[1] + 1) + 1
+    gain = cover @ np.where(uncovered, key, 0)
+    scanners = cover.tocsc()
+    while uncovered.any():
+        best = int(np.argmax(gain))
+        chosen = np.append(chosen, best)
+        cols = cover.indices[cover.indptr[best] : cover.indptr[best + 1]]
+        new = cols[uncovered[cols]]
+        uncovered[new] = False
+        if len(new):
+            starts = scanners.indptr[new]
+            lens = scanners.indptr[new + 1] - starts
+            offset = np.repeat(starts - np.concatenate([[0], np.cumsum(lens)[:-1]]), lens)
+            who = scanners.indices[offset + np.arange(int(lens.sum()))]
+            drop = np.repeat(key[new], lens).astype(np.float64)
+            gain -= np.rint(np.bincount(who, drop, len(gain))).astype(np.int64)
+    return prune(cover, weight, None, chosen, forced)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 10_000), st.integers(2, 30), st.integers(1, 40), st.booleans())
+def test_greedy_cover_is_the_old_greedy(seed, m, q, pin):
+    rng = np.random.default_rng(seed)
+    dense = rng.random((m, q)) < 0.25
+    dense[rng.integers(0, m, q), np.arange(q)] = True  # every piece has a scanner
+    cover = sp.csr_matrix(dense)
+    weight = rng.choice([0.5, 1.0, 2.5, 7.25], q) * rng.integers(1, 4, q)  # many ties
+    forced = np.zeros(m, bool)
+    if pin:
+        forced[rng.integers(0, m)] = True
+    got = cover_then_repair(cover, weight, None, forced)
+    assert np.array_equal(got, _old_cover_then_repair(cover, weight, forced))

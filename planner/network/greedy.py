@@ -16,6 +16,9 @@ the original :class:`~planner.network.problem.CoverProblem` as well as on a pres
 
 from __future__ import annotations
 
+from typing import Any
+
+import numba
 import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
@@ -41,6 +44,55 @@ def _gain(
 ) -> NDArray[np.float64]:
     """Uncovered target length each candidate scans, metres, shape (m,)."""
     return cover @ np.where(uncovered, weight, 0.0)
+
+
+def row_sums(matrix: sp.csr_matrix, values: NDArray[np.int64]) -> NDArray[np.int64]:
+    """``matrix @ values`` for a boolean CSR matrix and an int64 vector, exact, shape (m,).
+
+    scipy's product first copies the matrix's data to int64 (230 MiB for the 28.7 M entries of
+    the Helsinki 300 m target matrix); this sums ``values`` over each row's stored nonzero
+    entries instead.
+    """
+    vals = np.asarray(values, np.int64)
+    if vals.shape != (matrix.shape[1],):
+        raise ParameterError(
+            f"row_sums: values must have shape ({matrix.shape[1]},), got {vals.shape}."
+        )
+    nonzero = matrix.data if matrix.data.dtype == np.bool_ else matrix.data != 0
+    return _row_sums(matrix.indptr, matrix.indices, nonzero, vals)
+
+
+@numba.njit(cache=True)
+def _row_sums(
+    indptr: NDArray[np.integer[Any]],
+    indices: NDArray[np.integer[Any]],
+    nonzero: NDArray[np.bool_],
+    values: NDArray[np.int64],
+) -> NDArray[np.int64]:
+    m = len(indptr) - 1
+    out = np.zeros(m, np.int64)
+    for i in range(m):
+        total = 0
+        for k in range(indptr[i], indptr[i + 1]):
+            if nonzero[k]:
+                total += values[indices[k]]
+        out[i] = total
+    return out
+
+
+@numba.njit(cache=True)
+def _drop_gains(
+    indptr: NDArray[np.integer[Any]],
+    indices: NDArray[np.integer[Any]],
+    cols: NDArray[np.integer[Any]],
+    key: NDArray[np.int64],
+    gain: NDArray[np.int64],
+) -> None:
+    """``gain[r] -= key[c]`` for every stored entry ``(r, c)`` of the CSC columns ``cols``."""
+    for c in cols:
+        k = key[c]
+        for p in range(indptr[c], indptr[c + 1]):
+            gain[indices[p]] -= k
 
 
 def _covered_counts(cover: sp.csr_matrix, chosen: NDArray[np.int64]) -> NDArray[np.int64]:
@@ -193,9 +245,9 @@ def cover_then_repair(
     # loop costs one pass over the matrix): uncovered length in micrometres, ties broken by the
     # number of uncovered pieces, then by the lower index.
     w_um = np.rint(np.asarray(weight, float) * 1e6).astype(np.int64)
-    # One exact int64 product (bool matrix @ int64 vector): length·(q + 1) + count per piece.
+    # One exact int64 row sum (no int64 copy of the matrix): length·(q + 1) + count per piece.
     key = w_um * (cover.shape[1] + 1) + 1
-    gain = cover @ np.where(uncovered, key, 0)
+    gain = row_sums(cover, np.where(uncovered, key, 0))
     if allowed is not None:
         gain[~np.asarray(allowed, bool)] = np.iinfo(np.int64).min // 2  # never picked
     scanners = cover.tocsc() if scanners is None else scanners
@@ -207,13 +259,8 @@ def cover_then_repair(
         cols = cover.indices[cover.indptr[best] : cover.indptr[best + 1]]
         new = cols[uncovered[cols]]
         uncovered[new] = False
-        if len(new):
-            starts = scanners.indptr[new]
-            lens = scanners.indptr[new + 1] - starts
-            offset = np.repeat(starts - np.concatenate([[0], np.cumsum(lens)[:-1]]), lens)
-            who = scanners.indices[offset + np.arange(int(lens.sum()))]
-            drop = np.repeat(key[new], lens).astype(np.float64)
-            gain -= np.rint(np.bincount(who, drop, len(gain))).astype(np.int64)
+        if len(new):  # in place, exact, no scratch (the first pick alone has 12.7 M scanners)
+            _drop_gains(scanners.indptr, scanners.indices, new, key, gain)
     if adjacency is not None:
         chosen = repair_connectivity(adjacency, chosen, forced)
     return prune(cover, weight, adjacency, chosen, forced)
