@@ -7,6 +7,8 @@ import itertools
 import numpy as np
 import pytest
 import scipy.sparse as sp
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.sparse.csgraph import connected_components
 from test_network import exhaustive_optimum, random_problem
 
@@ -171,3 +173,28 @@ def test_bad_allowed_mask_is_rejected() -> None:
     problem = random_problem(4)
     with pytest.raises(ParameterError):
         presolve(problem, connectivity=False, allowed=np.ones(3, bool))
+
+
+# --------------------------------------------------------------------------------------------
+# Copy-free helpers of the rounds (session 6): identical to the CSC forms they replace
+# --------------------------------------------------------------------------------------------
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 10_000), st.integers(1, 30), st.integers(1, 30), st.floats(0.0, 0.7))
+def test_column_counts_and_sole_rows_equal_the_csc_forms(seed, m, q, density):
+    rng = np.random.default_rng(seed)
+    mat = presolve_module._bool_csr(sp.csr_matrix(rng.random((m, q)) < density))
+    csc = mat.tocsc()
+    counts = presolve_module._column_counts(mat)
+    assert counts.dtype == np.int64 and np.array_equal(counts, np.diff(csc.indptr))
+    sole = np.flatnonzero(counts == 1)
+    assert np.array_equal(presolve_module._sole_rows(mat, sole), csc[:, sole].indices)
+
+
+def test_restrict_shares_the_whole_matrix_and_copies_a_part():
+    mat = presolve_module._bool_csr(sp.csr_matrix(np.eye(4, 5, dtype=bool)))
+    every_row, every_col = np.arange(4), np.arange(5)
+    assert presolve_module._restrict(mat, every_row, every_col) is mat
+    part = presolve_module._restrict(mat, np.array([1, 3]), np.array([0, 1, 3]))
+    assert np.array_equal(part.toarray(), mat.toarray()[[1, 3]][:, [0, 1, 3]])

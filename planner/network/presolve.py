@@ -188,6 +188,56 @@ def _bool_csr(m: sp.spmatrix) -> sp.csr_matrix:
     return out
 
 
+def _restrict(
+    tmat: sp.csr_matrix, rows: NDArray[np.int64], cols: NDArray[np.int64]
+) -> sp.csr_matrix:
+    """``tmat[rows][:, cols]`` as a sorted boolean CSR matrix; ``tmat`` itself (no copy, 144 MiB
+    on Helsinki 300 m) when ``rows`` and ``cols`` (ascending) are all of them. Callers never
+    modify the result in place."""
+    if len(rows) == tmat.shape[0] and len(cols) == tmat.shape[1]:
+        return tmat
+    return _bool_csr(tmat[rows][:, cols])
+
+
+def _column_counts(m: sp.csr_matrix) -> NDArray[np.int64]:
+    """Stored entries per column of a CSR matrix (no CSC copy, and no int64 copy of the int32
+    indices as ``np.bincount`` makes: 230 MiB on Helsinki 300 m)."""
+    return _count_columns(m.indices, int(m.shape[1]))
+
+
+def _sole_rows(m: sp.csr_matrix, cols: NDArray[np.int64]) -> NDArray[np.int64]:
+    """Row of the single stored entry of each column in ``cols`` (as ``m.tocsc()[:, cols]
+    .indices``, in the order of ``cols``), without a CSC copy of ``m``."""
+    slot = np.full(m.shape[1], -1, np.int64)
+    slot[cols] = np.arange(len(cols))
+    out = np.full(len(cols), -1, np.int64)
+    _rows_of_slots(m.indptr, m.indices, slot, out)
+    return out
+
+
+@numba.njit(cache=True)
+def _count_columns(indices: NDArray[np.integer[Any]], n_cols: int) -> NDArray[np.int64]:
+    out = np.zeros(n_cols, np.int64)
+    for c in indices:
+        out[c] += 1
+    return out
+
+
+@numba.njit(cache=True)
+def _rows_of_slots(
+    indptr: NDArray[np.integer[Any]],
+    indices: NDArray[np.integer[Any]],
+    slot: NDArray[np.int64],
+    out: NDArray[np.int64],
+) -> None:
+    """``out[slot[c]] = r`` for every stored entry ``(r, c)`` whose column has a slot."""
+    for r in range(len(indptr) - 1):
+        for k in range(indptr[r], indptr[r + 1]):
+            s = slot[indices[k]]
+            if s >= 0:
+                out[s] = r
+
+
 def containment_pairs(
     a: sp.csr_matrix, b: sp.csr_matrix, *, same: bool
 ) -> tuple[NDArray[np.int64], NDArray[np.int64]] | None:
@@ -554,7 +604,7 @@ def presolve(
     """
     t0 = time.perf_counter()
     n = problem.n_candidates
-    tmat = target_matrix(problem)
+    tmat = _bool_csr(target_matrix(problem))  # sorted, no stored zeros: _restrict may share it
     full_adj = overlap_adjacency(problem) if connectivity else None
     alive = np.ones(n, bool) if allowed is None else np.asarray(allowed, bool).copy()
     if alive.shape != (n,):
@@ -582,8 +632,8 @@ def presolve(
                 break
     rows = np.flatnonzero(alive).astype(np.int64)
     cols = np.flatnonzero(tgt_alive)
-    cover = _bool_csr(tmat[rows][:, cols])
-    if np.any(np.diff(cover.tocsc().indptr) == 0):
+    cover = _restrict(tmat, rows, cols)
+    if np.any(_column_counts(cover) == 0):
         raise ParameterError(_NO_SCANNER)
     adj = _bool_csr(full_adj[rows][:, rows]) if full_adj is not None else None
     stats.update(
@@ -632,8 +682,8 @@ def _round(
             tgt_alive &= ~hit
             changed = True
     cols = np.flatnonzero(tgt_alive)
-    sub = _bool_csr(tmat[rows][:, cols])
-    col_size = np.diff(sub.tocsc().indptr)
+    sub = _restrict(tmat, rows, cols)
+    col_size = _column_counts(sub)
     if np.any(col_size == 0):
         raise ParameterError(_NO_SCANNER)
     # P2/P3: identical and dominated pieces.
@@ -649,7 +699,7 @@ def _round(
     # P4: sole scanners.
     sole = np.flatnonzero(col_size == 1)
     if len(sole):
-        who = rows[sub.tocsc()[:, sole].indices]
+        who = rows[_sole_rows(sub, sole)]
         new = ~forced[who]
         if new.any():
             forced[who[new]] = True
