@@ -22,7 +22,7 @@ from planner.coverage.grid import Candidates, build_candidates
 from planner.coverage.pieces import Coverage, build_coverage, cover_problem
 from planner.coverage.registrability import registrable_overlap
 from planner.errors import InfeasibleError, ParameterError
-from planner.network.problem import CoverProblem
+from planner.network.problem import CoverProblem, scanned_columns
 from planner.params import PlanParameters
 from planner.plan.evaluate import Evaluation, evaluate_standpoints
 from planner.plan.planfile import plan_dict
@@ -162,6 +162,7 @@ def make_plan(
     route_time_limit_s: float = 30.0,
     force: bool = False,
     prepared: Prepared | None = None,
+    keep_coverage: bool = True,
     progress: ProgressFn = _quiet,
     on_network_progress: Callable[[Any], None] | None = None,
     stop: Callable[[], bool] | None = None,
@@ -188,6 +189,13 @@ def make_plan(
         ``feasible``); the route is then solved for that plan.
     start, end : int or (x, y), optional
         Fix the route's first / last standpoint (index into the chosen standpoints, or a point).
+    keep_coverage : bool
+        ``False``: when this call prepares the geometry itself (no ``prepared``) and the
+        objective is ``count``, drop the coverage matrix and the candidates' intervals
+        (:meth:`~planner.coverage.pieces.Coverage.without_matrices`) once the cover problem is
+        built, so they are not held through the network stage (244 MiB on Helsinki 300 m).
+        ``PlanResult.prepared`` is then that slim copy: enough for :func:`check` and the
+        route, not for another ``make_plan``. The CLI passes ``False``.
     """
     from planner.network.milp import NetworkOptions, solve_network
 
@@ -210,6 +218,7 @@ def make_plan(
         walls=site.walls,
     )  # fmt: skip
     problem = _with_registrability(problem, prep, params)
+    prep = _released(prep, params, owned=prepared is None, keep=keep_coverage)
     timings["problem"] = time.perf_counter() - t
     if len(problem.targets) == 0:
         raise ParameterError(
@@ -289,7 +298,7 @@ def make_plan(
         )
     # Wall that only forbidden candidates could scan is expected to stay uncovered.
     cov = prep.coverage
-    allowed_groups = np.asarray(problem.scan.sum(axis=0)).ravel() > 0
+    allowed_groups = scanned_columns(problem.scan)
     pg = cov.piece_group
     blocked_only = cov.piece_target & cov.piece_reachable & ~allowed_groups[np.maximum(pg, 0)]
     blocked_len = float(cov.piece_length_m[blocked_only].sum())
@@ -339,6 +348,15 @@ def make_plan(
             "areas and stays uncovered (coverage.forbidden_only)."
         )
     return PlanResult(plan, prep, problem, net, route_obj, ev)
+
+
+def _released(prep: Prepared, params: PlanParameters, *, owned: bool, keep: bool) -> Prepared:
+    """``prep`` with its coverage matrix and intervals dropped when ``make_plan`` built it
+    (``owned``), may drop them (not ``keep``) and nothing after the cover problem reads them
+    (the count objective: the survey-time stage builds a second cover problem)."""
+    if keep or not owned or params.objective != "count":
+        return prep
+    return dataclasses.replace(prep, coverage=prep.coverage.without_matrices())
 
 
 def _with_registrability(

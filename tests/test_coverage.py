@@ -15,7 +15,10 @@ from shapely.geometry import box
 from planner.coverage.grid import build_candidates
 from planner.coverage.overlap import dominated_viewers, pairwise_overlap
 from planner.coverage.pieces import build_coverage, cover_problem, merge_runs, subtract_intervals
+from planner.errors import ParameterError
+from planner.network.problem import scanned_columns
 from planner.params import PlanParameters
+from planner.plan.evaluate import evaluate_standpoints
 from planner.site.model import load_site, site_from_metric
 
 PAPER = PlanParameters()
@@ -168,3 +171,33 @@ def test_cover_problem_scan_matches_coverage(seed):
     reach_groups = np.asarray(cov.scan[cov.reachable].sum(axis=0)).ravel() > 0
     tgt = reach_groups & (cov.group_target_length_m > 0)
     assert set(prob.targets.tolist()) == set(np.flatnonzero(tgt).tolist())
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 10_000), st.integers(1, 30), st.integers(1, 30), st.floats(0.0, 0.6))
+def test_scanned_columns_equal_the_summed_rows(seed, n, g, density):
+    rng = np.random.default_rng(seed)
+    mat = sp.random(n, g, density=density, format="csr", random_state=rng)
+    mat.data[rng.random(mat.nnz) < 0.2] = 0.0  # stored zeros count as absent
+    rows = rng.random(n) < 0.5
+    ref = np.asarray(abs(mat[rows]).sum(axis=0)).ravel() > 0
+    assert np.array_equal(scanned_columns(mat, rows), ref)
+    assert np.array_equal(scanned_columns(mat), np.asarray(abs(mat).sum(axis=0)).ravel() > 0)
+    with pytest.raises(ParameterError, match="shape"):
+        scanned_columns(mat, rows[:-1])
+
+
+def test_coverage_without_matrices_evaluates_alike_and_refuses_a_problem():
+    site = load_site(SAMPLES / "square.geojson")
+    params = PAPER.replace(connectivity=False)
+    cov = build_coverage(site, params, build_candidates(site, params))
+    slim = cov.without_matrices()
+    assert cov.has_matrices and not slim.has_matrices
+    assert slim.scan.nnz == 0 and len(slim.visibility.wall) == 0
+    assert slim.observable_length_m == cov.observable_length_m
+    xy = cov.xy[cov.reachable][:4]
+    a = evaluate_standpoints(site, params, cov, xy)
+    b = evaluate_standpoints(site, params, slim, xy)
+    assert a.covered_length_m == b.covered_length_m and np.array_equal(a.uncovered, b.uncovered)
+    with pytest.raises(ParameterError, match="without its matrices"):
+        cover_problem(slim, params, n_walls=len(site.walls))

@@ -128,3 +128,16 @@ def test_one_standpoint_site_writes_valid_json(tmp_path):
         assert res.plan["solver"]["single_standpoint_suffices"] is True
     write_plan(res.plan, tmp_path / "plan.json")
     assert json.loads((tmp_path / "plan.json").read_text())["standpoints"]
+
+
+def test_released_coverage_gives_the_same_plan(square):
+    params = PlanParameters(connectivity=False)
+    kept = make_plan(square, params, route=False)
+    slim = make_plan(square, params, route=False, keep_coverage=False)
+    assert kept.prepared.coverage.has_matrices and not slim.prepared.coverage.has_matrices
+    assert slim.plan["standpoints"] == kept.plan["standpoints"]
+    assert slim.plan["coverage"] == kept.plan["coverage"]
+    # a caller's own geometry is never released
+    prep = prepare(square, params)
+    res = make_plan(square, params, route=False, prepared=prep, keep_coverage=False)
+    assert res.prepared is prep and prep.coverage.has_matrices

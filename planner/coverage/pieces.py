@@ -18,6 +18,7 @@ pairs that share a piece are ever formed.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
@@ -32,7 +33,7 @@ from planner.coverage.grid import Candidates
 from planner.coverage.overlap import dominated_viewers, pairwise_overlap
 from planner.coverage.visibility import T_RESOLUTION_M, Visibility, compute_visibility
 from planner.errors import ParameterError
-from planner.network.problem import CoverProblem
+from planner.network.problem import CoverProblem, scanned_columns
 from planner.params import PlanParameters
 from planner.site.model import Site
 from planner.site.walls import Segments, Walls
@@ -120,6 +121,29 @@ class Coverage:
         p0 = walls_start[w] + walls_dir[w] * t0[:, None]
         p1 = walls_start[w] + walls_dir[w] * t1[:, None]
         return np.concatenate([p0, p1], axis=1)
+
+    @property
+    def has_matrices(self) -> bool:
+        """Whether ``scan`` and ``visibility`` are present (not a :meth:`without_matrices`
+        copy)."""
+        return bool(self.scan.shape[1] == len(self.group_length_m))
+
+    def without_matrices(self) -> Coverage:
+        """This coverage without ``scan`` and the viewers' intervals, its large parts.
+
+        The copy keeps the viewers and every piece and group array: enough for
+        :func:`planner.plan.evaluate.evaluate_standpoints` (which recomputes the standpoints'
+        own intervals), wall colouring and the route, not for :func:`cover_problem`. ``scan``
+        becomes an empty ``(n, 0)`` matrix and ``visibility`` has no interval.
+        """
+        n = len(self.xy)
+        z = np.zeros(0)
+        zi = np.zeros(0, np.int64)
+        return dataclasses.replace(
+            self,
+            scan=sp.csr_matrix(np.zeros((n, 0), dtype=bool)),
+            visibility=Visibility(zi, zi, z, z, np.zeros(n + 1, np.int64)),
+        )
 
     def observable_intervals(
         self,
@@ -295,7 +319,7 @@ def build_coverage(
         ),
         np.float64,
     )
-    reach_groups = np.asarray(scan[reachable].sum(axis=0)).ravel() > 0
+    reach_groups = scanned_columns(scan, reachable)
     p_reach = np.zeros(len(pc.first), bool)
     p_reach[scanned] = reach_groups[group[scanned]]
     return Coverage(
@@ -463,6 +487,12 @@ def cover_problem(
     """
     from planner.coverage.slivers import required_groups
 
+    if not coverage.has_matrices:
+        raise ParameterError(
+            "cover_problem needs the full coverage, but this one was made without its matrices "
+            "(Coverage.without_matrices, e.g. a plan's slim copy): build it again with "
+            "planner.pipeline.prepare."
+        )
     keep = coverage.reachable.copy()
     pinned = np.zeros(0, np.int64) if pinned is None else np.asarray(pinned, np.int64)
     if forbid is not None and not forbid.is_empty:
@@ -471,8 +501,11 @@ def cover_problem(
         keep &= ~dominated_viewers(coverage.visibility, n_walls, allowed=keep)
     keep[pinned] = True
     rows = np.flatnonzero(keep).astype(np.int64)
+    # The overlap first: its build's scratch (the forward pairs and their transpose, 233 MiB
+    # on Helsinki 300 m) is freed before the row subset of the scan matrix is made.
+    overlap = pairwise_overlap(coverage.visibility.subset(rows))
     scan = coverage.scan[rows].tocsr()
-    scanned = np.asarray(scan.sum(axis=0)).ravel() > 0
+    scanned = scanned_columns(scan)
     required = required_groups(coverage, params.min_gap_m, walls=walls)
     targets = np.flatnonzero(scanned & (coverage.group_target_length_m > 0) & required).astype(
         np.int64
@@ -486,7 +519,7 @@ def cover_problem(
         piece_length_m=coverage.group_length_m,
         piece_target_length_m=coverage.group_target_length_m,
         targets=targets,
-        overlap_m=pairwise_overlap(coverage.visibility.subset(rows)),
+        overlap_m=overlap,
         min_overlap_m=params.min_overlap_m,
         pinned=row_of[pinned],
     )

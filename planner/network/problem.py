@@ -9,6 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, cast
 
+import numba
 import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
@@ -75,6 +76,48 @@ class CoverProblem:
         m = sp.triu(self.overlap_m, k=1).tocoo()
         keep = m.data >= self.min_overlap_m - 1e-9
         return np.stack([m.row[keep], m.col[keep]], axis=1).astype(np.int64)
+
+
+def scanned_columns(
+    matrix: sp.csr_matrix, rows: NDArray[np.bool_] | None = None
+) -> NDArray[np.bool_]:
+    """Columns holding a nonzero entry in the (selected) rows of a CSR matrix, shape (g,), bool.
+
+    ``np.asarray(matrix[rows].sum(axis=0)).ravel() > 0`` without its copies: the row subset
+    and scipy's int64 copy of a boolean matrix's data (256 MiB each for the 51 M entries of the
+    Helsinki 300 m coverage).
+
+    Parameters
+    ----------
+    matrix : scipy.sparse.csr_matrix, shape (n, g)
+        Any dtype; explicitly stored zeros count as absent.
+    rows : ndarray, shape (n,), bool, optional
+        Only these rows (default: all).
+    """
+    m = sp.csr_matrix(matrix)
+    n = m.shape[0]
+    sel = np.ones(n, bool) if rows is None else np.asarray(rows, bool)
+    if sel.shape != (n,):
+        raise ParameterError(f"scanned_columns: rows must have shape ({n},), got {sel.shape}.")
+    nonzero = m.data if m.data.dtype == np.bool_ else m.data != 0  # no copy for bool
+    return _columns_hit(m.indptr, m.indices, nonzero, sel, int(m.shape[1]))
+
+
+@numba.njit(cache=True)
+def _columns_hit(
+    indptr: NDArray[np.integer[Any]],
+    indices: NDArray[np.integer[Any]],
+    nonzero: NDArray[np.bool_],
+    rows: NDArray[np.bool_],
+    n_cols: int,
+) -> NDArray[np.bool_]:
+    out = np.zeros(n_cols, np.bool_)
+    for i in range(len(indptr) - 1):
+        if rows[i]:
+            for k in range(indptr[i], indptr[i + 1]):
+                if nonzero[k]:
+                    out[indices[k]] = True
+    return out
 
 
 def problem_from_matrix(
