@@ -201,3 +201,50 @@ def test_coverage_without_matrices_evaluates_alike_and_refuses_a_problem():
     assert a.covered_length_m == b.covered_length_m and np.array_equal(a.uncovered, b.uncovered)
     with pytest.raises(ParameterError, match="without its matrices"):
         cover_problem(slim, params, n_walls=len(site.walls))
+
+
+def _old_symmetric_overlap(vis, keep_from):
+    """``A + A^T + diag`` as the transpose-and-merge build before session 6 summed it (same
+    additions in the same order), as a dict ``(u, v) -> metres``."""
+    from planner.coverage.overlap import _forward_rows, _two_pass
+
+    n = vis.n_viewers
+    order = np.lexsort((vis.t0, vis.wall))
+    pos = np.empty(len(order), np.int64)
+    pos[order] = np.arange(len(order))
+    ptr, col, dat = _two_pass(
+        _forward_rows, n, vis.ptr, pos, vis.wall[order], vis.t0[order], vis.t1[order],
+        vis.viewer[order],
+    )  # fmt: skip
+    a = {(u, int(col[k])): dat[k] for u in range(n) for k in range(ptr[u], ptr[u + 1])}
+    out = {}
+    diag = vis.scanned_length()
+    for u, v in set(a) | {(v, u) for u, v in a}:
+        val = 0.0
+        if (u, v) in a:
+            val += a[u, v]
+        if (v, u) in a:
+            val += a[v, u]
+        if val >= keep_from:
+            out[u, v] = val
+    for u in range(n):
+        out[u, u] = 0.0 + diag[u]
+    return out
+
+
+@pytest.mark.parametrize("keep_from", [0.0, 2.0])
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_sparse_overlap_is_bit_identical_to_the_transpose_build(seed, keep_from):
+    from planner.coverage.overlap import _sparse_overlap
+
+    site = small_site(seed)
+    params = PAPER.replace(grid_step_m=4.0, max_range_m=35.0)
+    cov = build_coverage(site, params, build_candidates(site, params))
+    got = _sparse_overlap(cov.visibility, keep_from)
+    assert got.has_sorted_indices
+    coo = got.tocoo()
+    mine = {(int(u), int(v)): x for u, v, x in zip(coo.row, coo.col, coo.data, strict=True)}
+    ref = _old_symmetric_overlap(cov.visibility, keep_from)
+    assert len(ref) > cov.visibility.n_viewers  # some pairs overlap
+    assert mine.keys() == ref.keys()
+    assert all(mine[k] == ref[k] for k in ref)  # exact, not approximate

@@ -178,68 +178,77 @@ def _forward_rows(
 
 
 @numba.njit(cache=True)
-def _transpose(
-    ptr: NDArray[np.int64], col: NDArray[np.integer[Any]], dat: NDArray[np.float64], n: int
-) -> tuple[NDArray[np.int64], NDArray[np.integer[Any]], NDArray[np.float64]]:
-    """CSR of the transpose (columns sorted: rows are visited in order)."""
+def _lower_counts(
+    ptr: NDArray[np.int64], col: NDArray[np.integer[Any]], n: int
+) -> NDArray[np.int64]:
+    """Row pointer of ``L^T`` for the strictly lower part ``L`` of ``A`` (entries ``v < u``)."""
     cnt = np.zeros(n + 1, np.int64)
-    for k in range(col.shape[0]):
-        cnt[col[k] + 1] += 1
-    for i in range(n):
-        cnt[i + 1] += cnt[i]
-    fill = cnt[:-1].copy()
-    t_col = np.empty_like(col)
-    t_dat = np.empty(col.shape[0])
     for u in range(n):
         for k in range(ptr[u], ptr[u + 1]):
-            v = col[k]
-            t_col[fill[v]] = u
-            t_dat[fill[v]] = dat[k]
-            fill[v] += 1
-    return cnt, t_col, t_dat
+            if col[k] < u:
+                cnt[col[k] + 1] += 1
+    for i in range(n):
+        cnt[i + 1] += cnt[i]
+    return cnt
 
 
 @numba.njit(cache=True)
-def _symmetric_sum(
+def _lower_fill(
+    ptr: NDArray[np.int64],
+    col: NDArray[np.integer[Any]],
+    dat: NDArray[np.float64],
+    t_ptr: NDArray[np.int64],
+    t_col: NDArray[np.integer[Any]],
+    t_dat: NDArray[np.float64],
+) -> None:
+    """Fill ``L^T`` (row ``v`` holds ``(u, A[u, v])`` for ``u > v``, sorted: rows in order)."""
+    fill = t_ptr[:-1].copy()
+    for u in range(ptr.shape[0] - 1):
+        for k in range(ptr[u], ptr[u + 1]):
+            v = col[k]
+            if v < u:
+                t_col[fill[v]] = u
+                t_dat[fill[v]] = dat[k]
+                fill[v] += 1
+
+
+@numba.njit(cache=True)
+def _upper_sum(
     a_ptr: NDArray[np.int64],
     a_col: NDArray[np.integer[Any]],
     a_dat: NDArray[np.float64],
-    b_ptr: NDArray[np.int64],
-    b_col: NDArray[np.integer[Any]],
-    b_dat: NDArray[np.float64],
-    diag: NDArray[np.float64],
+    t_ptr: NDArray[np.int64],
+    t_col: NDArray[np.integer[Any]],
+    t_dat: NDArray[np.float64],
     keep_from: float,
     write: bool,
     ptr: NDArray[np.int64],
     col: NDArray[np.integer[Any]],
     dat: NDArray[np.float64],
 ) -> int:
-    """``A + B + diag(diag)`` row by row (merge of sorted rows), off-diagonal entries below
-    ``keep_from`` dropped; ``write=False`` counts into ``ptr[1:]``, ``write=True`` fills."""
+    """Strict upper triangle ``U = triu(A, 1) + L^T`` (``U[u, v] = A[u, v] + A[v, u]``, the
+    off-diagonal overlap), entries below ``keep_from`` dropped; ``write=False`` counts into
+    ``ptr[1:]``, ``write=True`` fills."""
     n = a_ptr.shape[0] - 1
     total = 0
     for u in range(n):
         p, pe = a_ptr[u], a_ptr[u + 1]
-        q, qe = b_ptr[u], b_ptr[u + 1]
+        while p < pe and a_col[p] <= u:  # A has no diagonal; skip its lower part
+            p += 1
+        q, qe = t_ptr[u], t_ptr[u + 1]
         c = ptr[u] if write else 0
-        done_diag = False
-        while p < pe or q < qe or not done_diag:
+        while p < pe or q < qe:
             ca = a_col[p] if p < pe else n
-            cb = b_col[q] if q < qe else n
+            cb = t_col[q] if q < qe else n
             v = min(ca, cb)
-            if not done_diag and u <= v:
-                v = u
-            val = 0.0
+            val = 0.0  # the same additions, in the same order, as A + A^T summed before
             if ca == v:
                 val += a_dat[p]
                 p += 1
             if cb == v:
-                val += b_dat[q]
+                val += t_dat[q]
                 q += 1
-            if v == u:
-                val += diag[u]
-                done_diag = True
-            elif val < keep_from:
+            if val < keep_from:
                 continue
             if write:
                 col[c] = v
@@ -251,6 +260,49 @@ def _symmetric_sum(
             ptr[u + 1] = c
             total += c
     return total
+
+
+@numba.njit(cache=True)
+def _mirror_counts(
+    u_ptr: NDArray[np.int64], u_col: NDArray[np.integer[Any]], n: int
+) -> NDArray[np.int64]:
+    """Row pointer of ``U + U^T + diag``: each row's upper entries, lower entries and diagonal."""
+    cnt = np.ones(n + 1, np.int64)
+    cnt[0] = 0
+    for u in range(n):
+        cnt[u + 1] += u_ptr[u + 1] - u_ptr[u]
+        for k in range(u_ptr[u], u_ptr[u + 1]):
+            cnt[u_col[k] + 1] += 1
+    for i in range(n):
+        cnt[i + 1] += cnt[i]
+    return cnt
+
+
+@numba.njit(cache=True)
+def _mirror_fill(
+    u_ptr: NDArray[np.int64],
+    u_col: NDArray[np.integer[Any]],
+    u_dat: NDArray[np.float64],
+    diag: NDArray[np.float64],
+    ptr: NDArray[np.int64],
+    col: NDArray[np.integer[Any]],
+    dat: NDArray[np.float64],
+) -> None:
+    """Fill ``U + U^T + diag`` with sorted rows: when row ``u`` is reached, its entries left of
+    the diagonal (from the rows before it) are in place; then the diagonal, then ``U``'s row."""
+    fill = ptr[:-1].copy()
+    for u in range(u_ptr.shape[0] - 1):
+        col[fill[u]] = u
+        dat[fill[u]] = 0.0 + diag[u]
+        fill[u] += 1
+        for k in range(u_ptr[u], u_ptr[u + 1]):
+            v = u_col[k]
+            col[fill[u]] = v
+            dat[fill[u]] = u_dat[k]
+            fill[u] += 1
+            col[fill[v]] = u
+            dat[fill[v]] = u_dat[k]
+            fill[v] += 1
 
 
 def count_interval_pairs(vis: Visibility) -> int:
@@ -282,8 +334,10 @@ def _two_pass(kernel, n: int, *args):  # type: ignore[no-untyped-def]
 
 def _sparse_overlap(vis: Visibility, keep_from: float) -> sp.csr_matrix:
     """:func:`pairwise_overlap` without forming interval pairs: ``A`` row by row
-    (:func:`_forward_rows`), then ``A + A^T + diag`` merged row by row. Peak memory: the
-    viewer pairs in contact (three CSR copies of about their number) plus the intervals."""
+    (:func:`_forward_rows`), the transpose of its lower part, the upper triangle
+    ``U = triu(A + A^T, 1)`` merged row by row, then ``U + U^T + diag``. Peak memory: ``A``,
+    half its transpose and ``U`` (about two CSR copies of the viewer pairs in contact; the full
+    transpose of ``A`` made 1.5 more), plus the intervals."""
     n = vis.n_viewers
     order = np.lexsort((vis.t0, vis.wall))
     w, a, b, v = vis.wall[order], vis.t0[order], vis.t1[order], vis.viewer[order]
@@ -291,11 +345,16 @@ def _sparse_overlap(vis: Visibility, keep_from: float) -> sp.csr_matrix:
     pos[order] = np.arange(len(order), dtype=np.int64)  # sorted position of each interval
     a_ptr, a_col, a_dat = _two_pass(_forward_rows, n, vis.ptr, pos, w, a, b, v)
     del pos, w, a, b, v, order
-    b_ptr, b_col, b_dat = _transpose(a_ptr, a_col, a_dat, n)
-    ptr, col, dat = _two_pass(
-        _symmetric_sum, n, a_ptr, a_col, a_dat, b_ptr, b_col, b_dat,
-        vis.scanned_length(), keep_from,
-    )  # fmt: skip
+    t_ptr = _lower_counts(a_ptr, a_col, n)
+    t_col, t_dat = np.empty(int(t_ptr[-1]), a_col.dtype), np.empty(int(t_ptr[-1]))
+    _lower_fill(a_ptr, a_col, a_dat, t_ptr, t_col, t_dat)
+    u_ptr, u_col, u_dat = _two_pass(
+        _upper_sum, n, a_ptr, a_col, a_dat, t_ptr, t_col, t_dat, keep_from
+    )
+    del a_ptr, a_col, a_dat, t_ptr, t_col, t_dat
+    ptr = _mirror_counts(u_ptr, u_col, n)
+    col, dat = np.empty(int(ptr[-1]), u_col.dtype), np.empty(int(ptr[-1]))
+    _mirror_fill(u_ptr, u_col, u_dat, vis.scanned_length(), ptr, col, dat)
     return sp.csr_matrix((dat, col, ptr), shape=(n, n))
 
 
