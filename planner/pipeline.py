@@ -162,7 +162,7 @@ def make_plan(
     route_time_limit_s: float = 30.0,
     force: bool = False,
     prepared: Prepared | None = None,
-    keep_coverage: bool = True,
+    lean: bool = False,
     progress: ProgressFn = _quiet,
     on_network_progress: Callable[[Any], None] | None = None,
     stop: Callable[[], bool] | None = None,
@@ -189,13 +189,15 @@ def make_plan(
         ``feasible``); the route is then solved for that plan.
     start, end : int or (x, y), optional
         Fix the route's first / last standpoint (index into the chosen standpoints, or a point).
-    keep_coverage : bool
-        ``False``: when this call prepares the geometry itself (no ``prepared``) and the
-        objective is ``count``, drop the coverage matrix and the candidates' intervals
+    lean : bool
+        Hold only what this plan needs (the CLI passes ``True``): when this call prepares the
+        geometry itself (no ``prepared``) and the objective is ``count``, drop the coverage
+        matrix and the candidates' intervals
         (:meth:`~planner.coverage.pieces.Coverage.without_matrices`) once the cover problem is
-        built, so they are not held through the network stage (244 MiB on Helsinki 300 m).
-        ``PlanResult.prepared`` is then that slim copy: enough for :func:`check` and the
-        route, not for another ``make_plan``. The CLI passes ``False``.
+        built (244 MiB on Helsinki 300 m), and for a plain cover (no connectivity, the
+        ``length`` rule) build the problem without the overlap pairs, which nothing then reads
+        (``cover_problem(..., overlap=False)``; 151 MiB). ``PlanResult.prepared`` is then the
+        slim copy: enough for :func:`check` and the route, not for another ``make_plan``.
     """
     from planner.network.milp import NetworkOptions, solve_network
 
@@ -213,12 +215,13 @@ def make_plan(
     n_grid = len(prep.candidates)
     pinned_rows = np.arange(n_grid, n_grid + prep.n_extra, dtype=np.int64)
     t = time.perf_counter()
+    plain = not params.connectivity and params.objective == "count"
     problem = cover_problem(
         prep.coverage, params, n_walls=len(site.walls), pinned=pinned_rows, forbid=forbid,
-        walls=site.walls,
+        walls=site.walls, overlap=not (lean and plain and params.registrability == "length"),
     )  # fmt: skip
     problem = _with_registrability(problem, prep, params)
-    prep = _released(prep, params, owned=prepared is None, keep=keep_coverage)
+    prep = _released(prep, params, owned=prepared is None, keep=not lean)
     timings["problem"] = time.perf_counter() - t
     if len(problem.targets) == 0:
         raise ParameterError(

@@ -248,3 +248,16 @@ def test_sparse_overlap_is_bit_identical_to_the_transpose_build(seed, keep_from)
     assert len(ref) > cov.visibility.n_viewers  # some pairs overlap
     assert mine.keys() == ref.keys()
     assert all(mine[k] == ref[k] for k in ref)  # exact, not approximate
+
+
+def test_cover_problem_without_pairs_keeps_the_diagonal_and_everything_else():
+    site = load_site(SAMPLES / "square.geojson")
+    params = PAPER.replace(connectivity=False)
+    cov = build_coverage(site, params, build_candidates(site, params))
+    full = cover_problem(cov, params, n_walls=len(site.walls))
+    lean = cover_problem(cov, params, n_walls=len(site.walls), overlap=False)
+    assert full.overlap_m.nnz > full.n_candidates  # the full one has pairs
+    assert np.array_equal(lean.overlap_m.toarray(), np.diag(full.overlap_m.diagonal()))
+    assert np.array_equal(lean.scan.toarray(), full.scan.toarray())
+    for name in ("xy", "candidate", "targets", "piece_length_m", "pinned"):
+        assert np.array_equal(getattr(lean, name), getattr(full, name))

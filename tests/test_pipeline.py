@@ -133,11 +133,11 @@ def test_one_standpoint_site_writes_valid_json(tmp_path):
 def test_released_coverage_gives_the_same_plan(square):
     params = PlanParameters(connectivity=False)
     kept = make_plan(square, params, route=False)
-    slim = make_plan(square, params, route=False, keep_coverage=False)
+    slim = make_plan(square, params, route=False, lean=True)
     assert kept.prepared.coverage.has_matrices and not slim.prepared.coverage.has_matrices
     assert slim.plan["standpoints"] == kept.plan["standpoints"]
     assert slim.plan["coverage"] == kept.plan["coverage"]
     # a caller's own geometry is never released
     prep = prepare(square, params)
-    res = make_plan(square, params, route=False, prepared=prep, keep_coverage=False)
+    res = make_plan(square, params, route=False, prepared=prep, lean=True)
     assert res.prepared is prep and prep.coverage.has_matrices

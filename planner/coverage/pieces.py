@@ -463,6 +463,7 @@ def cover_problem(
     forbid: BaseGeometry | None = None,
     reduce: bool = True,
     walls: Segments | None = None,
+    overlap: bool = True,
 ) -> CoverProblem:
     """The set-cover input: reachable, undominated viewers and the observable pieces.
 
@@ -484,6 +485,11 @@ def cover_problem(
         :mod:`planner.coverage.overlap`).
     walls : Segments, optional
         The site's walls (``site.walls``): lets sliver runs continue around building corners.
+    overlap : bool
+        ``False``: ``overlap_m`` holds only its diagonal (each candidate's scanned length, the
+        same values), no pair: for a plain cover, which never reads the pairs (13.2 M of them,
+        151 MiB, on Helsinki 300 m). Connectivity, registrability and the survey-time objective
+        need them.
     """
     from planner.coverage.slivers import required_groups
 
@@ -501,9 +507,11 @@ def cover_problem(
         keep &= ~dominated_viewers(coverage.visibility, n_walls, allowed=keep)
     keep[pinned] = True
     rows = np.flatnonzero(keep).astype(np.int64)
-    # The overlap first: its build's scratch (the forward pairs and their transpose, 233 MiB
-    # on Helsinki 300 m) is freed before the row subset of the scan matrix is made.
-    overlap = pairwise_overlap(coverage.visibility.subset(rows))
+    # The overlap first: its build's scratch (the forward pairs, part of their transpose and
+    # the upper triangle) is freed before the row subset of the scan matrix is made.
+    vis = coverage.visibility.subset(rows)
+    overlap_m = pairwise_overlap(vis) if overlap else sp.diags(vis.scanned_length()).tocsr()
+    del vis
     scan = coverage.scan[rows].tocsr()
     scanned = scanned_columns(scan)
     required = required_groups(coverage, params.min_gap_m, walls=walls)
@@ -519,7 +527,7 @@ def cover_problem(
         piece_length_m=coverage.group_length_m,
         piece_target_length_m=coverage.group_target_length_m,
         targets=targets,
-        overlap_m=overlap,
+        overlap_m=overlap_m,
         min_overlap_m=params.min_overlap_m,
         pinned=row_of[pinned],
     )

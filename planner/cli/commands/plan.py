@@ -207,7 +207,7 @@ def run(args: argparse.Namespace) -> int:
         end=end,
         split_unreachable=args.split_unreachable,
         force=args.force,
-        keep_coverage=False,  # only the plan is used: free the coverage matrix early
+        lean=True,  # only the plan is used: hold no more than it needs
         progress=progress,
     )
     plan = result.plan
