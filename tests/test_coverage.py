@@ -15,7 +15,10 @@ from shapely.geometry import box
 from planner.coverage.grid import build_candidates
 from planner.coverage.overlap import dominated_viewers, pairwise_overlap
 from planner.coverage.pieces import build_coverage, cover_problem, merge_runs, subtract_intervals
+from planner.errors import ParameterError
+from planner.network.problem import scanned_columns
 from planner.params import PlanParameters
+from planner.plan.evaluate import evaluate_standpoints
 from planner.site.model import load_site, site_from_metric
 
 PAPER = PlanParameters()
@@ -168,3 +171,93 @@ def test_cover_problem_scan_matches_coverage(seed):
     reach_groups = np.asarray(cov.scan[cov.reachable].sum(axis=0)).ravel() > 0
     tgt = reach_groups & (cov.group_target_length_m > 0)
     assert set(prob.targets.tolist()) == set(np.flatnonzero(tgt).tolist())
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 10_000), st.integers(1, 30), st.integers(1, 30), st.floats(0.0, 0.6))
+def test_scanned_columns_equal_the_summed_rows(seed, n, g, density):
+    rng = np.random.default_rng(seed)
+    mat = sp.random(n, g, density=density, format="csr", random_state=rng)
+    mat.data[rng.random(mat.nnz) < 0.2] = 0.0  # stored zeros count as absent
+    rows = rng.random(n) < 0.5
+    ref = np.asarray(abs(mat[rows]).sum(axis=0)).ravel() > 0
+    assert np.array_equal(scanned_columns(mat, rows), ref)
+    assert np.array_equal(scanned_columns(mat), np.asarray(abs(mat).sum(axis=0)).ravel() > 0)
+    with pytest.raises(ParameterError, match="shape"):
+        scanned_columns(mat, rows[:-1])
+
+
+def test_coverage_without_matrices_evaluates_alike_and_refuses_a_problem():
+    site = load_site(SAMPLES / "square.geojson")
+    params = PAPER.replace(connectivity=False)
+    cov = build_coverage(site, params, build_candidates(site, params))
+    slim = cov.without_matrices()
+    assert cov.has_matrices and not slim.has_matrices
+    assert slim.scan.nnz == 0 and len(slim.visibility.wall) == 0
+    assert slim.observable_length_m == cov.observable_length_m
+    xy = cov.xy[cov.reachable][:4]
+    a = evaluate_standpoints(site, params, cov, xy)
+    b = evaluate_standpoints(site, params, slim, xy)
+    assert a.covered_length_m == b.covered_length_m and np.array_equal(a.uncovered, b.uncovered)
+    with pytest.raises(ParameterError, match="without its matrices"):
+        cover_problem(slim, params, n_walls=len(site.walls))
+
+
+def _old_symmetric_overlap(vis, keep_from):
+    """``A + A^T + diag`` as the transpose-and-merge build before session 6 summed it (same
+    additions in the same order), as a dict ``(u, v) -> metres``."""
+    from planner.coverage.overlap import _forward_rows, _two_pass
+
+    n = vis.n_viewers
+    order = np.lexsort((vis.t0, vis.wall))
+    pos = np.empty(len(order), np.int64)
+    pos[order] = np.arange(len(order))
+    ptr, col, dat = _two_pass(
+        _forward_rows, n, vis.ptr, pos, vis.wall[order], vis.t0[order], vis.t1[order],
+        vis.viewer[order],
+    )  # fmt: skip
+    a = {(u, int(col[k])): dat[k] for u in range(n) for k in range(ptr[u], ptr[u + 1])}
+    out = {}
+    diag = vis.scanned_length()
+    for u, v in set(a) | {(v, u) for u, v in a}:
+        val = 0.0
+        if (u, v) in a:
+            val += a[u, v]
+        if (v, u) in a:
+            val += a[v, u]
+        if val >= keep_from:
+            out[u, v] = val
+    for u in range(n):
+        out[u, u] = 0.0 + diag[u]
+    return out
+
+
+@pytest.mark.parametrize("keep_from", [0.0, 2.0])
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_sparse_overlap_is_bit_identical_to_the_transpose_build(seed, keep_from):
+    from planner.coverage.overlap import _sparse_overlap
+
+    site = small_site(seed)
+    params = PAPER.replace(grid_step_m=4.0, max_range_m=35.0)
+    cov = build_coverage(site, params, build_candidates(site, params))
+    got = _sparse_overlap(cov.visibility, keep_from)
+    assert got.has_sorted_indices
+    coo = got.tocoo()
+    mine = {(int(u), int(v)): x for u, v, x in zip(coo.row, coo.col, coo.data, strict=True)}
+    ref = _old_symmetric_overlap(cov.visibility, keep_from)
+    assert len(ref) > cov.visibility.n_viewers  # some pairs overlap
+    assert mine.keys() == ref.keys()
+    assert all(mine[k] == ref[k] for k in ref)  # exact, not approximate
+
+
+def test_cover_problem_without_pairs_keeps_the_diagonal_and_everything_else():
+    site = load_site(SAMPLES / "square.geojson")
+    params = PAPER.replace(connectivity=False)
+    cov = build_coverage(site, params, build_candidates(site, params))
+    full = cover_problem(cov, params, n_walls=len(site.walls))
+    lean = cover_problem(cov, params, n_walls=len(site.walls), overlap=False)
+    assert full.overlap_m.nnz > full.n_candidates  # the full one has pairs
+    assert np.array_equal(lean.overlap_m.toarray(), np.diag(full.overlap_m.diagonal()))
+    assert np.array_equal(lean.scan.toarray(), full.scan.toarray())
+    for name in ("xy", "candidate", "targets", "piece_length_m", "pinned"):
+        assert np.array_equal(getattr(lean, name), getattr(full, name))

@@ -207,6 +207,7 @@ def run(args: argparse.Namespace) -> int:
         end=end,
         split_unreachable=args.split_unreachable,
         force=args.force,
+        lean=True,  # only the plan is used: hold no more than it needs
         progress=progress,
     )
     plan = result.plan
