@@ -28,9 +28,9 @@ $(STAMP): environment.txt
 	$(PY) -m pip install --quiet --disable-pip-version-check -r environment.txt
 	@# make the repository importable (planner, workbench) without building a wheel
 	$(PY) -c "import sysconfig, pathlib; pathlib.Path(sysconfig.get_paths()['purelib'], 'scanplan.pth').write_text(str(pathlib.Path.cwd()) + '\n')"
-	@# compile the numba kernels of a plan (visibility, overlap, --registrability geometry) into
+	@# compile the numba kernels of a plan (coverage, registrability, network, route) into
 	@# their on-disk cache, so the first plan does not pay it
-	$(PY) -c "from planner.coverage.registrability import warm_up; warm_up()"
+	$(PY) -c "from planner.warmup import warm_up; warm_up()"
 	@rm -f $(VENV)/.installed-*
 	@touch $(STAMP)
 
