@@ -36,6 +36,7 @@ CODE_MODULES = (
     "coverage/registrability.py",
     "network",
     "district/task.py",
+    "district/bound.py",
     "district/edges.py",
 )
 

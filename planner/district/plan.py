@@ -21,7 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from planner.coverage.grid import build_candidates
-from planner.district.bound import global_bound
+from planner.district.bound import district_bound
 from planner.district.cache import TileCache, default_cache_dir
 from planner.district.dask_run import LazyClient, ProgressFn, _quiet, map_tasks, run_tiles
 from planner.district.seams import (
@@ -119,6 +119,9 @@ def _tile_json(site: Site, tile: Tile, res: TileResult, in_bound: bool) -> dict[
         "bound": round(res.bound, 4) if math.isfinite(res.bound) else None,
         "cover_bound": round(res.cover_bound, 4) if math.isfinite(res.cover_bound) else None,
         "in_global_bound": in_bound,
+        "lp_value": round(res.duals.lp_value, 4) if res.duals is not None else None,
+        "lp_seconds": round(res.duals.seconds, 3) if res.duals is not None else None,
+        "dual_bytes": res.duals.nbytes if res.duals is not None else None,
         "seconds": round(res.seconds, 3),
         "candidates": res.n_candidates,
         "walls": len(tile.walls),
@@ -214,11 +217,13 @@ def plan_district(
     acc = Accounting.of(results)
     ev = evaluate_district(site, params, xy, acc)
     timings["stitch"] = time.perf_counter() - t
-    bound, bound_tiles = global_bound(
-        [tl.region for tl in tiles], [r.cover_bound for r in results]
+    db = district_bound(
+        [tl.region for tl in tiles], [r.cover_bound for r in results], [r.duals for r in results]
     )  # fmt: skip
+    bound, bound_tiles = db.bound, db.disjoint_tiles
     saved = sum(w["before"] - w["after"] for w in seam_log)
     solver = _solver_json(results, ev, bound, n_union, added, saved, message, float(size), stats)
+    solver.update(db.to_json())
     if params.connectivity and not ev.connected:
         solver["message"] = disconnected_message(params, len(ev.components)) + solver["message"]
     solver["candidates"] = len(cands)

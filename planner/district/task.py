@@ -11,9 +11,9 @@ A tile problem is the global problem restricted to the tile's own target walls:
   whole site), so a candidate reachable globally stays reachable in its tile.
 
 :func:`solve_tile` is a pure function of :class:`TileInput`; its result carries the chosen
-standpoints, the solver's status/objective/bound, the bound of the plain set cover (valid for
-the global bound, see :mod:`planner.district.bound`) and the tile's wall accounting in
-global wall indices.
+standpoints, the solver's status/objective/bound, the bound of the plain set cover and the
+LP dual of that cover with its touchers' global ids (both feed the global bound, see
+:mod:`planner.district.bound`), and the tile's wall accounting in global wall indices.
 """
 
 from __future__ import annotations
@@ -41,6 +41,7 @@ from planner.coverage.pieces import (
     subtract_intervals,
 )
 from planner.coverage.visibility import Visibility, compute_visibility
+from planner.district.bound import TileDuals, tile_duals
 from planner.district.edges import edge_overlap
 from planner.district.tiles import Tile, grow
 from planner.network.problem import CoverProblem
@@ -50,6 +51,9 @@ from planner.site.walls import Segments, Walls
 
 #: Share of a tile's time limit given to the plain set cover when connectivity is required.
 COVER_TIME_SHARE = 1 / 3
+#: Share of a tile's time limit given to the cover LP of the district bound (HiGHS; seconds
+#: in practice, see README).
+DUAL_TIME_SHARE = 1 / 3
 
 Intervals = tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]
 
@@ -125,6 +129,9 @@ class TileResult:
         process's ``VmHWM`` reset at the tile's start; elsewhere the process's lifetime peak).
     n_rows : int
         Candidates left in the set cover (reachable, undominated).
+    duals : TileDuals or None
+        The plain cover's LP dual and its touchers' global ids
+        (:func:`planner.district.bound.tile_duals`); ``None`` only in results of older code.
     """
 
     tile_id: int
@@ -143,6 +150,7 @@ class TileResult:
     worker: str = ""
     peak_rss_mb: float = 0.0
     n_rows: int = 0
+    duals: TileDuals | None = None
 
 
 def _walls_subset(walls: Walls, idx: NDArray[np.int64], target: NDArray[np.bool_]) -> Walls:
@@ -262,6 +270,26 @@ def no_overlap_coverage(cov: Coverage) -> Coverage:
     return dataclasses.replace(cov, visibility=empty)
 
 
+Pieces = tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class DualInput:
+    """What :func:`planner.district.bound.tile_duals` reads besides the cover (sub-site walls).
+
+    Attributes
+    ----------
+    pieces : (group, wall, t0, t1)
+        Raw pieces of the target pieces on owned walls; ``group`` = column in the targets.
+    intervals : (viewer, wall, t0, t1)
+        Intervals of every reachable candidate (dominated included) on owned walls; ``viewer``
+        indexes the tile's candidates.
+    """
+
+    pieces: Pieces
+    intervals: Pieces
+
+
 def tile_problem(inp: TileInput) -> tuple[CoverProblem, tuple[Intervals, Intervals, Intervals]]:
     """The tile's network problem and its wall accounting (sub-site wall indices).
 
@@ -270,6 +298,14 @@ def tile_problem(inp: TileInput) -> tuple[CoverProblem, tuple[Intervals, Interva
     (:func:`planner.district.edges.edge_overlap`); without it, none (the plain cover reads no
     overlap).
     """
+    problem, accounting, _ = _tile_problem(inp)
+    return problem, accounting
+
+
+def _tile_problem(
+    inp: TileInput,
+) -> tuple[CoverProblem, tuple[Intervals, Intervals, Intervals], DualInput]:
+    """:func:`tile_problem` and the touch data of the district LP bound."""
     p = inp.params
     site = inp.site
     # memory: exact intervals of every candidate (compact), the accounting from them, then the
@@ -279,6 +315,10 @@ def tile_problem(inp: TileInput) -> tuple[CoverProblem, tuple[Intervals, Interva
     accounting = wall_accounting(vis_all, site.walls, inp.cand_reachable)
     allowed = np.asarray(inp.cand_reachable, bool)
     rows = np.flatnonzero(allowed & ~dominated_viewers(vis_all, len(site.walls), allowed=allowed))
+    # every reachable candidate's intervals on owned walls (the bound's touchers, dominated
+    # candidates included: planner.district.bound, step 1)
+    own = allowed[vis_all.viewer] & site.walls.target[vis_all.wall]
+    intervals = (vis_all.viewer[own], vis_all.wall[own], vis_all.t0[own], vis_all.t1[own])
     vis = vis_all.subset(rows)
     del vis_all
     k = len(rows)
@@ -288,10 +328,15 @@ def tile_problem(inp: TileInput) -> tuple[CoverProblem, tuple[Intervals, Interva
     )  # fmt: skip
     cov = build_coverage(site, p, cands, visibility=vis, seed=inp.seed)
     problem = cover_problem(no_overlap_coverage(cov), p, n_walls=len(site.walls), reduce=False)
+    col = np.full(len(cov.group_length_m), -1, np.int64)
+    col[problem.targets] = np.arange(len(problem.targets))
+    g = np.where(cov.piece_group >= 0, col[cov.piece_group], -1)
+    sel = cov.piece_target & (g >= 0)
+    pieces = (g[sel], cov.piece_wall[sel], cov.piece_t0[sel], cov.piece_t1[sel])
     del cov
     if p.connectivity:  # only the overlap edges, under the plan's registrability rule
         problem = dataclasses.replace(problem, overlap_m=edge_overlap(vis, site, problem.xy, p))
-    return problem, accounting
+    return problem, accounting, DualInput(pieces, intervals)
 
 
 def solve_tile(inp: TileInput) -> TileResult:
@@ -307,7 +352,7 @@ def solve_tile(inp: TileInput) -> TileResult:
     p = inp.params
     n = len(inp.cand_xy)
     reset_peak_rss()
-    problem, accounting = tile_problem(inp)
+    problem, accounting, dual_in = _tile_problem(inp)
     observable, unobservable, unreachable = (_global(inp.wall_ids, iv) for iv in accounting)
     common = {"observable": observable, "unobservable": unobservable, "unreachable": unreachable}
     worker = f"{socket.gethostname()}:{os.getpid()}"
@@ -315,7 +360,7 @@ def solve_tile(inp: TileInput) -> TileResult:
         return TileResult(
             inp.tile_id, "optimal", np.zeros((0, 2)), 0, 0.0, 0.0, time.perf_counter() - t0,
             n, 0, **common, message="no observable wall", worker=worker,
-            peak_rss_mb=peak_rss_mb(), n_rows=len(problem.xy),
+            peak_rss_mb=peak_rss_mb(), n_rows=len(problem.xy), duals=TileDuals.empty(),
         )  # fmt: skip
     opts: dict[str, Any] = {"time_limit_s": inp.time_limit_s, "seed": inp.seed}
     if inp.connectivity_model is not None:
@@ -325,6 +370,11 @@ def solve_tile(inp: TileInput) -> TileResult:
     share = COVER_TIME_SHARE if p.connectivity else 1.0
     cover_opts = {**opts, "time_limit_s": share * inp.time_limit_s}
     cover = solve_network(problem, NetworkOptions(connectivity=False, **cover_opts))
+    duals = tile_duals(
+        problem.scan[:, problem.targets].tocsr(), dual_in.pieces, dual_in.intervals, inp.cand_ij,
+        time_limit_s=max(1.0, DUAL_TIME_SHARE * inp.time_limit_s),
+    )  # fmt: skip
+    del dual_in
     net, message = cover, ""
     if p.connectivity:
         left = max(1.0, inp.time_limit_s - (time.perf_counter() - t0))
@@ -352,4 +402,5 @@ def solve_tile(inp: TileInput) -> TileResult:
         worker=worker,
         peak_rss_mb=peak_rss_mb(),
         n_rows=len(problem.xy),
+        duals=duals,
     )

@@ -10,6 +10,10 @@ Both are valid for the connected problem too: a connected cover is a cover.
   of the reduced problem is a relaxation of the original connected problem. When the reduced
   problem carries the excess-length row (12) (``Presolved.excess``) it is kept: the cover
   (1)-(4) plus (12) is still a relaxation of the connected problem.
+- :func:`cover_lp_dual`: a feasible dual of the plain cover's LP relaxation (HiGHS): any
+  ``y >= 0`` with ``Σ_{t scanned by p} y_t <= 1`` for every candidate ``p`` proves
+  ``ceil(Σ y_t)`` (weak duality, see its docstring); :mod:`planner.district.bound` sums such
+  duals over tiles.
 - :func:`excess_row`: the excess-length inequality (12) for connected covers, and
   :func:`excess_bound`, the fewest candidates that can satisfy (12) alone (instant).
 
@@ -55,11 +59,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from typing import Any, cast
 
 import numba
 import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
+from scipy.optimize import linprog
 
 from planner.network.lp import build_cuts_model
 from planner.network.presolve import ExcessRow, Presolved
@@ -134,6 +140,43 @@ def cover_bound(
     if math.isfinite(out.dual_bound):
         return float(math.ceil(out.dual_bound - 1e-6)), None
     return -math.inf, None
+
+
+def cover_lp_dual(
+    cover: sp.csr_matrix | sp.csc_matrix, *, time_limit_s: float = 10.0
+) -> NDArray[np.float64]:
+    """A feasible dual ``y`` of the plain cover LP ``min Σ x_p, Σ_{p scans t} x_p >= 1, x >= 0``.
+
+    Parameters
+    ----------
+    cover : scipy.sparse matrix, shape (m, r), bool
+        ``cover[p, t]``: candidate ``p`` scans target piece ``t``.
+    time_limit_s : float
+        HiGHS time limit, seconds.
+
+    Returns
+    -------
+    ndarray, shape (r,), float64
+        ``y >= 0`` with ``cover @ y <= 1`` row by row up to float rounding (HiGHS's duals,
+        clipped at 0 and divided by their largest row sum when it exceeds 1, so this holds
+        whatever the solver's tolerances); all zeros (still feasible) when HiGHS returns no
+        dual (time limit, failure). Weak duality: every cover ``S`` has
+        ``|S| >= Σ_{p∈S} Σ_t cover[p, t] y_t = Σ_t y_t |{p ∈ S : p scans t}| >= Σ_t y_t``.
+    """
+    a = sp.csr_matrix(cover, dtype=float)
+    m, r = a.shape
+    if m == 0 or r == 0:
+        return np.zeros(r)
+    res = linprog(
+        np.ones(m), A_ub=cast(Any, -a.T.tocsr()), b_ub=-np.ones(r), bounds=(0, None),
+        method="highs", options={"time_limit": float(time_limit_s)},
+    )  # fmt: skip
+    if res.status != 0 or res.ineqlin is None:
+        return np.zeros(r)
+    y = np.clip(-np.asarray(res.ineqlin.marginals, float), 0.0, None)
+    load = a @ y
+    top = float(load.max()) if len(load) else 0.0
+    return y / top if top > 1.0 else y
 
 
 #: Slack subtracted from the right-hand side of (12), metres (rounding of float sums).
