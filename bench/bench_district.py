@@ -94,6 +94,20 @@ def window_summary(plan: dict) -> str:
     )
 
 
+def bound_summary(plan: dict) -> str:
+    """One line on the global bound: both bounds, the tile LPs' seconds and result sizes."""
+    s = plan["solver"]
+    tl = s["tiles"]
+    sec = [t["lp_seconds"] or 0.0 for t in tl]
+    size = [t["dual_bytes"] or 0 for t in tl]
+    return (
+        f"bound: {s['bound']:g} ({s['bound_method']}); disjoint tiles {s['disjoint_bound']}, "
+        f"LP duals {s['lp_bound']} (sum y' {s['lp_value']}, unscaled sum of the tile LPs "
+        f"{s['lp_naive']}); tile LP + touchers seconds sum {sum(sec):.1f} max {max(sec):.2f}; "
+        f"dual result bytes sum {sum(size):,} max {max(size):,}"
+    )
+
+
 def _load() -> str:
     return "/".join(f"{v:.1f}" for v in os.getloadavg())
 
@@ -124,6 +138,7 @@ def run_tiled(
     driver = peak_rss_mb()
     s = plan["solver"]
     print(window_summary(plan), file=sys.stderr)
+    print(bound_summary(plan), file=sys.stderr)
     if log_out:
         with open(log_out, "a") as f:
             f.write(json.dumps({"site": name, "workers": workers, "timings_s": plan["timings_s"],
