@@ -102,8 +102,9 @@ def bound_summary(plan: dict) -> str:
     size = [t["dual_bytes"] or 0 for t in tl]
     return (
         f"bound: {s['bound']:g} ({s['bound_method']}); disjoint tiles {s['disjoint_bound']}, "
-        f"LP duals {s['lp_bound']} (sum y' {s['lp_value']}, unscaled sum of the tile LPs "
-        f"{s['lp_naive']}); tile LP + touchers seconds sum {sum(sec):.1f} max {max(sec):.2f}; "
+        f"LP duals {s['lp_bound']} ({s['lp_method']}: sum {s['lp_value']}; scaled "
+        f"{s['lp_scaled']}; unscaled sum of the tile LPs {s['lp_naive']}; driver "
+        f"{s['lp_seconds']} s); tile LP + touchers seconds sum {sum(sec):.1f} max {max(sec):.2f}; "
         f"dual result bytes sum {sum(size):,} max {max(size):,}"
     )
 

@@ -76,13 +76,15 @@ def test_border_candidate_is_paid_once_by_hand():
     b = _tile({1}, [0, 2], cands)
     assert a.lp_value == pytest.approx(2.0) and b.lp_value == pytest.approx(1.0)
     assert sorted(a.ij[:, 0].tolist()) == [0, 1, 3, 4]  # the dominated 3 is a toucher too
-    lp = lp_bound([a, b])
+    lp = lp_bound([a, b], reoptimise=False)
     assert lp.naive == pytest.approx(3.0)  # the unscaled sum over-counts candidate 0
     by_cand = dict(zip(lp.ij[:, 0].tolist(), lp.load.tolist(), strict=True))
     assert by_cand == pytest.approx({0: 2.0, 1: 1.0, 2: 1.0, 3: 1.0, 4: 1.0})
     assert sorted(lp.y.tolist()) == pytest.approx([0.5, 0.5, 1.0])
     assert lp.value == pytest.approx(2.0) and lp.bound == 2
     assert check_lp_bound(lp) == pytest.approx(1.0)
+    # step 7: max y_a1 + y_a2 + y_b1 with y_a1 + y_b1 <= 1 (candidate 0) is 2 as well
+    assert lp_bound([a, b]).value == pytest.approx(2.0)
     regions = [box(0, 0, 10, 10), box(5, 0, 15, 10)]  # overlapping: the disjoint bound is 2
     db = district_bound(regions, [2.0, 1.0], [a, b])
     assert (db.bound, db.method, db.disjoint_bound) == (2, "lp-duals", 2)
@@ -180,10 +182,19 @@ def test_assembled_bound_never_exceeds_the_untiled_optimum(inst):
         rows = _rows(owned, cands)
         if rows:
             tiles.append((owned, rows, _tile(owned, rows, cands)))
+    optimum = _optimum(cands)
+    scaled = lp_bound([d for *_, d in tiles], reoptimise=False)
     lp = lp_bound([d for *_, d in tiles])
-    assert lp.bound <= _optimum(cands)
-    # independent check (floats, no ticks): every candidate's row sum of the scaled duals over
-    # the kept pieces it overlaps, from the pieces' geometry re-derived here
+    assert scaled.bound <= lp.bound <= optimum
+    assert lp.value >= scaled.value - 1e-9
+    for sol in (scaled, lp):
+        _check_independently(tiles, cands, sol)
+    assert scaled.value <= scaled.naive + 1e-9
+
+
+def _check_independently(tiles, cands: Instance, lp) -> None:
+    """Every candidate's row sum of the assembled duals over the kept pieces it overlaps is at
+    most 1, from the pieces' geometry re-derived here (floats, no ticks, no touch pairs)."""
     offset = 0
     sums = np.zeros(len(cands))
     for owned, rows, d in tiles:
@@ -195,7 +206,6 @@ def test_assembled_bound_never_exceeds_the_untiled_optimum(inst):
         offset += len(d.y)
     assert sums.max(initial=0.0) <= 1 + 1e-9
     assert check_lp_bound(lp) <= 1 + 1e-9
-    assert lp.value <= lp.naive + 1e-9
 
 
 def _pieces_of(owned: set[int], rows: list[int], cands: Instance):
@@ -244,5 +254,5 @@ def test_district_lp_bound_between_the_disjoint_bound_and_the_optimum(row, clien
     s = plan_district(row, PLAIN, opts, client=client)["solver"]
     assert s["disjoint_bound"] <= s["lp_bound"] <= untiled["objective"]
     assert s["bound"] == max(s["disjoint_bound"], s["lp_bound"])
-    assert s["lp_bound"] > s["disjoint_bound"]  # 100 m: 6 vs 4; 60 m: 5 vs 4 (measured)
+    assert s["lp_bound"] > s["disjoint_bound"]  # 6 vs 4 at both sizes (measured)
     assert all(t["lp_value"] is not None and t["dual_bytes"] > 0 for t in s["tiles"])

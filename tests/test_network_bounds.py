@@ -13,11 +13,13 @@ import dataclasses
 import numpy as np
 import pytest
 import scipy.sparse as sp
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.optimize import linprog
 from test_network import bitmasks, exhaustive_optimum, random_problem
 from test_network_scale import FAR_SEEDS, _far_above, _presolved, strip_problem
 
-from planner.network.bounds import excess_bound, excess_row
+from planner.network.bounds import cover_lp_dual, excess_bound, excess_row, presolved_cover_dual
 from planner.network.milp import NetworkOptions, solve_network
 from planner.network.presolve import ExcessRow, Presolved, presolve
 from planner.network.problem import CoverProblem, problem_from_matrix
@@ -253,3 +255,46 @@ def test_flow_model_with_the_row_matches_exhaustive_search(seed: int) -> None:
     opts = NetworkOptions(time_limit_s=30, connectivity_model="flow", excess_cut="model")
     res = solve_network(problem, opts)
     assert res.status == "optimal" and res.objective == expected == res.bound
+
+
+# --- LP duals of the plain cover (cover_lp_dual, presolved_cover_dual) ----------------------
+
+
+def _full_lp(cover: sp.csr_matrix) -> float:
+    res = linprog(np.ones(cover.shape[0]), A_ub=-sp.csr_matrix(cover.T, dtype=float),
+                  b_ub=-np.ones(cover.shape[1]), bounds=(0, None), method="highs")  # fmt: skip
+    assert res.status == 0
+    return float(res.fun)
+
+
+def test_presolved_dual_on_the_cycle_by_hand() -> None:
+    """Odd cycle of 5: LP optimum 5/2 (every x = 1/2; dual y = 1/2 on every piece). Sole
+    scanners: a sixth candidate that alone scans a sixth piece is forced, adding 1."""
+    scan = np.zeros((6, 6), bool)
+    for i in range(5):
+        scan[i, i] = scan[i, (i + 1) % 5] = True
+    scan[5, 5] = True
+    problem = problem_from_matrix(scan, np.ones(6))
+    cover = problem.scan[:, problem.targets].tocsr()
+    pre = presolve(problem, connectivity=False)
+    y = presolved_cover_dual(cover, problem.targets, pre, time_limit_s=10)
+    assert y.sum() == pytest.approx(3.5) and y[5] == pytest.approx(1.0)
+    assert (cover.astype(float) @ y).max() <= 1 + 1e-9
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(2, 9), st.integers(1, 10), st.integers(0, 2**31 - 1))
+def test_presolved_dual_is_feasible_for_every_row(n: int, g: int, seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    scan = rng.random((n, g)) < 0.35
+    scan[rng.integers(0, n, g), np.arange(g)] = True  # every piece has a scanner
+    problem = problem_from_matrix(scan, np.ones(g))
+    cover = problem.scan[:, problem.targets].tocsr()
+    pre = presolve(problem, connectivity=False)
+    y = presolved_cover_dual(cover, problem.targets, pre, time_limit_s=10)
+    lp = _full_lp(cover)
+    assert (y >= 0).all() and (cover.astype(float) @ y).max() <= 1 + 1e-9  # every row
+    assert y.sum() <= lp + 1e-6
+    full = cover_lp_dual(cover)
+    assert full.sum() == pytest.approx(lp, abs=1e-6)
+    assert (cover.astype(float) @ full).max() <= 1 + 1e-9

@@ -31,8 +31,10 @@ constraints, so this also holds when ``S`` is a connected network (whose restric
 LP duals assembled from the tiles (:func:`tile_duals`, :func:`lp_bound`)
 ------------------------------------------------------------------------
 Each tile ``t`` solves the LP relaxation of the plain cover of its target pieces over its
-undominated reachable candidates (HiGHS, :func:`planner.network.bounds.cover_lp_dual`) and
-keeps the dual ``y_tq >= 0`` of each target piece ``q`` (only ``y_tq > 0`` is kept). A target
+undominated reachable candidates, restricted to the columns its presolve keeps (HiGHS,
+:func:`planner.network.bounds.presolved_cover_dual`; the full LP cost half the tile time and
+doubled the worker's memory on whole Helsinki) and keeps the dual ``y_tq >= 0`` of each
+target piece ``q`` (only ``y_tq > 0`` is kept; any ``y >= 0`` is valid, step 4). A target
 piece is a *group* of raw wall pieces with one scanner set (:mod:`planner.coverage.pieces`);
 its raw pieces on the tile's owned walls have positive length.
 
@@ -64,6 +66,16 @@ has ``|S| >= ceil(Σ_{t,q} y'_tq − 1e-6)``.
    >= Σ_{(t,q)} y'_tq`` (step 4, then step 1: ``|S ∩ U_t(q)| >= 1``); ``|S|`` is an integer,
    so ``|S| >= ceil(Σ y' − 1e-6)`` (the tolerance absorbs float rounding of the sums).
 6. Connectivity only restricts ``S``; the maximum of two valid bounds is valid. ∎
+7. *Re-optimised on the kept pieces.* Steps 1 and 5 need of ``y'`` only ``y' >= 0`` and step
+   4's inequality for every reachable candidate. The driver knows, for every kept piece
+   ``(t, q)``, all of ``U_t(q)``, hence every such inequality that involves a kept piece (a
+   candidate touching none has the empty sum 0). So it solves
+   ``max Σ y''  s.t.  Σ_{(t,q) : p ∈ U_t(q)} y''_tq <= 1`` for every listed candidate ``p``,
+   ``y'' >= 0`` (HiGHS, the duals made feasible in floating point as
+   :func:`planner.network.bounds.cover_lp_dual` does): the whole district's dual LP
+   restricted to the kept pieces, of which ``y'`` is a feasible point, so ``Σ y'' >= Σ y'``
+   when HiGHS solves it; ``y''`` replaces ``y'`` when its sum is larger, with the same
+   bound argument (steps 4-5). ∎
 
 Without the scaling the sum of the tile LPs over-counts: a candidate on a border that scans
 pieces of two tiles is paid for by both (tests/test_district_bound.py, the hand-worked case).
@@ -240,7 +252,7 @@ def touchers(
 
 
 def tile_duals(
-    cover: sp.csr_matrix,
+    cover: sp.csr_matrix | NDArray[np.float64],
     pieces: tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]],
     intervals: tuple[
         NDArray[np.int64], NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]
@@ -253,8 +265,10 @@ def tile_duals(
 
     Parameters
     ----------
-    cover : scipy.sparse.csr_matrix, shape (m, r), bool
-        The tile's plain cover: undominated reachable candidates x target pieces.
+    cover : scipy.sparse.csr_matrix, shape (m, r), bool, or ndarray, shape (r,)
+        The tile's plain cover (undominated reachable candidates x target pieces), whose LP
+        dual is solved here; or a dual ``y >= 0`` of it already (e.g.
+        :func:`planner.network.bounds.presolved_cover_dual`).
     pieces : (group, wall, t0, t1)
         The raw pieces of the target pieces on the tile's owned walls; ``group`` is the column
         of ``cover`` (0..r-1), walls any consistent index (sub-site), metres.
@@ -267,7 +281,10 @@ def tile_duals(
         HiGHS time limit (on expiry the share is empty: valid, only weaker).
     """
     t0 = time.perf_counter()
-    y = cover_lp_dual(cover, time_limit_s=time_limit_s)
+    if isinstance(cover, np.ndarray):
+        y = np.clip(np.asarray(cover, float), 0.0, None)
+    else:
+        y = cover_lp_dual(cover, time_limit_s=time_limit_s)
     lp_value = float(y.sum())
     keep = np.flatnonzero(y > 0)
     if len(keep) == 0:
@@ -313,6 +330,12 @@ class LpBound:
         ``load(p)`` of step 2 (before scaling).
     naive : float
         ``Σ_t Σ_q y_tq``, the unscaled sum of the tile LPs (not a valid bound in general).
+    scaled_value : float
+        ``Σ y'`` of step 3; ``value`` is the larger of it and step 7's ``Σ y''``.
+    method : str
+        ``"scaled"`` (step 3) or ``"reoptimised"`` (step 7): which one ``y`` is.
+    seconds : float
+        Driver seconds of the assembly (step 7's LP included).
     """
 
     value: float
@@ -324,13 +347,20 @@ class LpBound:
     ij: NDArray[np.int64]
     load: NDArray[np.float64]
     naive: float
+    scaled_value: float = 0.0
+    method: str = "scaled"
+    seconds: float = 0.0
 
 
-def lp_bound(duals: Sequence[TileDuals | None]) -> LpBound:
-    """Assemble the tiles' duals into a dual of the whole district's plain cover (steps 2-5).
+def lp_bound(
+    duals: Sequence[TileDuals | None], *, reoptimise: bool = True, time_limit_s: float = 60.0
+) -> LpBound:
+    """Assemble the tiles' duals into a dual of the whole district's plain cover (steps 2-5,
+    and with ``reoptimise`` step 7 within ``time_limit_s``).
 
     ``None`` (a tile without duals, e.g. a cached result of older code) adds nothing.
     """
+    t0 = time.perf_counter()
     parts = [(i, d) for i, d in enumerate(duals) if d is not None and len(d.y)]
     if not parts:
         z, zi = np.zeros(0), np.zeros(0, np.int64)
@@ -357,9 +387,20 @@ def lp_bound(duals: Sequence[TileDuals | None]) -> LpBound:
     np.maximum.at(m, pair_piece, load[pair_cand])
     touched = np.bincount(pair_piece, minlength=len(y)) > 0
     ys = np.where(touched, y / m, 0.0)
-    value = float(ys.sum())
-    return LpBound(value, integer_bound(value), ys, piece_tile, pair_piece, pair_cand, ij, load,
-                   float(y.sum()))  # fmt: skip
+    scaled = float(ys.sum())
+    best, method = ys, "scaled"
+    if reoptimise:  # step 7
+        a = sp.csr_matrix(
+            (np.ones(len(pair_cand), bool), (pair_cand, pair_piece)), shape=(len(ij), len(y))
+        )
+        y7 = np.where(touched, cover_lp_dual(a, time_limit_s=time_limit_s), 0.0)
+        if float(y7.sum()) > scaled:
+            best, method = y7, "reoptimised"
+    value = float(best.sum())
+    return LpBound(
+        value, integer_bound(value), best, piece_tile, pair_piece, pair_cand, ij, load,
+        float(y.sum()), scaled, method, time.perf_counter() - t0,
+    )  # fmt: skip
 
 
 def check_lp_bound(lp: LpBound) -> float:
@@ -410,14 +451,18 @@ class DistrictBound:
 
     def to_json(self) -> dict[str, Any]:
         """``solver.bound_method``, ``solver.disjoint_bound``, ``solver.lp_bound`` (integer),
-        ``solver.lp_value`` (``Σ y'``) and ``solver.lp_naive`` (unscaled sum of the tile LPs,
-        not a bound)."""
+        ``solver.lp_value`` (the dual's sum), ``solver.lp_scaled`` (step 3's sum),
+        ``solver.lp_method`` (``scaled`` / ``reoptimised``), ``solver.lp_naive`` (unscaled sum
+        of the tile LPs, not a bound), ``solver.lp_seconds`` (driver)."""
         return {
             "bound_method": self.method,
             "disjoint_bound": self.disjoint_bound,
             "lp_bound": self.lp.bound,
             "lp_value": round(self.lp.value, 4),
+            "lp_scaled": round(self.lp.scaled_value, 4),
+            "lp_method": self.lp.method,
             "lp_naive": round(self.lp.naive, 4),
+            "lp_seconds": round(self.lp.seconds, 3),
         }
 
 

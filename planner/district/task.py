@@ -44,6 +44,7 @@ from planner.coverage.visibility import Visibility, compute_visibility
 from planner.district.bound import TileDuals, tile_duals
 from planner.district.edges import edge_overlap
 from planner.district.tiles import Tile, grow
+from planner.network.bounds import presolved_cover_dual
 from planner.network.problem import CoverProblem
 from planner.params import PlanParameters
 from planner.site.model import Site
@@ -369,11 +370,21 @@ def solve_tile(inp: TileInput) -> TileResult:
     # connectivity, where the connected network gets the rest
     share = COVER_TIME_SHARE if p.connectivity else 1.0
     cover_opts = {**opts, "time_limit_s": share * inp.time_limit_s}
-    cover = solve_network(problem, NetworkOptions(connectivity=False, **cover_opts))
-    duals = tile_duals(
-        problem.scan[:, problem.targets].tocsr(), dual_in.pieces, dual_in.intervals, inp.cand_ij,
-        time_limit_s=max(1.0, DUAL_TIME_SHARE * inp.time_limit_s),
-    )  # fmt: skip
+    cover = solve_network(
+        problem, NetworkOptions(connectivity=False, keep_presolved=True, **cover_opts)
+    )
+    t_dual = time.perf_counter()
+    target_cover = problem.scan[:, problem.targets].tocsr()
+    dual_limit = max(1.0, DUAL_TIME_SHARE * inp.time_limit_s)
+    y: Any = target_cover  # no presolved problem (time out): the full cover's LP
+    if cover.presolved is not None:
+        y = presolved_cover_dual(target_cover, problem.targets, cover.presolved,
+                                 time_limit_s=dual_limit)  # fmt: skip
+    cover = dataclasses.replace(cover, presolved=None)
+    duals = tile_duals(y, dual_in.pieces, dual_in.intervals, inp.cand_ij,
+                       time_limit_s=dual_limit)  # fmt: skip
+    duals = dataclasses.replace(duals, seconds=time.perf_counter() - t_dual)
+    del target_cover, y
     del dual_in
     net, message = cover, ""
     if p.connectivity:

@@ -12,8 +12,9 @@ Both are valid for the connected problem too: a connected cover is a cover.
   (1)-(4) plus (12) is still a relaxation of the connected problem.
 - :func:`cover_lp_dual`: a feasible dual of the plain cover's LP relaxation (HiGHS): any
   ``y >= 0`` with ``Σ_{t scanned by p} y_t <= 1`` for every candidate ``p`` proves
-  ``ceil(Σ y_t)`` (weak duality, see its docstring); :mod:`planner.district.bound` sums such
-  duals over tiles.
+  ``ceil(Σ y_t)`` (weak duality, see its docstring); :func:`presolved_cover_dual` gets one from
+  the much smaller LP of the presolved problem; :mod:`planner.district.bound` sums such duals
+  over tiles.
 - :func:`excess_row`: the excess-length inequality (12) for connected covers, and
   :func:`excess_bound`, the fewest candidates that can satisfy (12) alone (instant).
 
@@ -177,6 +178,70 @@ def cover_lp_dual(
     load = a @ y
     top = float(load.max()) if len(load) else 0.0
     return y / top if top > 1.0 else y
+
+
+#: Targets per forced candidate (its rarest) offered to :func:`presolved_cover_dual`'s LP.
+WITNESSES_PER_FORCED = 300
+
+
+def presolved_cover_dual(
+    cover: sp.csr_matrix, targets: NDArray[np.int64], pre: Presolved, *, time_limit_s: float
+) -> NDArray[np.float64]:
+    """A feasible dual of the plain cover LP of ``cover``, from a small LP the presolve picks.
+
+    Parameters
+    ----------
+    cover : scipy.sparse.csr_matrix, shape (n, r), bool
+        The original problem's candidates x target pieces (``problem.scan[:, targets]``).
+    targets : ndarray, shape (r,), int64
+        The problem's target pieces (``problem.targets``; ``pre.targets`` is a subset).
+    pre : Presolved
+        The plain presolve of that problem (rules P1-P5 of :mod:`planner.network.presolve`).
+    time_limit_s : float
+        HiGHS time limit, seconds.
+
+    Returns
+    -------
+    ndarray, shape (r,), float64
+        ``y >= 0`` with ``cover @ y <= 1`` up to float rounding for *every* original candidate:
+        the dual LP restricted to a column subset ``C`` (the other ``y`` are 0) keeps every
+        row of ``cover`` (:func:`cover_lp_dual` on ``cover[:, C]``), so feasibility never
+        depends on the presolve. ``C``: the reduced problem's targets that no forced candidate
+        scans, plus the :data:`WITNESSES_PER_FORCED` targets with the fewest scanners of each
+        forced candidate. Why this is (nearly) the full LP's optimum: P1-P5 keep the LP
+        optimum (a sole scanner has ``x = 1`` in the LP too, P2/P3 drop implied primal rows,
+        P5 moves a dominated ``x_u`` onto its dominator), so the LP optimum is
+        ``|forced| + LP(reduced)``; the reduced targets give the second term, and a forced
+        candidate's rarest targets (one only it scans when P4 forced it in the first round)
+        let the LP pay the first. On the Helsinki tiles the LP shrinks from up to 23 863
+        columns (13 M non-zeros) to a few hundred (README, district bound).
+    """
+    cover = sp.csr_matrix(cover, dtype=bool)
+    n, r = cover.shape
+    y = np.zeros(r)
+    if r == 0 or n == 0:
+        return y
+    col = np.full(int(max(targets.max(), pre.targets.max(initial=0))) + 1, -1, np.int64)
+    col[targets] = np.arange(r)
+    red = sp.csr_matrix(pre.cover, dtype=bool)
+    free = np.asarray(red[pre.forced].sum(axis=0)).ravel() == 0  # no forced candidate scans it
+    keep = [col[pre.targets[free]]]
+    forced = pre.rows[pre.forced]
+    if len(forced):
+        scanners = np.diff(sp.csc_matrix(cover).indptr)
+        sub = cover[forced].tocoo()  # (forced candidate, target) pairs, rarest first per row
+        order = np.lexsort((scanners[sub.col], sub.row))
+        row, c = sub.row[order], sub.col[order]
+        start = np.searchsorted(row, row, side="left")
+        keep.append(c[np.arange(len(row)) - start < WITNESSES_PER_FORCED])
+    cols = np.unique(np.concatenate(keep))
+    cols = cols[cols >= 0]
+    if len(cols) == 0:
+        return y
+    sub_cover = cover[:, cols]
+    used = np.flatnonzero(np.diff(sub_cover.indptr) > 0)  # rows scanning none add nothing
+    y[cols] = cover_lp_dual(sub_cover[used], time_limit_s=time_limit_s)
+    return y
 
 
 #: Slack subtracted from the right-hand side of (12), metres (rounding of float sums).

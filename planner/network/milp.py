@@ -186,6 +186,7 @@ class _Run:
         self.incumbent: NDArray[np.int64] | None = None
         self.bound = 0.0
         self.by = "none"
+        self.presolved: Presolved | None = None
         self.size: dict = {}
         self.greedy_count: int | None = None
         self.stopped = False
@@ -292,6 +293,7 @@ class _Run:
             message=msg,
             connectivity_model=self.o.connectivity_model if self.conn else None,
             solved_by=self.by,
+            presolved=self.presolved,
         )
 
 
@@ -549,6 +551,7 @@ def solve_network(problem: CoverProblem, options: NetworkOptions) -> NetworkResu
             deadline=run.deadline,
         )
         run.size.update(pre.stats)
+        run.presolved = pre if options.keep_presolved else None
         if run.conn and options.excess_cut != "none":
             pre = _with_excess(run, problem, pre)
         _solve_reduced(run, pre)

@@ -5,11 +5,15 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
 from planner.errors import ParameterError
+
+if TYPE_CHECKING:
+    from planner.network.presolve import Presolved
 
 #: The connectivity formulations; see the module docstring.
 CONNECTIVITY_MODELS = ("flow", "cuts")
@@ -100,6 +104,9 @@ class NetworkOptions:
         ``stop() -> bool``, polled between stages and in every SCIP callback; ``True`` ends the
         run with the best plan so far ("stop and keep the best"), e.g.
         ``stop=threading.Event().is_set``.
+    keep_presolved : bool
+        Return the reduced problem in :attr:`NetworkResult.presolved` (default ``False``: the
+        result holds no matrix).
     """
 
     connectivity: bool = True
@@ -113,9 +120,10 @@ class NetworkOptions:
     progress: Progress | None = None
     on_progress: Callable[[NetworkProgress], None] | None = None
     stop: Callable[[], bool] | None = None
+    keep_presolved: bool = False
 
     def __post_init__(self) -> None:
-        for name in ("connectivity", "presolve", "lns"):
+        for name in ("connectivity", "presolve", "lns", "keep_presolved"):
             if not isinstance(getattr(self, name), bool):
                 raise ParameterError(f"{name} must be true or false, got {getattr(self, name)!r}.")
         if self.fractional_cuts not in FRACTIONAL_CUTS:
@@ -192,6 +200,10 @@ class NetworkResult:
     solved_by : str
         What produced the plan: ``"flow"``, ``"cuts"``, ``"cover"`` (MILP without
         connectivity), ``"lns"``, ``"heuristic"`` (no MILP improved it) or ``"none"``.
+    presolved : Presolved or None
+        The reduced problem the solver worked on, with ``keep_presolved`` (else ``None``, and
+        ``None`` when it stopped before presolve);
+        e.g. :mod:`planner.district.bound` solves its LP instead of the full cover's.
     """
 
     chosen: NDArray[np.int64]
@@ -207,3 +219,4 @@ class NetworkResult:
     message: str = ""
     connectivity_model: str | None = None
     solved_by: str = "none"
+    presolved: Presolved | None = None
