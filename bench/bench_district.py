@@ -20,8 +20,10 @@ seam windows (on Dask) / seam repair, of the serial stitch (union, prune, re-che
 site); the sum and the largest of the tile seconds; an estimate for 16 workers from this run's
 parts (grid + tiling + LPT schedule of the tile seconds + LPT schedule of each seam-window round
 + stitch); the peak RSS of the busiest worker while running a tile and of the driver process
-during the run (Linux ``VmHWM``, reset at the start, MiB); the load average (1/5/15 min) before
-and after. ``--whole`` plans the whole extracts (Helsinki; Munich with ``--munich``).
+during the run (Linux ``VmHWM``, MiB: the largest of ``solver.driver_peak_mb``, the driver's
+peak per phase) and the phase it was reached in; the load average (1/5/15 min) before and
+after. A line per run on stderr lists the driver's peak and end-of-phase RSS per phase.
+``--whole`` plans the whole extracts (Helsinki; Munich with ``--munich``).
 Every tiled run uses no cache (``use_cache=False``) unless ``--cache-dir DIR`` is given (the tile
 cache there is read and written: a second run re-solves only the seam windows). After each
 tiled run a line on the seam windows goes to stderr (windows by status, improved, standpoints
@@ -51,7 +53,8 @@ MUNICH = DATA / "osm" / "munich_altstadt_valhalla.osm.bz2"
 HEADERS = (
     "site", "run", "candidates", "walls", "tiles", "workers", "standpoints", "bound", "gap %",
     "covered %", "connected", "first plan s", "final s", "seams s", "stitch s", "sum tile s",
-    "max tile s", "16-worker est s", "worker peak MiB", "driver peak MiB", "load",
+    "max tile s", "16-worker est s", "worker peak MiB", "driver peak MiB", "driver peak phase",
+    "load",
 )  # fmt: skip
 
 
@@ -94,6 +97,14 @@ def window_summary(plan: dict) -> str:
     )
 
 
+def driver_summary(plan: dict) -> str:
+    """The driver's peak and end-of-phase RSS per phase (``solver.driver_peak_mb`` /
+    ``driver_rss_mb``), e.g. ``candidates 732/548, tiles 610/560``."""
+    s = plan["solver"]
+    peak, rss = s.get("driver_peak_mb", {}), s.get("driver_rss_mb", {})
+    return ", ".join(f"{k} {peak[k]:.0f}/{rss.get(k, 0.0):.0f}" for k in peak) or "not measured"
+
+
 def _load() -> str:
     return "/".join(f"{v:.1f}" for v in os.getloadavg())
 
@@ -121,13 +132,19 @@ def run_tiled(
     )  # fmt: skip
     plan = plan_district(site, params, opts, progress=_progress)
     wall = time.perf_counter() - t
-    driver = peak_rss_mb()
     s = plan["solver"]
+    phases = s.get("driver_peak_mb", {})
+    # plan_district resets VmHWM at its phase boundaries: the run's peak is the largest phase's
+    driver = max(phases.values()) if phases else peak_rss_mb()
+    top = max(phases, key=phases.__getitem__) if phases else ""
     print(window_summary(plan), file=sys.stderr)
+    print(f"driver peak / RSS at the end per phase, MiB: {driver_summary(plan)}", file=sys.stderr)
     if log_out:
         with open(log_out, "a") as f:
             f.write(json.dumps({"site": name, "workers": workers, "timings_s": plan["timings_s"],
-                                "seam_windows": s.get("seam_windows", [])}) + "\n")  # fmt: skip
+                                "seam_windows": s.get("seam_windows", []),
+                                "driver_peak_mb": phases,
+                                "driver_rss_mb": s.get("driver_rss_mb", {})}) + "\n")  # fmt: skip
     tl = s["tiles"]
     tm = plan["timings_s"]
     repair = tm.get("seam_repair", 0.0)
@@ -140,7 +157,7 @@ def run_tiled(
         plan["network"]["connected"], round(first, 1), round(wall, 1), round(windows, 1),
         round(tm["stitch"], 2),
         round(sum(x["seconds"] for x in tl), 1), round(max(x["seconds"] for x in tl), 1),
-        round(estimate(plan, 16), 1), max(x["peak_rss_mb"] for x in tl), round(driver),
+        round(estimate(plan, 16), 1), max(x["peak_rss_mb"] for x in tl), round(driver), top,
         f"{load0} -> {_load()}",
     ]  # fmt: skip
 
@@ -157,7 +174,7 @@ def run_untiled(name, site, params, time_limit_s):
         name, "untiled", len(res.prepared.candidates), int(site.walls.target.sum()), 1, 1,
         len(p["standpoints"]), s["bound"], None if s["gap"] is None else round(100 * s["gap"], 1),
         p["coverage"]["coverage_pct"], p["network"]["connected"], round(wall, 1), round(wall, 1),
-        "", "", "", "", "", "", round(rss), f"{load0} -> {_load()}",
+        "", "", "", "", "", "", round(rss), "", f"{load0} -> {_load()}",
     ]  # fmt: skip
 
 

@@ -148,6 +148,20 @@ def test_disjoint_tiles_are_pairwise_disjoint_and_maximal(specs):
 # --- tiled plan on a LocalCluster with 2 workers ------------------------------------------
 
 
+def test_driver_memory_per_phase(tiled):
+    """solver.driver_peak_mb / driver_rss_mb: one entry per driver phase, each peak at least
+    the RSS held at the phase's end, the grid stage not above the run's peak."""
+    s = tiled["solver"]
+    peak, rss = s["driver_peak_mb"], s["driver_rss_mb"]
+    phases = ["candidates", "tiling", "tiles", "seam_repair", "seams_index", "seams_inputs",
+              "seams_solve", "seams_accept", "dask_close", "stitch_prune", "stitch_evaluate",
+              "plan_dict"]  # fmt: skip
+    assert list(peak) == phases and list(rss) == phases
+    for k in phases:
+        assert 50 < rss[k] <= peak[k] < 64 * 1024, k  # MiB: a Python process with numpy
+    assert max(peak.values()) >= peak["candidates"]
+
+
 def test_tiled_and_untiled_agree(tiled, untiled):
     s = tiled["solver"]
     assert tiled["coverage"]["coverage_pct"] == 100.0 and not tiled["coverage"]["uncovered"]

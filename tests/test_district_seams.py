@@ -117,8 +117,46 @@ def test_window_inputs_through_the_index_equal_the_full_scan(row):
                 for f in ("start", "end", "normal", "target", "height_m", "ring"):
                     assert np.array_equal(getattr(a.site.walls, f), getattr(b.site.walls, f))
                 assert np.array_equal(a.site.occluders.start, b.site.occluders.start)
+                assert np.array_equal(a.site.building_heights_m, b.site.building_heights_m)
+                assert shapely.equals(a.site.blocked_geometry, b.site.blocked_geometry)
                 n += 1
     assert n >= 4
+
+
+def test_window_site_holds_the_buildings_within_twice_the_range(row):
+    """A window's sub-site keeps the buildings within 2 max_range_m of it (not the district's:
+    they are pickled into every window task), and the shared ground (E3) of every pair with a
+    window viewer is the same on that sub-site as on the whole site."""
+    from planner.coverage.registrability import shared_ground_m2
+
+    params = PARAMS.replace(max_range_m=15.0, min_range_m=1.0)  # 2 r = 30 m < the row's 145 m
+    cands = build_candidates(row, params, force=True)
+    tiles = make_tiles(row, params, TILE_M)
+    ok = np.flatnonzero(cands.reachable)
+    xy = cands.xy[ok[:: max(1, len(ok) // 60)]]
+    index = SiteIndex.of(row, cands)
+    r2 = 2 * params.max_range_m
+    cut = 0
+    for sh in SHIFTS:
+        for w in (w for g in windows(row, params, TILE_M, tiles, sh) for w in g):
+            inp = window_input(row, cands, w, xy, params, window_id=0, time_limit_s=1.0,
+                               index=index)  # fmt: skip
+            d = shapely.distance(w, row.buildings)
+            kept = shapely.distance(w, inp.site.buildings)
+            assert len(kept) == int((d <= r2 + 1e-6).sum())  # buffer of 2 r: within 2 r
+            assert (kept <= r2 + 1e-6).all()
+            cut += len(kept) < len(row.buildings)
+            if len(inp.cand_xy) == 0:
+                continue
+            view = np.concatenate([inp.cand_xy[:: max(1, len(inp.cand_xy) // 8)], inp.pins_xy])
+            m = len(view) - len(inp.pins_xy)
+            a, b = (v.ravel() for v in np.meshgrid(np.arange(m), np.arange(len(view))))
+            a, b = a[a < b], b[a < b]
+            kw = {"min_range_m": params.min_range_m, "max_range_m": params.max_range_m}
+            full = shared_ground_m2(row, view, a, b, **kw)
+            sub = shared_ground_m2(inp.site, view, a, b, **kw)
+            assert np.allclose(sub, full, atol=1e-6)
+    assert cut >= 2  # the test cuts something
 
 
 @settings(max_examples=30, deadline=None)

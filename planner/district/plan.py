@@ -24,6 +24,7 @@ from planner.coverage.grid import build_candidates
 from planner.district.bound import global_bound
 from planner.district.cache import TileCache, default_cache_dir
 from planner.district.dask_run import LazyClient, ProgressFn, _quiet, map_tasks, run_tiles
+from planner.district.memory import PhaseMemory
 from planner.district.seams import (
     SHIFTS,
     Network,
@@ -170,10 +171,12 @@ def plan_district(
     """
     check_district_parameters(params)
     timings: dict[str, float] = {}
+    mem = PhaseMemory.start()
     t = time.perf_counter()
     progress("global candidate grid and walking graph", None)
     cands = build_candidates(site, params, start_xy=options.start_xy, force=True)
     timings["candidates"] = time.perf_counter() - t
+    mem.mark("candidates")
     size = options.tiles
     if size == "auto":
         size = auto_tile_size(site, params, int(cands.reachable.sum()))
@@ -185,6 +188,7 @@ def plan_district(
         for tile in tiles
     ]  # fmt: skip
     timings["tiling"] = time.perf_counter() - t
+    mem.mark("tiling")
     progress(f"{len(tiles)} tiles of {size:g} m, {len(cands):,} candidates", None)
     cache = TileCache(
         (options.cache_dir or default_cache_dir()) if options.use_cache else None
@@ -193,7 +197,9 @@ def plan_district(
     try:
         t = time.perf_counter()
         results, stats = run_tiles(inputs, cache=cache, progress=progress, client_factory=lazy.get)
+        del inputs  # every tile's sub-site and candidates: linear in the district
         timings["tiles"] = time.perf_counter() - t
+        mem.mark("tiles")
         t = time.perf_counter()
         xy = union_standpoints(results, params.grid_step_m)
         n_union = len(xy)
@@ -203,17 +209,22 @@ def plan_district(
         if params.connectivity:
             xy, added, message = seam_repair(site, params, cands, tiles, xy)
             timings["seam_repair"] = time.perf_counter() - t
+            mem.mark("seam_repair")
         if options.seam_windows:
             xy, seam_log = improve_seams(site, params, cands, tiles, float(size), xy, lazy.get,
-                                         options.time_limit_s, progress, timings)  # fmt: skip
+                                         options.time_limit_s, progress, timings,
+                                         memory=mem)  # fmt: skip
         timings["seams"] = time.perf_counter() - t
     finally:
         lazy.close()
+    mem.mark("dask_close")
     t = time.perf_counter()
     xy = prune_plan(site, params, xy)
+    mem.mark("stitch_prune")
     acc = Accounting.of(results)
     ev = evaluate_district(site, params, xy, acc)
     timings["stitch"] = time.perf_counter() - t
+    mem.mark("stitch_evaluate")
     bound, bound_tiles = global_bound(
         [tl.region for tl in tiles], [r.cover_bound for r in results]
     )  # fmt: skip
@@ -241,13 +252,19 @@ def plan_district(
             "groups": [g.to_json() for g in routes], **routes[0].to_json()
         }  # fmt: skip
         timings["route"] = time.perf_counter() - t
-    return plan_dict(site, params, ev, solver=solver, route=route_json, timings_s=timings)
+        mem.mark("route")
+    plan = plan_dict(site, params, ev, solver=solver, route=route_json, timings_s=timings)
+    mem.mark("plan_dict")
+    plan["solver"]["driver_peak_mb"] = dict(mem.peak_mb)
+    plan["solver"]["driver_rss_mb"] = dict(mem.rss_mb)
+    return plan
 
 
 def improve_seams(
     site: Site, params: PlanParameters, cands: Any, tiles: list[Tile], size_m: float,
     xy: NDArray[np.float64], get_client: Any, time_limit_s: float, progress: ProgressFn,
     timings: dict[str, float] | None = None, *, incremental: bool = True,
+    memory: PhaseMemory | None = None,
 ) -> tuple[NDArray[np.float64], list[dict[str, Any]]]:  # fmt: skip
     """Re-solve the seam windows colour by colour (each colour's windows in parallel).
 
@@ -263,8 +280,11 @@ def improve_seams(
     site per colour and per accepted window, every window solved); both accept the same
     windows with the same standpoints (tests/test_district_seams.py).
     ``timings`` receives ``seams_inputs`` / ``seams_solve`` / ``seams_accept`` (driver cut,
-    Dask solves, acceptance; seconds) and ``seams_skipped_empty`` (windows with no standpoint).
+    Dask solves, acceptance; seconds) and ``seams_skipped_empty`` (windows with no standpoint);
+    ``memory`` records the driver's peak of ``seams_index`` (the indexes and the overlap graph)
+    and, over the rounds, of ``seams_inputs`` / ``seams_solve`` / ``seams_accept``.
     """
+    mark = memory.mark if memory is not None else (lambda phase: None)
     log: list[dict[str, Any]] = []
     groups = [g for sh in SHIFTS for g in windows(site, params, size_m, tiles, sh)]
     wid = 0
@@ -275,6 +295,7 @@ def improve_seams(
     index = SiteIndex.of(site, cands) if incremental else None
     net = Network.of(site, params, xy) if conn and incremental else None
     tm["seams_inputs"] += time.perf_counter() - t
+    mark("seams_index")
     for g, group in enumerate(groups):
         t = time.perf_counter()
         if conn:
@@ -292,14 +313,19 @@ def improve_seams(
         todo = [inp for inp in inputs if inp.current > 0]
         empty += len(inputs) - len(todo)
         tm["seams_inputs"] += time.perf_counter() - t
+        mark("seams_inputs")
         if not todo:
             continue
         t = time.perf_counter()
         results = map_tasks(get_client(), solve_window, todo, "scanplan-window")
         tm["seams_solve"] += time.perf_counter() - t
+        mark("seams_solve")
         t = time.perf_counter()
-        xy, net = _accept(site, params, xy, net, todo, results, g, log, progress, incremental)
+        boxes = [inp.site.boundary for inp in todo]
+        del inputs, todo  # the round's window inputs (sub-sites, candidates), no longer needed
+        xy, net = _accept(site, params, xy, net, boxes, results, g, log, progress, incremental)
         tm["seams_accept"] += time.perf_counter() - t
+        mark("seams_accept")
     if timings is not None:
         timings.update({k: round(v, 3) for k, v in tm.items()})
         timings["seams_skipped_empty"] = empty
@@ -308,16 +334,15 @@ def improve_seams(
 
 def _accept(
     site: Site, params: PlanParameters, xy: NDArray[np.float64], net: Network | None,
-    todo: list[Any], results: list[Any], g: int, log: list[dict[str, Any]],
+    boxes: list[Any], results: list[Any], g: int, log: list[dict[str, Any]],
     progress: ProgressFn, incremental: bool,
 ) -> tuple[NDArray[np.float64], Network | None]:  # fmt: skip
-    """Apply one colour's window results one by one (with connectivity: only those that keep
-    the number of components); appends to ``log``."""
+    """Apply one colour's window results (``boxes``: their window polygons) one by one (with
+    connectivity: only those that keep the number of components); appends to ``log``."""
     conn = params.connectivity
     if conn:
         parts = net.n_components() if net is not None else n_components(site, params, xy)
-    for inp, res in zip(todo, results, strict=True):
-        window = inp.site.boundary
+    for window, res in zip(boxes, results, strict=True):
         if conn and res.improved:
             if net is not None:
                 cand = net.replaced(site, params, window, res.chosen_xy)

@@ -102,8 +102,10 @@ class WindowInput:
     ----------
     window_id : int
     site : Site
-        Walls within ``max_range_m`` of the window (global target flags), occluders within
-        ``2 max_range_m``.
+        Walls within ``max_range_m`` of the window (global target flags); occluders, buildings
+        and obstacles within ``2 max_range_m``, the blocked geometry clipped to that reach's
+        bounding box (so a window's input, pickled for Dask, holds what the window needs, not
+        the district).
     cand_xy, cand_reachable : ndarray, shapes (n, 2), (n,)
         Global grid candidates inside the window and their global reachability.
     pins_xy : ndarray, shape (p, 2)
@@ -198,6 +200,8 @@ class SiteIndex:
     ----------
     walls, occluders : shapely.STRtree
         Over ``site.walls.lines()`` and ``site.occluders.lines()`` (tree index = segment index).
+    buildings, obstacles : shapely.STRtree
+        Over ``site.buildings`` and ``site.obstacles`` (tree index = polygon index).
     order : ndarray, shape (n,), int64
         The grid candidates sorted by x.
     x_sorted : ndarray, shape (n,)
@@ -206,6 +210,8 @@ class SiteIndex:
 
     walls: shapely.STRtree
     occluders: shapely.STRtree
+    buildings: shapely.STRtree
+    obstacles: shapely.STRtree
     order: NDArray[np.int64]
     x_sorted: NDArray[np.float64]
 
@@ -215,6 +221,8 @@ class SiteIndex:
         return cls(
             shapely.STRtree(site.walls.lines()),
             shapely.STRtree(site.occluders.lines()),
+            shapely.STRtree(site.buildings),
+            shapely.STRtree(site.obstacles),
             order,
             cands.xy[order, 0],
         )
@@ -231,11 +239,13 @@ class SiteIndex:
 
 
 def _hits(
-    lines: Segments, geometry: BaseGeometry, tree: shapely.STRtree | None
+    lines: Segments | NDArray[np.object_], geometry: BaseGeometry, tree: shapely.STRtree | None
 ) -> NDArray[np.int64]:
-    """Indices (ascending) of the segments of ``lines`` that intersect ``geometry``."""
+    """Indices (ascending) of the segments of ``lines`` (or of an array of geometries) that
+    intersect ``geometry``."""
     if tree is None:
-        return np.flatnonzero(shapely.intersects(geometry, lines.lines()))
+        geoms = lines.lines() if isinstance(lines, Segments) else lines
+        return np.flatnonzero(shapely.intersects(geometry, geoms)).astype(np.int64)
     return np.sort(tree.query(geometry, predicate="intersects")).astype(np.int64)
 
 
@@ -272,12 +282,22 @@ def window_input(
         w.ring[w_hit],
     )
     occ = Segments(site.occluders.start[o_hit], site.occluders.end[o_hit])
+    # buildings and obstacles (the ground's occluders under registrability 'geometry') within
+    # 2 max_range_m: a window viewer's or pin's ground within max_range_m of the window is
+    # occluded only there; the rest of the district's would be pickled into every window task
+    b_hit = _hits(site.buildings, far, None if index is None else index.buildings)
+    ob_hit = _hits(site.obstacles, far, None if index is None else index.obstacles)
     sub = dataclasses.replace(
         site,
+        buildings=site.buildings[b_hit],
+        building_heights_m=site.building_heights_m[b_hit],
+        obstacles=site.obstacles[ob_hit],
+        obstacle_heights_m=site.obstacle_heights_m[ob_hit],
         walls=walls,
         occluders=occ,
         boundary=window,
         restricted=np.zeros(0, dtype=object),
+        blocked_geometry=shapely.clip_by_rect(site.blocked_geometry, *far.bounds),
         name=f"{site.name}-window{window_id}",
     )
     if index is None:
