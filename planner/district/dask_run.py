@@ -24,6 +24,14 @@ from planner.errors import ParameterError
 
 ProgressFn = Callable[[str, "float | None"], None]
 
+#: Messages a Dask connection keeps after sending them (``distributed.admin.low-level-log-length``,
+#: default 1000), set for the client and the LocalCluster started here. Each batched stream
+#: (client -> scheduler, scheduler -> each worker) keeps its last that many batches under 1 MB
+#: for debugging, and a batch holds the tasks it carries: with the default the driver kept the
+#: inputs of the last 1 000 tile and seam-window tasks per worker (whole Helsinki, 1 worker: the
+#: driver's RSS grew by ~17 MiB per window round, 472 -> 751 MiB); with 16 it keeps a few.
+LOG_LENGTH = 16
+
 
 def _quiet(message: str, fraction: float | None = None) -> None:
     return None
@@ -31,8 +39,14 @@ def _quiet(message: str, fraction: float | None = None) -> None:
 
 def start_client(scheduler: str | None, n_workers: int):  # -> (Client, LocalCluster | None)
     """A Dask client: on ``scheduler`` if given, else on a new LocalCluster of ``n_workers``."""
+    import dask
     from distributed import Client, LocalCluster
 
+    with dask.config.set({"distributed.admin.low-level-log-length": LOG_LENGTH}):
+        return _start_client(scheduler, n_workers, Client, LocalCluster)
+
+
+def _start_client(scheduler: str | None, n_workers: int, Client, LocalCluster):
     if scheduler:
         try:
             return Client(scheduler, timeout="20s"), None
