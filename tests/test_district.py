@@ -155,7 +155,7 @@ def test_driver_memory_per_phase(tiled):
     peak, rss = s["driver_peak_mb"], s["driver_rss_mb"]
     phases = ["candidates", "tiling", "tiles", "seam_repair", "seams_index", "seams_inputs",
               "seams_solve", "seams_accept", "dask_close", "stitch_prune", "stitch_evaluate",
-              "plan_dict"]  # fmt: skip
+              "bound", "plan_dict"]  # fmt: skip
     assert list(peak) == phases and list(rss) == phases
     for k in phases:
         assert 50 < rss[k] <= peak[k] < 64 * 1024, k  # MiB: a Python process with numpy
