@@ -1,7 +1,8 @@
 """Small metric test sites for the district tests, written as GeoJSON (WGS84) like a user's.
 
 One place for the coordinates, the CRS and the row of four buildings that
-``tests/test_district*.py`` share.
+``tests/test_district*.py`` share, and their Dask client fixture (a test module uses it with
+``client = district_sites.client``).
 """
 
 from __future__ import annotations
@@ -10,6 +11,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pytest
 from shapely.geometry import Polygon, box
 
 X0, Y0 = 500_000.0, 6_000_000.0
@@ -36,3 +38,14 @@ def write_row(path: Path) -> Path:
     ]  # fmt: skip
     path.write_text(json.dumps({"type": "FeatureCollection", "features": feats}))
     return path
+
+
+@pytest.fixture(scope="module")
+def client():
+    """A LocalCluster of 2 workers and its client, for one test module."""
+    from planner.district.dask_run import start_client
+
+    c, cluster = start_client(None, 2)
+    yield c
+    c.close()
+    cluster.close()

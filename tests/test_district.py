@@ -19,6 +19,7 @@ import threading
 import time
 from pathlib import Path
 
+import district_sites
 import numpy as np
 import pytest
 import scipy.sparse as sp
@@ -32,7 +33,6 @@ from planner.cli.main import main
 from planner.district import DistrictOptions, plan_district
 from planner.district.bound import disjoint_tiles, global_bound, integer_bound
 from planner.district.cache import TileCache, tile_key
-from planner.district.dask_run import start_client
 from planner.district.task import tile_input
 from planner.district.tiles import auto_tile_size, make_tiles, wall_building
 from planner.errors import ParameterError
@@ -58,12 +58,7 @@ def row(row_file):
     return load_site(row_file, crs=CRS, max_range_m=PARAMS.max_range_m)
 
 
-@pytest.fixture(scope="module")
-def client():
-    c, cluster = start_client(None, 2)
-    yield c
-    c.close()
-    cluster.close()
+client = district_sites.client  # shared fixture (tests/district_sites.py)
 
 
 @pytest.fixture(scope="module")

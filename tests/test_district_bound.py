@@ -11,6 +11,7 @@ import itertools
 import tempfile
 from pathlib import Path
 
+import district_sites
 import numpy as np
 import pytest
 import scipy.sparse as sp
@@ -28,7 +29,6 @@ from planner.district.bound import (
     tile_duals,
     touchers,
 )
-from planner.district.dask_run import start_client
 from planner.params import PlanParameters
 from planner.pipeline import make_plan
 from planner.site.model import load_site
@@ -237,12 +237,7 @@ def row():
     return load_site(write_row(d / "row.geojson"), crs=CRS, max_range_m=PLAIN.max_range_m)
 
 
-@pytest.fixture(scope="module")
-def client():
-    c, cluster = start_client(None, 2)
-    yield c
-    c.close()
-    cluster.close()
+client = district_sites.client  # shared fixture (tests/district_sites.py)
 
 
 @pytest.mark.parametrize("tile_m", [60.0, 100.0])
