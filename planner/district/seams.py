@@ -62,13 +62,12 @@ import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, cast
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
 import shapely
 from numpy.typing import NDArray
-from scipy.optimize import linprog
 from scipy.sparse.csgraph import connected_components
 from shapely.geometry import Polygon, box
 from shapely.geometry.base import BaseGeometry
@@ -77,11 +76,12 @@ from planner.coverage.grid import Candidates
 from planner.coverage.overlap import dominated_viewers
 from planner.coverage.pieces import build_coverage, cover_problem
 from planner.coverage.visibility import compute_visibility
+from planner.district.bound import integer_bound
 from planner.district.edges import edge_overlap
 from planner.district.stitch import overlap_graph
 from planner.district.task import no_overlap_coverage
 from planner.district.tiles import Tile, grow, tile_origin
-from planner.network.bounds import packing_bound
+from planner.network.bounds import cover_lp_dual, packing_bound
 from planner.network.problem import CoverProblem
 from planner.params import PlanParameters
 from planner.site.model import Site
@@ -415,8 +415,9 @@ def window_bound(problem: CoverProblem, current: int, time_limit_s: float = 10.0
          and it rarely closes more than one) the cover LP ``min Σ x_p`` s.t.
          ``Σ_{p scans t} x_p >= 1`` (t ∈ R'), ``x >= 0``, by
          its dual: for any ``y >= 0`` with ``Σ_{t scanned by p} y_t <= 1`` for every ``p``
-         (the solver's duals, clipped at 0 and divided by their largest row sum, so this holds
-         whatever the solver's tolerances), every integer cover has
+         (:func:`planner.network.bounds.cover_lp_dual`: HiGHS's duals, clipped at 0 and divided
+         by their largest row sum, so this holds whatever the solver's tolerances), every
+         integer cover has
          ``Σ x_p >= Σ_p x_p Σ_t A[p, t] y_t = Σ_t y_t Σ_p A[p, t] x_p >= Σ_t y_t``,
          hence at least ``ceil(Σ y_t − 1e-6)`` rows.
 
@@ -432,16 +433,8 @@ def window_bound(problem: CoverProblem, current: int, time_limit_s: float = 10.0
     best = packing_bound(a, np.zeros(a.shape[0], bool))  # (B1)
     if best >= current or best < current - 1:  # (B2) only to close the last standpoint
         return best
-    res = linprog(  # (B2)
-        np.ones(a.shape[0]), A_ub=cast(Any, -a.T.astype(float)), b_ub=-np.ones(a.shape[1]),
-        bounds=(0, None), method="highs", options={"time_limit": float(time_limit_s)},
-    )  # fmt: skip
-    if res.status != 0 or res.ineqlin is None:
-        return best
-    y = np.clip(-np.asarray(res.ineqlin.marginals, float), 0.0, None)
-    load = a.astype(float) @ y  # Σ_{t scanned by p} y_t, per row
-    scale = max(1.0, float(load.max()) if len(load) else 1.0)
-    return max(best, math.ceil(float(y.sum()) / scale - 1e-6))
+    y = cover_lp_dual(a, time_limit_s=time_limit_s)  # (B2); all zeros if HiGHS gave no dual
+    return max(best, integer_bound(float(y.sum())))
 
 
 def solve_window(inp: WindowInput) -> WindowResult:
