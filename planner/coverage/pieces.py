@@ -41,6 +41,15 @@ from planner.site.walls import Segments, Walls
 _TICK_BITS = 40  # t in micrometres < 2**40 um = 1 100 km per wall
 
 
+def position_keys(wall: NDArray[np.integer[Any]], t: NDArray[np.float64]) -> NDArray[np.int64]:
+    """Positions along the walls as sortable integers ``wall << 40 | tick`` (``tick`` = ``t``
+    in :data:`~planner.coverage.visibility.T_RESOLUTION_M`): the keys of the critical points
+    (two positions with one key are one critical point), shape as ``t``.
+    """
+    ticks = np.round(np.asarray(t, float) / T_RESOLUTION_M).astype(np.int64)
+    return (np.asarray(wall, np.int64) << _TICK_BITS) | ticks
+
+
 @dataclass(frozen=True, slots=True, eq=False)
 class Coverage:
     """Which candidate scans which part of which wall.
@@ -366,8 +375,7 @@ def _pieces(vis: Visibility, walls: Walls, n: int, seed: int) -> _Pieces:
     """Critical points as integer keys, and piece signatures by prefix sums of random keys."""
     nw = len(walls)
     wl_tick = np.round(walls.length / T_RESOLUTION_M).astype(np.int64)
-    k0 = (vis.wall << _TICK_BITS) | np.round(vis.t0 / T_RESOLUTION_M).astype(np.int64)
-    k1 = (vis.wall << _TICK_BITS) | np.round(vis.t1 / T_RESOLUTION_M).astype(np.int64)
+    k0, k1 = position_keys(vis.wall, vis.t0), position_keys(vis.wall, vis.t1)
     wall_ids = np.arange(nw, dtype=np.int64)
     crit = np.unique(
         np.concatenate([k0, k1, wall_ids << _TICK_BITS, (wall_ids << _TICK_BITS) | wl_tick])

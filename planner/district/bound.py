@@ -99,14 +99,13 @@ import shapely
 from numpy.typing import NDArray
 from shapely.geometry import Polygon
 
-from planner.coverage.visibility import T_RESOLUTION_M
+from planner.coverage.pieces import position_keys
 from planner.network.bounds import cover_lp_dual
 
 #: Tolerance when rounding a solver bound up to an integer.
 BOUND_TOL = 1e-6
 #: Largest dual row sum :func:`check_lp_bound` accepts (float rounding of the scaled sums).
 FEASIBILITY_TOL = 1e-9
-_TICK_BITS = 40  # as planner.coverage.pieces: t in micrometres < 2**40 um per wall
 
 
 def disjoint_tiles(regions: Sequence[Polygon], bounds: Sequence[float]) -> list[int]:
@@ -205,12 +204,6 @@ class TileDuals:
                          np.zeros((0, 2), np.int64), lp_value, seconds)  # fmt: skip
 
 
-def _keys(wall: NDArray[np.int64], t: NDArray[np.float64]) -> NDArray[np.int64]:
-    """``wall << 40 | tick``: positions along the walls as sortable integers (pieces' ticks)."""
-    ticks = np.round(np.asarray(t, float) / T_RESOLUTION_M).astype(np.int64)
-    return (np.asarray(wall, np.int64) << _TICK_BITS) | ticks
-
-
 def touchers(
     pieces: tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]],
     intervals: tuple[
@@ -230,15 +223,15 @@ def touchers(
     -------
     group, viewer : ndarray, shape (e,), int64
         Unique pairs, sorted by group then viewer. Overlap is positive length in ticks of
-        :data:`~planner.coverage.visibility.T_RESOLUTION_M` (both sides rounded as
-        :mod:`planner.coverage.pieces` rounds its critical points).
+        :data:`~planner.coverage.visibility.T_RESOLUTION_M`, both sides keyed as the critical
+        points are (:func:`planner.coverage.pieces.position_keys`).
     """
     g, pw, p0, p1 = pieces
     v, iw, i0, i1 = intervals
-    a, b = _keys(pw, p0), _keys(pw, p1)
+    a, b = position_keys(pw, p0), position_keys(pw, p1)
     order = np.argsort(a, kind="stable")
     a, b, g = a[order], b[order], np.asarray(g, np.int64)[order]
-    k0, k1 = _keys(iw, i0), _keys(iw, i1)
+    k0, k1 = position_keys(iw, i0), position_keys(iw, i1)
     lo = np.searchsorted(b, k0, side="right")  # first piece ending after the interval's start
     hi = np.searchsorted(a, k1, side="left")  # pieces starting before its end: [0, hi)
     n = np.maximum(hi - lo, 0)
