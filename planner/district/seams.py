@@ -82,6 +82,7 @@ from planner.district.stitch import overlap_graph
 from planner.district.task import no_overlap_coverage
 from planner.district.tiles import Tile, grow, tile_origin
 from planner.network.bounds import cover_lp_dual, packing_bound
+from planner.network.connectivity import target_matrix
 from planner.network.problem import CoverProblem
 from planner.params import PlanParameters
 from planner.site.model import Site
@@ -423,7 +424,7 @@ def window_bound(problem: CoverProblem, current: int, time_limit_s: float = 10.0
 
     A connected window's solution is such a cover too, so the bound holds with connectivity.
     """
-    cover = problem.scan[:, problem.targets].tocsr()
+    cover = target_matrix(problem)
     grid = np.ones(problem.n_candidates, bool)
     grid[problem.pinned] = False
     by_pin = np.asarray(cover[~grid].sum(axis=0)).ravel() > 0

@@ -45,6 +45,7 @@ from planner.district.bound import TileDuals, tile_duals
 from planner.district.edges import edge_overlap
 from planner.district.tiles import Tile, grow
 from planner.network.bounds import presolved_cover_dual
+from planner.network.connectivity import target_matrix
 from planner.network.problem import CoverProblem
 from planner.params import PlanParameters
 from planner.site.model import Site
@@ -374,7 +375,7 @@ def solve_tile(inp: TileInput) -> TileResult:
         problem, NetworkOptions(connectivity=False, keep_presolved=True, **cover_opts)
     )
     t_dual = time.perf_counter()
-    target_cover = problem.scan[:, problem.targets].tocsr()
+    target_cover = target_matrix(problem)
     dual_limit = max(1.0, DUAL_TIME_SHARE * inp.time_limit_s)
     y: Any = target_cover  # no presolved problem (time out): the full cover's LP
     if cover.presolved is not None:
