@@ -43,30 +43,26 @@ def start_client(scheduler: str | None, n_workers: int):  # -> (Client, LocalClu
     from distributed import Client, LocalCluster
 
     with dask.config.set({"distributed.admin.low-level-log-length": LOG_LENGTH}):
-        return _start_client(scheduler, n_workers, Client, LocalCluster)
-
-
-def _start_client(scheduler: str | None, n_workers: int, Client, LocalCluster):
-    if scheduler:
-        try:
-            return Client(scheduler, timeout="20s"), None
-        except (OSError, TimeoutError) as exc:
-            raise ParameterError(
-                f"Cannot reach the Dask scheduler at {scheduler!r}: {exc}. Start one with "
-                "`dask scheduler` (and `dask worker ADDRESS`), or omit --scheduler to use a local "
-                "cluster."
-            ) from None
-    if isinstance(n_workers, bool) or not isinstance(n_workers, int) or n_workers < 1:
-        raise ParameterError(f"--workers must be a positive integer, got {n_workers!r}.")
-    dashboard = ":0"  # a free port (several clusters may run on one machine)
-    cluster = LocalCluster(
-        n_workers=n_workers,
-        threads_per_worker=1,
-        processes=True,
-        dashboard_address=dashboard,
-        silence_logs=logging.ERROR,
-    )
-    return Client(cluster), cluster
+        if scheduler:
+            try:
+                return Client(scheduler, timeout="20s"), None
+            except (OSError, TimeoutError) as exc:
+                raise ParameterError(
+                    f"Cannot reach the Dask scheduler at {scheduler!r}: {exc}. Start one "
+                    "with `dask scheduler` (and `dask worker ADDRESS`), or omit --scheduler to "
+                    "use a local cluster."
+                ) from None
+        if isinstance(n_workers, bool) or not isinstance(n_workers, int) or n_workers < 1:
+            raise ParameterError(f"--workers must be a positive integer, got {n_workers!r}.")
+        dashboard = ":0"  # a free port (several clusters may run on one machine)
+        cluster = LocalCluster(
+            n_workers=n_workers,
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=dashboard,
+            silence_logs=logging.ERROR,
+        )
+        return Client(cluster), cluster
 
 
 def run_tiles(

@@ -45,12 +45,13 @@ class PhaseMemory:
     rss_mb : dict of str to float
         Phase name -> RSS at the end of the phase (what the process still holds; max over
         repeats), MiB.
+    enabled : bool
+        False where ``VmHWM`` cannot be read and reset (then nothing is recorded).
     """
 
     peak_mb: dict[str, float] = field(default_factory=dict)
     rss_mb: dict[str, float] = field(default_factory=dict)
     enabled: bool = True
-    """False where ``VmHWM`` cannot be read and reset (then nothing is recorded)."""
 
     @classmethod
     def start(cls) -> PhaseMemory:
