@@ -382,3 +382,37 @@ def test_make_plan_passes_progress_and_stop_through() -> None:
     first = next(p for p in seen if p.chosen is not None)
     assert first.xy.shape == (len(first.chosen), 2)
     assert seen[-1].stage == "done" and seen[-1].objective == len(res.plan["standpoints"])
+
+
+# ---------------------------------------------------------------------------------------------
+# The probe: a first short MILP run on problems that get the LNS
+# ---------------------------------------------------------------------------------------------
+
+
+def test_a_probe_that_proves_the_optimum_ends_the_call(monkeypatch: pytest.MonkeyPatch) -> None:
+    import planner.network.milp as milp
+
+    monkeypatch.setattr(milp, "LNS_MIN_CANDIDATES", 1)  # every problem "gets the LNS"
+    problem = _far_above(FAR_SEEDS[0])
+    expected = exhaustive_optimum(problem, connectivity=True)
+    res = solve_network(problem, NetworkOptions(time_limit_s=30))
+    assert res.status == "optimal" and res.objective == expected
+    assert res.model_size["probe_bound"] == expected
+    assert "lns_steps" not in res.model_size  # nothing ran after the probe
+    assert "cover_bound" not in res.model_size
+    assert check_solution(problem, res.chosen) == []
+
+
+def test_stages_go_on_after_a_probe_cut_short(
+    monkeypatch: pytest.MonkeyPatch, block15: CoverProblem
+) -> None:
+    import planner.network.milp as milp
+
+    monkeypatch.setattr(milp, "LNS_MIN_CANDIDATES", 1)
+    monkeypatch.setattr(milp, "PROBE_MAX_S", 0.2)  # too short to prove anything here
+    res = solve_network(block15, NetworkOptions(time_limit_s=8))
+    size = res.model_size
+    assert size["probe_s"] < 3.0  # the probe's limit plus building its model
+    assert res.status == "optimal" or "lns_steps" in size
+    assert check_solution(block15, res.chosen) == []
+    assert res.bound <= res.objective

@@ -11,7 +11,10 @@ Input is a :class:`~planner.network.problem.CoverProblem`; :func:`solve_network`
    (:func:`planner.network.bounds.packing_bound`);
 3. presolve (:mod:`planner.network.presolve`, exact: rules P1-P8; stops between rounds at the
    deadline, which is still exact);
-4. warm start (:func:`planner.network.lns.warm_start`) and, with connectivity, the lower bound
+4. warm start (:func:`planner.network.lns.warm_start`); on problems that get the LNS (stage 5)
+   a first short run of the MILP of stage 6 (the *probe*: ``PROBE_SHARE`` of the remaining
+   time, at most ``PROBE_MAX_S``), which ends the call where it proves the optimum and else
+   leaves its plan and dual bound; with connectivity, the lower bound
    of the plain cover (:func:`planner.network.bounds.cover_bound`), so ``bound`` is never below
    the plain-cover optimum (or its dual bound) once that solve has run;
 5. with connectivity on large reduced problems (``LNS_MIN_CANDIDATES``), large-neighbourhood
@@ -166,6 +169,13 @@ LNS_SHARE = 0.35
 #: The LNS runs only on reduced problems with at least this many candidates (smaller ones are
 #: solved faster by the MILP directly: campus, 412 candidates, 0.8 s).
 LNS_MIN_CANDIDATES = 1000
+#: On problems that get the LNS, a first MILP run ("probe") of this share of the remaining time,
+#: at most ``PROBE_MAX_S`` seconds, comes before the plain-cover bound and the LNS: where the
+#: MILP proves the optimum quickly (the campus: 1023 reduced candidates, proven in ~2 s) nothing
+#: else runs; elsewhere its dual bound and plan are kept and the stages go on.
+PROBE_SHARE = 0.25
+#: Longest probe, seconds.
+PROBE_MAX_S = 10.0
 #: Below this many seconds left, a SCIP stage is skipped rather than started.
 MIN_STAGE_S = 0.05
 
@@ -407,8 +417,21 @@ def _lns_stage(run: _Run, pre: Presolved, start: NDArray[np.int64], neighbour_ro
     run.size.update(lns_steps=res.steps, lns_improvements=res.improvements)
 
 
-def _milp_stage(run: _Run, pre: Presolved, hint: NDArray[np.int64], neighbour_rows: bool) -> None:
+def _milp_stage(
+    run: _Run,
+    pre: Presolved,
+    hint: NDArray[np.int64],
+    neighbour_rows: bool,
+    *,
+    limit_s: float | None = None,
+    stage: str = "solve",
+) -> None:
+    """Stage 6 (or, with ``limit_s``, the probe before stage 4): SCIP on the model of ``pre``."""
     model = run.o.connectivity_model if run.conn else "cover"
+    limit = run.left() if limit_s is None else min(limit_s, run.left())
+    if limit <= MIN_STAGE_S:
+        return
+    t = time.perf_counter()
     q = pre.cover.shape[1]
     ub = run.ub()
     run.say(f"building the {model} model ({pre.n_candidates} candidates, {q} pieces)")
@@ -418,12 +441,12 @@ def _milp_stage(run: _Run, pre: Presolved, hint: NDArray[np.int64], neighbour_ro
 
     def event(chosen: NDArray[np.int64] | None, _primal: float, dual: float) -> None:
         if chosen is not None:
-            run.offer(pre.rows[chosen], model, "solve")
+            run.offer(pre.rows[chosen], model, stage)
         if math.isfinite(dual):
-            run.raise_bound(math.ceil(dual - 1e-6), "solve", throttle=True)
+            run.raise_bound(math.ceil(dual - 1e-6), stage, throttle=True)
 
-    limit = run.left()
-    run.say(f"solving with SCIP (time limit {limit:.1f} s)")
+    what = "solving with SCIP" if stage == "solve" else "a first short MILP run (probe)"
+    run.say(f"{what} (time limit {limit:.1f} s)")
     out = solve_milp(
         pre,
         built,
@@ -437,13 +460,19 @@ def _milp_stage(run: _Run, pre: Presolved, hint: NDArray[np.int64], neighbour_ro
             on_event=event,
         ),
     )
-    run.size.update(out.counters)
+    for key, count in out.counters.items():  # summed over the probe and the solve
+        run.size[key] = run.size.get(key, 0) + count
     if out.chosen is not None:
-        run.offer(pre.rows[out.chosen], model, "solve")
+        run.offer(pre.rows[out.chosen], model, stage)
     if math.isfinite(out.dual_bound):
-        run.raise_bound(math.ceil(out.dual_bound - 1e-6), "solve")
+        run.raise_bound(math.ceil(out.dual_bound - 1e-6), stage)
     if out.optimal and out.chosen is not None:
-        run.raise_bound(len(out.chosen), "solve")
+        run.raise_bound(len(out.chosen), stage)
+    if stage == "probe":
+        run.size.update(
+            probe_s=round(time.perf_counter() - t, 3),
+            probe_bound=math.ceil(out.dual_bound - 1e-6) if math.isfinite(out.dual_bound) else None,
+        )
     if run.by in ("heuristic", "lns") and run.proven():
         run.by = model  # the MILP proved the heuristic's plan optimal
 
@@ -462,16 +491,20 @@ def _solve_reduced(run: _Run, pre: Presolved) -> None:
     if hint is None:  # the incumbent uses rows presolve dropped: start from the warm start
         hint = local if local is not None and len(local) <= run.ub() else None
     start = np.zeros(0, np.int64) if hint is None else hint
+    # (12) only in the bounds unless excess_cut="model": the MILP and LNS go without
+    lean = pre if run.o.excess_cut == "model" else dataclasses.replace(pre, excess=None)
+    lns = run.conn and run.o.lns and pre.n_candidates >= LNS_MIN_CANDIDATES and len(start) > 0
+    if lns and not run.over():  # probe: the MILP may prove the optimum before the LNS is needed
+        probe = min(PROBE_MAX_S, run.left() * PROBE_SHARE)
+        _milp_stage(run, lean, start, neighbour_rows, limit_s=probe, stage="probe")
+        start = _or(run.local(pre), start)
     if run.conn and not run.over():
         _cover_bound_stage(run, pre, start)  # with (12) unless excess_cut="none"
-    if run.o.excess_cut != "model":  # (12) only in the bounds: the MILP and LNS go without
-        pre = dataclasses.replace(pre, excess=None)
-    big = pre.n_candidates >= LNS_MIN_CANDIDATES
-    if run.conn and run.o.lns and big and len(start) and not run.over():
-        _lns_stage(run, pre, start, neighbour_rows)
+    if lns and not run.over():
+        _lns_stage(run, lean, start, neighbour_rows)
         start = _or(run.local(pre), start)
     if not run.over():
-        _milp_stage(run, pre, start, neighbour_rows)
+        _milp_stage(run, lean, start, neighbour_rows)
 
 
 def _or(a: NDArray[np.int64] | None, b: NDArray[np.int64]) -> NDArray[np.int64]:

@@ -36,8 +36,9 @@ class NetworkProgress:
     Attributes
     ----------
     stage : str
-        ``"greedy"``, ``"presolve"``, ``"warm start"``, ``"cover bound"``, ``"lns"``,
-        ``"solve"`` or ``"done"``.
+        ``"greedy"``, ``"presolve"``, ``"warm start"``, ``"probe"`` (a first short MILP
+        run on problems that get the LNS), ``"cover bound"``, ``"lns"``, ``"solve"`` or
+        ``"done"``.
     seconds : float
         Since the call started, seconds.
     objective : int or None
