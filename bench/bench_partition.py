@@ -24,6 +24,7 @@ from bench_network import load
 from planner.coverage.pieces import cover_problem
 from planner.network.bounds import cover_bound
 from planner.network.lns import warm_start
+from planner.network.lp import build_cuts_model
 from planner.network.partition import (
     bisection_parts,
     check_partition,
@@ -37,6 +38,7 @@ from planner.network.partition import (
 )
 from planner.network.presolve import presolve
 from planner.network.problem import CoverProblem
+from planner.network.scip import MilpSettings, solve_milp
 from planner.params import PlanParameters
 from planner.pipeline import prepare
 
@@ -73,6 +75,12 @@ def main(argv: list[str] | None = None) -> int:
         help="also solve the coupled relaxation (one MILP) for this long (0: skip)",
     )
     ap.add_argument("--no-sum", action="store_true", help="skip the per-part sum bound")
+    ap.add_argument(
+        "--baseline-time-s",
+        type=float,
+        default=0.0,
+        help="also solve the connected MILP of the reduced problem itself this long (0: skip)",
+    )
     args = ap.parse_args(argv)
     problem = dataclasses.replace(problem_of(args.site, args.cache), min_overlap_m=args.overlap)
     t = time.perf_counter()
@@ -88,6 +96,24 @@ def main(argv: list[str] | None = None) -> int:
     )
     cb, _ = cover_bound(pre, len(inc), inc, time_limit_s=args.cover_time_s, seed=args.seed)
     print(f"plain cover bound of the reduced problem: {cb:g}", flush=True)
+    if args.baseline_time_s > 0:
+        t = time.perf_counter()
+        out = solve_milp(
+            pre,
+            build_cuts_model(pre, len(inc), inc),
+            MilpSettings(
+                time_limit_s=args.baseline_time_s,
+                seed=args.seed,
+                separator_cuts=True,
+                neighbour_rows=True,
+                fractional_cuts="groups",
+            ),
+        )
+        print(
+            f"connected MILP of the reduced problem: dual {out.dual_bound:.3f}, plan "
+            f"{None if out.chosen is None else len(out.chosen)} ({time.perf_counter() - t:.1f} s)",
+            flush=True,
+        )
     xy = problem.xy[pre.rows]
     for method in args.methods.split(","):
         for m in (int(v) for v in args.parts.split(",")):

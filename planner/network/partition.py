@@ -90,6 +90,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any, cast
 
 import numpy as np
 import scipy.sparse as sp
@@ -196,7 +197,7 @@ def _fiedler_side(a: sp.csr_matrix) -> NDArray[np.bool_]:
         return take[comp]
     deg = np.asarray(a.sum(axis=1)).ravel()
     d = 1.0 / np.sqrt(np.maximum(deg, 1e-12))
-    norm = sp.csr_matrix(a.multiply(d[:, None]).multiply(d[None, :]))
+    norm = sp.csr_matrix(sp.diags(d) @ a @ sp.diags(d))
     if n <= FIEDLER_DENSE:
         _, vec = np.linalg.eigh(norm.toarray())
         f = vec[:, -2] * d  # second largest of D^-1/2 A D^-1/2: the Fiedler vector
@@ -265,21 +266,14 @@ def part_problem(
     nodes = np.flatnonzero(part == r).astype(np.int64)
     coo = g[nodes].tocoo()
     boundary_local = np.unique(coo.row[part[coo.col] != r]).astype(np.int64)
-    k = len(nodes)
     targets = np.flatnonzero(owner == r).astype(np.int64)
     cover = pre.cover[nodes][:, targets]
     forced = np.append(pre.forced[nodes], True)  # (b) and ρ
     covered = np.zeros(len(targets), bool)  # P1: targets scanned by a forced node
     covered[sp.csr_matrix(cover[np.flatnonzero(forced[:-1])]).indices] = True
     keep = np.flatnonzero(~covered)
-    cover = sp.vstack([cover[:, keep], sp.csr_matrix((1, len(keep)), dtype=bool)]).tocsr()
-    inner = sp.csr_matrix(g[nodes][:, nodes], dtype=bool)
-    rho = sp.csr_matrix(
-        (np.ones(len(boundary_local), bool), (np.zeros(len(boundary_local), int), boundary_local)),
-        shape=(1, k),
-    )
-    adj = sp.bmat([[inner, rho.T], [rho, None]], format="csr", dtype=bool)
-    adj.sort_indices()
+    cover = _with_empty_row(cover[:, keep])
+    adj = _with_rho(sp.csr_matrix(g[nodes][:, nodes], dtype=bool), boundary_local)
     sub = Presolved(
         rows=np.append(nodes, pre.n_candidates),  # ρ gets the index after pre's candidates
         forced=forced,
@@ -292,6 +286,28 @@ def part_problem(
         excess=None,  # step 8: (12) is NOT valid with ρ
     )
     return PartProblem(nodes=nodes, targets=targets, boundary=nodes[boundary_local], sub=sub)
+
+
+def _with_rho(inner: sp.csr_matrix, neighbours: NDArray[np.int64]) -> sp.csr_matrix:
+    """The graph ``inner`` (k nodes) plus node ``k`` (ρ) adjacent to ``neighbours``."""
+    k = inner.shape[0]
+    rho = sp.coo_matrix(
+        (np.ones(len(neighbours)), (np.zeros(len(neighbours), np.int64), neighbours)),
+        shape=(1, k),
+    )
+    blocks: Any = [[inner, rho.T], [rho, None]]
+    adj = sp.csr_matrix(cast(Any, sp.bmat(blocks)), dtype=bool)
+    adj.sort_indices()
+    return adj
+
+
+def _with_empty_row(cover: sp.spmatrix) -> sp.csr_matrix:
+    """``cover`` with one more row (ρ) that scans nothing, boolean CSR."""
+    c = sp.coo_matrix(cast(Any, cover))
+    return sp.csr_matrix(
+        cast(Any, sp.coo_matrix((c.data, (c.row, c.col)), shape=(c.shape[0] + 1, c.shape[1]))),
+        dtype=bool,
+    )
 
 
 def check_partition(pre: Presolved, part: NDArray[np.int64], pp: PartProblem, r: int) -> list[str]:
@@ -428,7 +444,7 @@ def partition_bound(
         x[np.asarray(incumbent, np.int64)] = True
     total, rows, complete = 0, [], True
     for pp in problems:
-        info = {
+        info: dict[str, Any] = {
             "candidates": len(pp.nodes),
             "targets": len(pp.targets),
             "boundary": len(pp.boundary),
@@ -505,13 +521,9 @@ def coupled_problem(pre: Presolved, part: NDArray[np.int64]) -> Presolved:
     same = part[g.row] == part[g.col]
     n = pre.n_candidates
     boundary = np.unique(g.row[~same])
-    inner = sp.csr_matrix((np.ones(int(same.sum()), bool), (g.row[same], g.col[same])), (n, n))
-    rho = sp.csr_matrix(
-        (np.ones(len(boundary), bool), (np.zeros(len(boundary), int), boundary)), shape=(1, n)
-    )
-    adj = sp.bmat([[inner, rho.T], [rho, None]], format="csr", dtype=bool)
-    adj.sort_indices()
-    cover = sp.vstack([pre.cover, sp.csr_matrix((1, pre.cover.shape[1]), dtype=bool)]).tocsr()
+    inner = sp.coo_matrix((np.ones(int(same.sum())), (g.row[same], g.col[same])), shape=(n, n))
+    adj = _with_rho(sp.csr_matrix(inner, dtype=bool), boundary)
+    cover = _with_empty_row(pre.cover)
     return Presolved(
         rows=np.append(np.arange(n), n).astype(np.int64),
         forced=np.append(pre.forced, True),
