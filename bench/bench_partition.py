@@ -20,12 +20,7 @@ import time
 from pathlib import Path
 
 from bench_network import load
-
-from planner.coverage.pieces import cover_problem
-from planner.network.bounds import cover_bound
-from planner.network.lns import warm_start
-from planner.network.lp import build_cuts_model
-from planner.network.partition import (
+from partition_bound import (
     bisection_parts,
     check_partition,
     coscan_parts,
@@ -36,6 +31,11 @@ from planner.network.partition import (
     restriction_ok,
     spectral_parts,
 )
+
+from planner.coverage.pieces import cover_problem
+from planner.network.bounds import cover_bound
+from planner.network.lns import warm_start
+from planner.network.lp import build_cuts_model
 from planner.network.presolve import presolve
 from planner.network.problem import CoverProblem
 from planner.network.scip import MilpSettings, solve_milp

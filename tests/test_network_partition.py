@@ -1,11 +1,11 @@
-"""The partition lower bound (:mod:`planner.network.partition`) against hand work and exhaustive
-search.
+"""The partition lower bound (``bench/partition_bound.py``; measured, not adopted: README
+method note "Partition bound") against hand work and exhaustive search.
 
 Known answer: the corridor of ``tests/test_network_scale.py`` (plain optimum 2, connected
 optimum ``L + 1``) cut in the middle of its chain: the bound is ``L + 1``. Property: on small
 random instances and random partitions the bound never exceeds the exhaustive connected
 optimum, and each part's bound equals an exhaustive ``LB_r`` written here (independent of the
-planner). The same tests catch the two wrong variants the module docstring warns about:
+bound's code). The same tests catch the two wrong variants the module docstring warns about:
 requiring each part connected instead of condition (c), and the excess-length row (12) on the
 sub-problem with its virtual node.
 """
@@ -15,7 +15,9 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -25,10 +27,10 @@ from hypothesis import strategies as st
 from test_network import exhaustive_optimum, random_problem
 from test_network_scale import corridor, strip_problem
 
-import planner.network.partition as partition
-from planner.errors import ParameterError, SolverError
-from planner.network.bounds import excess_row
-from planner.network.partition import (
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))  # not adopted: bench/
+
+import partition_bound as partition
+from partition_bound import (
     bisection_parts,
     check_partition,
     coupled_bound,
@@ -39,6 +41,9 @@ from planner.network.partition import (
     restriction_ok,
     spectral_parts,
 )
+
+from planner.errors import ParameterError, SolverError
+from planner.network.bounds import excess_row
 from planner.network.presolve import ExcessRow, Presolved, presolve
 from planner.network.problem import CoverProblem
 

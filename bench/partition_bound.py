@@ -1,5 +1,9 @@
 """Partition lower bound for connected covers (a decomposition bound, issue 10).
 
+Measured and NOT adopted (README method note "Partition bound (measured, not adopted)"): on the
+block and Helsinki it stays at or below the bound the 120/300 s stage already proves, so it lives
+here for :mod:`bench_partition` and ``tests/test_network_partition.py``, not in ``planner/``.
+
 Notation as in :mod:`planner.network.milp`, on the presolved problem ``pre`` (presolve is exact,
 so its connected optimum ``OPT`` is the original one): candidates ``V``, target pieces ``R``,
 ``Scan(t)``, forced ``F``, overlap graph ``G = (V, E)``.
@@ -79,6 +83,7 @@ median bisection of ``xy`` along the longer side) and :func:`spectral_parts` (re
 bisection of ``G`` by the sign of the Fiedler vector of its normalised Laplacian, which cuts
 few edges, so ``∂V_r`` is small). Every partition gives a valid bound (step 5); they differ in
 strength: measured in the README's method note "Partition bound".
+:func:`coscan_parts` bisects the co-scan graph instead, so that few targets straddle parts.
 
 :func:`check_partition` re-checks a part's sub-problem from ``pre`` alone (preconditions of
 steps 2 and 6), and :func:`restriction_ok` checks steps 3-4 on a known connected cover.
