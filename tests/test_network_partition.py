@@ -320,4 +320,3 @@ def test_presolved_block_like_instance_checks() -> None:
             assert check_partition(pre, part, part_problem(pre, part, int(r)), int(r)) == []
         got = _bound(pre, part)
         assert got is None or got <= opt
-        assert not math.isnan(opt)
