@@ -60,8 +60,13 @@ The sub-problem of a part
 8. NOT valid on ``sub_r``: the excess-length row (12) and anything else reading an edge's
    overlap as shared wall. ``ρ`` scans no wall, yet its edges count as edges of ``G``; a spanning
    tree through ``ρ`` shares no length on them, so (12)'s ``(k − 1) L'`` is not available.
-   ``sub_r`` is therefore built with ``excess=None`` and must never be given one (the tests
-   check that adding it breaks the bound on small instances).
+   ``sub_r`` is therefore built with ``excess=None`` and must never be given one. The tests
+   check that copying the reduced problem's row onto the parts (as :mod:`planner.network.lns`
+   rightly does for its sub-problems, whose solutions solve the whole problem) breaks the
+   bound. A part-local row (``W_r`` = length of ``T_r``, ``s_ρ = 0``, ``L' = min_overlap_m``)
+   did not exceed ``LB_r`` on the up to 1200 instance/partition pairs tried (seeds 0-299 of the
+   tests' two generators, 2 and 3 parts: each boundary node's outside edge shares ``L'`` of
+   wall outside ``T_r``), but it is not proven and not used.
 9. A part that is not an anchor has ``LB_r = 0`` (``Y = ∅``); it is not solved.
 
 The coupled variant
@@ -80,7 +85,7 @@ Partitions
 ----------
 :func:`kmeans_parts` (k-means on the candidates' ``xy``), :func:`bisection_parts` (recursive
 median bisection of ``xy`` along the longer side) and :func:`spectral_parts` (recursive
-bisection of ``G`` by the sign of the Fiedler vector of its normalised Laplacian, which cuts
+bisection of ``G`` at the median of the Fiedler vector of its normalised Laplacian, which cuts
 few edges, so ``∂V_r`` is small). Every partition gives a valid bound (step 5); they differ in
 strength: measured in the README's method note "Partition bound".
 :func:`coscan_parts` bisects the co-scan graph instead, so that few targets straddle parts.
