@@ -65,9 +65,8 @@ The sub-problem of a part
    rightly does for its sub-problems, whose solutions solve the whole problem) breaks the
    bound. A part-local row (``W_r`` = length of ``T_r``, ``s_ρ = 0``, ``L' = min_overlap_m``)
    did not push the bound above the exhaustive optimum on the up to 1200 instance/partition
-   pairs tried (seeds 0-299 of the
-   tests' two generators, 2 and 3 parts: each boundary node's outside edge shares ``L'`` of
-   wall outside ``T_r``), but it is not proven and not used.
+   pairs tried (seeds 0-299 of the tests' two generators, 2 and 3 parts: each boundary node's
+   outside edge shares ``L'`` of wall outside ``T_r``), but it is not proven and not used.
 9. A part that is not an anchor has ``LB_r = 0`` (``Y = ∅``); it is not solved.
 
 The coupled variant
