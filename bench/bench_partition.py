@@ -8,6 +8,9 @@ under ``--cache`` (default ``/tmp``) on first use; it is presolved with connecti
 start gives the incumbent (hints and per-part upper bounds), and each partition's bound is
 printed with its parts (candidates, owned targets, boundary nodes, bound, incumbent's share,
 optimal, seconds) next to the plain-cover bound of the same reduced problem.
+``--coupled-time-s S`` also solves the coupled variant (one MILP, S seconds) for each
+partition, ``--baseline-time-s S`` the connected MILP of the reduced problem itself, and
+``--no-sum`` skips the per-part sum. Results: README method note "Partition bound".
 """
 
 from __future__ import annotations
