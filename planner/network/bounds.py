@@ -257,7 +257,9 @@ EXCESS_SAMPLE = 5000
 
 @numba.njit(cache=True)
 def _row_length(
-    indptr: NDArray[np.int64], indices: NDArray[np.int64], length: NDArray[np.float64]
+    indptr: NDArray[np.integer[Any]],
+    indices: NDArray[np.integer[Any]],
+    length: NDArray[np.float64],
 ) -> NDArray[np.float64]:
     """``Σ len`` over each CSR row's pieces: the length each candidate scans."""
     n = indptr.shape[0] - 1
@@ -270,10 +272,10 @@ def _row_length(
 
 @numba.njit(cache=True)
 def _always_scanned(
-    indptr: NDArray[np.int64],
-    indices: NDArray[np.int64],
-    t_ptr: NDArray[np.int64],
-    t_who: NDArray[np.int64],
+    indptr: NDArray[np.integer[Any]],
+    indices: NDArray[np.integer[Any]],
+    t_ptr: NDArray[np.integer[Any]],
+    t_who: NDArray[np.integer[Any]],
     known: NDArray[np.bool_],
     order: NDArray[np.int64],
     work: float,
@@ -319,8 +321,8 @@ def _always_scanned(
 
 @numba.njit(cache=True)
 def _edge_shared(
-    indptr: NDArray[np.int32],
-    indices: NDArray[np.int32],
+    indptr: NDArray[np.integer[Any]],
+    indices: NDArray[np.integer[Any]],
     length: NDArray[np.float64],
     eu: NDArray[np.int64],
     ev: NDArray[np.int64],
@@ -363,7 +365,8 @@ def excess_row(problem: CoverProblem, pre: Presolved) -> ExcessRow:
     scan = sp.csr_matrix(problem.scan[pre.rows], dtype=bool)
     scan.sort_indices()
     length = np.asarray(problem.piece_length_m, np.float64)
-    s = _row_length(scan.indptr.astype(np.int64), scan.indices.astype(np.int64), length)
+    # The index arrays as they are (int32): their int64 copies took 134 MiB on Helsinki 300 m.
+    s = _row_length(scan.indptr, scan.indices, length)
     w = float(length[problem.targets].sum())
     if pre.cover.shape[1]:  # pieces scanned by every scanner of some remaining target
         scanners = sp.csc_matrix(pre.cover)
@@ -372,19 +375,17 @@ def excess_row(problem: CoverProblem, pre: Presolved) -> ExcessRow:
         in_w[problem.targets] = True  # already in W
         rare = np.argsort(np.diff(scanners.indptr), kind="stable").astype(np.int64)
         must = _always_scanned(
-            scan.indptr.astype(np.int64),
-            scan.indices.astype(np.int64),
-            scanners.indptr.astype(np.int64),
-            scanners.indices.astype(np.int64),
+            scan.indptr,
+            scan.indices,
+            scanners.indptr,
+            scanners.indices,
             in_w,
             rare,
             EXCESS_MUST_WORK,
         )
         w += float(length[must].sum())
     eu, ev = _checked_edges(pre, np.diff(scan.indptr))
-    shared = _edge_shared(
-        scan.indptr.astype(np.int32), scan.indices.astype(np.int32), length, eu, ev
-    )
+    shared = _edge_shared(scan.indptr, scan.indices, length, eu, ev)
     lp = float(min(problem.min_overlap_m, shared))  # L' (inf without edges: k = 1 only)
     if not math.isfinite(lp):
         lp = 0.0  # no edge: only one-candidate solutions, s_i >= W

@@ -11,19 +11,22 @@ import scipy.sparse as sp
 from numpy.typing import NDArray
 from scipy.sparse.csgraph import connected_components
 
-from planner.network.problem import CoverProblem
+from planner.network.problem import EDGE_TOLERANCE_M, CoverProblem
 
 
 def _n_groups(problem: CoverProblem, c: NDArray[np.int64]) -> int:
-    """Connected components of the overlap graph induced by the rows ``c`` (unique)."""
-    n = problem.n_candidates
-    edges = problem.edges()
-    inside = np.zeros(n, bool)
-    inside[c] = True
-    e = edges[inside[edges[:, 0]] & inside[edges[:, 1]]]
-    pos = np.full(n, -1, np.int64)
-    pos[c] = np.arange(len(c))
-    g = sp.coo_matrix((np.ones(len(e)), (pos[e[:, 0]], pos[e[:, 1]])), shape=(len(c),) * 2)
+    """Connected components of the overlap graph induced by the rows ``c`` (unique, sorted).
+
+    The same edges as :meth:`CoverProblem.edges` restricted to ``c``, read from the ``c x c``
+    block of ``overlap_m`` instead of from all edges (whose COO copy of the upper triangle
+    took ~300 MiB per plan checked on Helsinki 300 m, 13 M stored overlaps).
+    """
+    sub = sp.csr_matrix(problem.overlap_m)[c][:, c]
+    upper = sp.triu(sub, k=1).tocoo()
+    keep = upper.data >= problem.min_overlap_m - EDGE_TOLERANCE_M
+    g = sp.coo_matrix(
+        (np.ones(int(keep.sum())), (upper.row[keep], upper.col[keep])), shape=(len(c),) * 2
+    )
     return int(connected_components(g, directed=False)[0])
 
 

@@ -33,16 +33,17 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
+import numba
 import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
-from scipy.sparse.csgraph import connected_components, minimum_spanning_tree
+from scipy.sparse.csgraph import minimum_spanning_tree
 
-from planner.network.problem import CoverProblem
+from planner.errors import ParameterError
+from planner.network.problem import EDGE_TOLERANCE_M, CoverProblem
 
-#: Tolerance on ``overlap_m >= min_overlap_m`` (the same as :meth:`CoverProblem.edges`), metres.
-EDGE_TOLERANCE_M = 1e-9
 #: Groups listed by name in an infeasibility message (the rest are summarised).
 MESSAGE_GROUPS = 6
 
@@ -103,17 +104,44 @@ def overlap_adjacency(
     threshold = problem.min_overlap_m if min_overlap_m is None else float(min_overlap_m)
     ov = sp.csr_matrix(problem.overlap_m if rows is None else problem.overlap_m[rows][:, rows])
     m = ov.shape[0]
-    # The upper triangle's entries over the threshold, straight into CSR (no COO round trip:
-    # 4x faster on Helsinki 300 m, 13 M stored overlaps), then symmetrised.
-    row = np.repeat(np.arange(m), np.diff(ov.indptr))
-    keep = (ov.indices > row) & (ov.data >= threshold - EDGE_TOLERANCE_M)
-    indptr = np.concatenate([[0], np.cumsum(np.bincount(row[keep], minlength=m))])
-    upper = sp.csr_matrix(
-        (np.ones(int(keep.sum()), dtype=bool), ov.indices[keep], indptr), shape=(m, m)
-    )
-    adj = sp.csr_matrix(upper + upper.T)
+    # The upper triangle's entries over the threshold, mirrored, straight into CSR by a numba
+    # pass (no row-index, mask or transposed copies: 171 MiB of scratch on Helsinki 300 m, 13 M
+    # stored overlaps); then summed (duplicates) and sorted as upper + upper.T would be.
+    indptr, indices = _mirrored_upper(ov.indptr, ov.indices, ov.data, threshold - EDGE_TOLERANCE_M)
+    adj = sp.csr_matrix((np.ones(len(indices), dtype=bool), indices, indptr), shape=(m, m))
+    adj.sum_duplicates()  # sorts the rows' indices; duplicates only from duplicate stored pairs
     adj.sort_indices()
     return adj
+
+
+@numba.njit(cache=True)
+def _mirrored_upper(
+    indptr: NDArray[np.integer[Any]],
+    indices: NDArray[np.integer[Any]],
+    data: NDArray[np.float64],
+    threshold: float,
+) -> tuple[NDArray[np.int64], NDArray[np.int32]]:
+    """CSR pattern (unsorted rows) of ``{(i, j), (j, i) : j > i, data >= threshold}``."""
+    m = len(indptr) - 1
+    deg = np.zeros(m + 1, np.int64)
+    for i in range(m):
+        for k in range(indptr[i], indptr[i + 1]):
+            j = indices[k]
+            if j > i and data[k] >= threshold:
+                deg[i + 1] += 1
+                deg[j + 1] += 1
+    out_ptr = np.cumsum(deg)
+    fill = out_ptr[:-1].copy()
+    out = np.empty(out_ptr[-1], np.int32)
+    for i in range(m):
+        for k in range(indptr[i], indptr[i + 1]):
+            j = indices[k]
+            if j > i and data[k] >= threshold:
+                out[fill[i]] = j
+                fill[i] += 1
+                out[fill[j]] = i
+                fill[j] += 1
+    return out_ptr, out
 
 
 def target_matrix(problem: CoverProblem) -> sp.csr_matrix:
@@ -121,22 +149,142 @@ def target_matrix(problem: CoverProblem) -> sp.csr_matrix:
     return sp.csr_matrix(problem.scan[:, problem.targets], dtype=bool)
 
 
-def _component_cover(labels: NDArray[np.int64], n_comp: int, cover: sp.csr_matrix) -> sp.csr_matrix:
-    """Which targets each component scans: boolean (n_comp x r)."""
-    n = len(labels)
-    member = sp.csr_matrix((np.ones(n, bool), (labels, np.arange(n))), shape=(n_comp, n))
-    out = sp.csr_matrix(member @ sp.csr_matrix(cover, dtype=bool))  # boolean product: OR
-    out.eliminate_zeros()
-    return out
+def component_labels(adjacency: sp.csr_matrix) -> tuple[int, NDArray[np.int64]]:
+    """Connected components of a graph taken as undirected: ``(count, labels)``.
+
+    The same as ``scipy.sparse.csgraph.connected_components(adjacency, directed=False)``
+    (components numbered in the order of their lowest node; every stored entry is an edge,
+    explicit zeros too, as scipy's csgraph takes them), by union-find: scipy symmetrises a
+    float64 copy of the graph first (139 MiB for the 6 M stored entries of the Helsinki 300 m
+    overlap graph at 30 m).
+
+    Parameters
+    ----------
+    adjacency : scipy.sparse.csr_matrix, shape (n, n)
+        Any sparse format is accepted (converted to CSR).
+
+    Returns
+    -------
+    (int, ndarray of shape (n,), int64)
+    """
+    g = sp.csr_matrix(adjacency)  # no copy for CSR
+    n = int(g.shape[0])
+    if g.shape != (n, n):
+        raise ParameterError(
+            f"component_labels needs a square adjacency matrix, got shape {g.shape}."
+        )
+    labels = _union_find_labels(g.indptr, g.indices)
+    return (int(labels.max()) + 1 if n else 0), labels
+
+
+@numba.njit(cache=True)
+def _union_find_labels(
+    indptr: NDArray[np.integer[Any]], indices: NDArray[np.integer[Any]]
+) -> NDArray[np.int64]:
+    n = len(indptr) - 1
+    parent = np.arange(n)
+    for i in range(n):
+        for k in range(indptr[i], indptr[i + 1]):
+            a = i
+            while parent[a] != a:
+                parent[a] = parent[parent[a]]
+                a = parent[a]
+            b = indices[k]
+            while parent[b] != b:
+                parent[b] = parent[parent[b]]
+                b = parent[b]
+            if a != b:
+                if a < b:
+                    parent[b] = a
+                else:
+                    parent[a] = b
+    labels = np.empty(n, np.int64)
+    root_label = np.full(n, -1, np.int64)
+    count = 0
+    for i in range(n):
+        r = i
+        while parent[r] != r:
+            r = parent[r]
+        if root_label[r] < 0:
+            root_label[r] = count
+            count += 1
+        labels[i] = root_label[r]
+    return labels
+
+
+def component_cover(labels: NDArray[np.int64], n_comp: int, cover: sp.csr_matrix) -> sp.csr_matrix:
+    """Which targets each component scans.
+
+    The boolean product ``member @ cover`` without its scratch: scipy sizes that product's
+    output by an upper bound, one entry per stored entry of ``cover`` (144 MiB on Helsinki
+    300 m); two numba passes over the rows grouped by component need ``O(n + r)``.
+
+    Parameters
+    ----------
+    labels : ndarray, shape (n,), int64
+        Component of each row, ``0 .. n_comp - 1``.
+    n_comp : int
+        Number of components.
+    cover : scipy.sparse.csr_matrix, shape (n, r)
+        Rows scan columns (stored nonzero entries; explicit zeros are not scans).
+
+    Returns
+    -------
+    scipy.sparse.csr_matrix, shape (n_comp, r), bool
+        Sorted rows: the columns some row of the component scans.
+    """
+    m = sp.csr_matrix(cover)
+    nonzero = m.data if m.data.dtype == np.bool_ else m.data != 0  # no copy for bool
+    order = np.argsort(labels, kind="stable")
+    ptr, idx = _components_scan(
+        m.indptr, m.indices, nonzero, np.asarray(labels, np.int64), order, n_comp, m.shape[1]
+    )
+    return sp.csr_matrix((np.ones(len(idx), dtype=bool), idx, ptr), shape=(n_comp, int(m.shape[1])))
+
+
+@numba.njit(cache=True)
+def _components_scan(
+    indptr: NDArray[np.integer[Any]],
+    indices: NDArray[np.integer[Any]],
+    nonzero: NDArray[np.bool_],
+    labels: NDArray[np.int64],
+    order: NDArray[np.int64],
+    n_comp: int,
+    n_cols: int,
+) -> tuple[NDArray[np.int64], NDArray[np.int32]]:
+    """CSR pattern of the columns each component's rows hit (rows of ``order``, by label)."""
+    stamp = np.full(n_cols, -1, np.int64)
+    count = np.zeros(n_comp + 1, np.int64)
+    for i in order:
+        c = labels[i]
+        for k in range(indptr[i], indptr[i + 1]):
+            j = indices[k]
+            if nonzero[k] and stamp[j] != c:
+                stamp[j] = c
+                count[c + 1] += 1
+    ptr = np.cumsum(count)
+    out = np.empty(ptr[-1], np.int32)
+    fill = ptr[:-1].copy()
+    stamp[:] = -1
+    for i in order:
+        c = labels[i]
+        for k in range(indptr[i], indptr[i + 1]):
+            j = indices[k]
+            if nonzero[k] and stamp[j] != c:
+                stamp[j] = c
+                out[fill[c]] = j
+                fill[c] += 1
+    for c in range(n_comp):
+        out[ptr[c] : ptr[c + 1]].sort()
+    return ptr, out
 
 
 def _feasible_components(
     adjacency: sp.csr_matrix, cover: sp.csr_matrix, pinned: NDArray[np.int64]
 ) -> tuple[NDArray[np.int64], NDArray[np.int64], sp.csr_matrix]:
     """Component labels, labels of the feasible components, component x target cover."""
-    n_comp, raw = connected_components(adjacency, directed=False)
-    labels: NDArray[np.int64] = np.asarray(raw, dtype=np.int64)
-    comp_cover = _component_cover(labels, n_comp, cover)
+    n_comp, labels = component_labels(adjacency)
+    comp_cover = component_cover(labels, n_comp, cover)
     counts = np.diff(comp_cover.indptr)
     ok = counts == cover.shape[1]
     if len(pinned):
@@ -169,20 +317,79 @@ def maximum_spanning_forest(problem: CoverProblem) -> tuple[NDArray[np.int64], N
     can be answered on ``n - 1`` edges.
     """
     n = problem.n_candidates
-    upper = sp.triu(problem.overlap_m, k=1).tocoo()
-    pos = upper.data > 0
-    r, c, w = upper.row[pos].astype(np.int64), upper.col[pos].astype(np.int64), upper.data[pos]
-    if len(w) == 0:
+    ov = sp.csr_matrix(problem.overlap_m)
+    # The positive upper-triangle entries, flipped to (max + 1) - overlap, straight into CSR
+    # by numba passes: the same matrix as through sp.triu and COO (row-major, each row in its
+    # stored order), without their copies (485 MiB of scratch on Helsinki 300 m).
+    count, top = _upper_positive_stats(ov.indptr, ov.indices, ov.data)
+    if count == 0:
         return np.zeros((0, 2), np.int64), np.zeros(0)
-    flipped = sp.csr_matrix(((w.max() + 1.0) - w, (r, c)), shape=(n, n))
-    tree = minimum_spanning_tree(flipped).tocoo()
+    indptr, indices, data = _flipped_upper(ov.indptr, ov.indices, ov.data, count, top + 1.0)
+    flipped = sp.csr_matrix((data, indices, indptr), shape=(n, n))
+    flipped.sum_duplicates()  # as the COO -> CSR conversion did (no-op on canonical rows)
+    tree = minimum_spanning_tree(flipped, overwrite=True).tocoo()
+    del flipped, data, indices
     a = np.minimum(tree.row, tree.col).astype(np.int64)
     b = np.maximum(tree.row, tree.col).astype(np.int64)
     # Exact overlaps of the forest edges (look them up instead of un-flipping the weights).
-    keys = r * n + c
-    order = np.argsort(keys)
-    at = order[np.searchsorted(keys[order], a * n + b)]
-    return np.stack([a, b], axis=1), w[at]
+    return np.stack([a, b], axis=1), _stored_positive(ov.indptr, ov.indices, ov.data, a, b)
+
+
+@numba.njit(cache=True)
+def _upper_positive_stats(
+    indptr: NDArray[np.integer[Any]], indices: NDArray[np.integer[Any]], data: NDArray[np.float64]
+) -> tuple[int, float]:
+    """Number and largest value of the stored entries ``(i, j)``, ``j > i``, ``data > 0``."""
+    count = 0
+    top = -np.inf
+    for i in range(len(indptr) - 1):
+        for k in range(indptr[i], indptr[i + 1]):
+            if indices[k] > i and data[k] > 0:
+                count += 1
+                top = max(top, data[k])
+    return count, top
+
+
+@numba.njit(cache=True)
+def _flipped_upper(
+    indptr: NDArray[np.integer[Any]],
+    indices: NDArray[np.integer[Any]],
+    data: NDArray[np.float64],
+    count: int,
+    base: float,
+) -> tuple[NDArray[np.int64], NDArray[np.int32], NDArray[np.float64]]:
+    """CSR of ``base - data`` over the entries counted by :func:`_upper_positive_stats`."""
+    n = len(indptr) - 1
+    out_ptr = np.zeros(n + 1, np.int64)
+    out_idx = np.empty(count, np.int32)
+    out_val = np.empty(count, np.float64)
+    p = 0
+    for i in range(n):
+        for k in range(indptr[i], indptr[i + 1]):
+            if indices[k] > i and data[k] > 0:
+                out_idx[p] = indices[k]
+                out_val[p] = base - data[k]
+                p += 1
+        out_ptr[i + 1] = p
+    return out_ptr, out_idx, out_val
+
+
+@numba.njit(cache=True)
+def _stored_positive(
+    indptr: NDArray[np.integer[Any]],
+    indices: NDArray[np.integer[Any]],
+    data: NDArray[np.float64],
+    a: NDArray[np.int64],
+    b: NDArray[np.int64],
+) -> NDArray[np.float64]:
+    """The first stored positive value at ``(a[e], b[e])`` for each ``e``."""
+    out = np.full(len(a), np.nan)
+    for e in range(len(a)):
+        for k in range(indptr[a[e]], indptr[a[e] + 1]):
+            if indices[k] == b[e] and data[k] > 0:
+                out[e] = data[k]
+                break
+    return out
 
 
 def max_connectable_overlap(

@@ -118,28 +118,53 @@ def shortest_link(
     Returns the path's nodes after the source up to and including the goal, or ``None`` when
     no goal is reachable.
     """
-    m = adjacency.shape[0]
+    adj = sp.csr_matrix(adjacency)  # no copy for CSR
+    path = _bfs_link(adj.indptr, adj.indices, np.asarray(source, bool), np.asarray(goal, bool))
+    return None if path[0] < 0 else path
+
+
+@numba.njit(cache=True)
+def _bfs_link(
+    indptr: NDArray[np.integer[Any]],
+    indices: NDArray[np.integer[Any]],
+    source: NDArray[np.bool_],
+    goal: NDArray[np.bool_],
+) -> NDArray[np.int64]:
+    """:func:`shortest_link` level by level without the per-level row copies (46 MiB of
+    scratch per call on Helsinki 300 m): a node's parent is its first discoverer in
+    (frontier order, row order), each level is visited in ascending order, and the lowest goal
+    of the first level holding one ends the path. ``[-1]`` when no goal is reachable."""
+    m = len(indptr) - 1
     pred = np.full(m, -1, np.int64)
     visited = source.copy()
-    frontier: NDArray[np.int64] = np.flatnonzero(source).astype(np.int64)
+    seen = np.zeros(m, np.bool_)
+    found = np.empty(m, np.int64)
+    frontier = np.flatnonzero(source).astype(np.int64)
     while len(frontier):
-        rows = adjacency[frontier]
-        nbr = rows.indices
-        par = np.repeat(frontier, np.diff(rows.indptr))
-        fresh = ~visited[nbr]
-        nbr, par = nbr[fresh], par[fresh]
-        nbr, first = np.unique(nbr, return_index=True)
-        par = par[first]
-        visited[nbr] = True
-        pred[nbr] = par
-        hit = nbr[goal[nbr]]
-        if len(hit):
-            path = [int(hit[0])]
-            while not source[path[-1]]:
-                path.append(int(pred[path[-1]]))
-            return np.array(path[-2::-1], dtype=np.int64)
-        frontier = nbr.astype(np.int64)
-    return None
+        n_new = 0
+        for u in frontier:
+            for k in range(indptr[u], indptr[u + 1]):
+                v = indices[k]
+                if not visited[v] and not seen[v]:
+                    seen[v] = True
+                    pred[v] = u
+                    found[n_new] = v
+                    n_new += 1
+        level = np.sort(found[:n_new])
+        for v in level:
+            visited[v] = True
+            seen[v] = False
+        for v in level:
+            if goal[v]:
+                path = [v]
+                while not source[path[-1]]:
+                    path.append(pred[path[-1]])
+                out = np.empty(len(path) - 1, np.int64)
+                for i in range(len(path) - 1):
+                    out[i] = path[len(path) - 2 - i]
+                return out
+        frontier = level
+    return np.full(1, -1, np.int64)
 
 
 def repair_connectivity(

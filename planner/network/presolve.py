@@ -68,10 +68,14 @@ import numba
 import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
-from scipy.sparse.csgraph import connected_components
 
 from planner.errors import InfeasibleError, ParameterError
-from planner.network.connectivity import overlap_adjacency, target_matrix
+from planner.network.connectivity import (
+    component_cover,
+    component_labels,
+    overlap_adjacency,
+    target_matrix,
+)
 from planner.network.problem import CoverProblem
 
 #: Use dense float32 products when ``rows_a * rows_b * columns`` is at most this (flops).
@@ -193,10 +197,94 @@ def _restrict(
 ) -> sp.csr_matrix:
     """``tmat[rows][:, cols]`` as a sorted boolean CSR matrix; ``tmat`` itself (no copy, 144 MiB
     on Helsinki 300 m) when ``rows`` and ``cols`` (ascending) are all of them. Callers never
-    modify the result in place."""
+    modify the result in place. ``tmat`` must be a :func:`_bool_csr` (sorted, no stored
+    zeros); the copy is one numba pass (scipy's two fancy-index steps held an intermediate
+    row copy as large as the result)."""
     if len(rows) == tmat.shape[0] and len(cols) == tmat.shape[1]:
         return tmat
-    return _bool_csr(tmat[rows][:, cols])
+    keep = np.zeros(tmat.shape[0], bool)
+    keep[rows] = True
+    slot = np.full(tmat.shape[1], -1, np.int64)
+    slot[cols] = np.arange(len(cols))
+    indptr, indices = _restricted_pattern(tmat.indptr, tmat.indices, keep, slot)
+    return sp.csr_matrix(
+        (np.ones(len(indices), dtype=bool), indices, indptr), shape=(len(rows), len(cols))
+    )
+
+
+@numba.njit(cache=True)
+def _restricted_pattern(
+    indptr: NDArray[np.integer[Any]],
+    indices: NDArray[np.integer[Any]],
+    keep: NDArray[np.bool_],
+    slot: NDArray[np.int64],
+) -> tuple[NDArray[np.int64], NDArray[np.int32]]:
+    """CSR pattern of the kept rows (in order) and the slotted columns (renumbered)."""
+    total = 0
+    n_rows = 0
+    for i in range(len(indptr) - 1):
+        if keep[i]:
+            n_rows += 1
+            for k in range(indptr[i], indptr[i + 1]):
+                if slot[indices[k]] >= 0:
+                    total += 1
+    out_ptr = np.zeros(n_rows + 1, np.int64)
+    out = np.empty(total, np.int32)
+    p = 0
+    r = 0
+    for i in range(len(indptr) - 1):
+        if keep[i]:
+            for k in range(indptr[i], indptr[i + 1]):
+                c = slot[indices[k]]
+                if c >= 0:
+                    out[p] = c
+                    p += 1
+            r += 1
+            out_ptr[r] = p
+    return out_ptr, out
+
+
+class _Targets:
+    """The target matrix on the candidates and pieces still alive, shrunk as presolve drops.
+
+    Rounds only ever drop candidates and pieces, so once a round restricts the matrix the
+    larger one is not needed again: holding only the latest restriction keeps one copy (144
+    MiB on Helsinki 300 m) instead of the full matrix and a restricted copy side by side.
+
+    Attributes
+    ----------
+    matrix : scipy.sparse.csr_matrix, shape (len(rows), len(cols)), bool
+        ``tmat[rows][:, cols]`` (a :func:`_bool_csr`).
+    rows, cols : ndarray, int64
+        The candidates and pieces (indices into the full matrix) it holds, ascending.
+    """
+
+    __slots__ = ("cols", "matrix", "rows")
+
+    def __init__(self, tmat: sp.csr_matrix) -> None:
+        self.matrix = tmat
+        self.rows = np.arange(tmat.shape[0], dtype=np.int64)
+        self.cols = np.arange(tmat.shape[1], dtype=np.int64)
+
+    def restrict(self, rows: NDArray[np.int64], cols: NDArray[np.int64]) -> sp.csr_matrix:
+        """``tmat[rows][:, cols]``; ``rows``/``cols`` ascending subsets of the held ones.
+
+        The result becomes the held matrix (the previous one is released)."""
+        local_rows = np.searchsorted(self.rows, rows)
+        local_cols = np.searchsorted(self.cols, cols)
+        held = self.rows[np.minimum(local_rows, len(self.rows) - 1)] if len(rows) else rows
+        held_c = self.cols[np.minimum(local_cols, len(self.cols) - 1)] if len(cols) else cols
+        if not (np.array_equal(held, rows) and np.array_equal(held_c, cols)):
+            raise ValueError("internal error: presolve restored a dropped candidate or piece.")
+        self.matrix = _restrict(self.matrix, local_rows, local_cols)
+        self.rows = np.asarray(rows, np.int64)
+        self.cols = np.asarray(cols, np.int64)
+        return self.matrix
+
+    def scanned(self, rows: NDArray[np.int64]) -> NDArray[np.int64]:
+        """Pieces (full indices, with repeats) scanned by the held candidates ``rows``."""
+        local = np.searchsorted(self.rows, rows)
+        return self.cols[self.matrix[local].indices]
 
 
 def _column_counts(m: sp.csr_matrix) -> NDArray[np.int64]:
@@ -555,16 +643,25 @@ def _graph_dominance(
     check = deg[tu] > 0
     ok = ~check
     if check.any():
-        cu, cv = tu[check], tv[check]
-        inter = np.zeros(len(cu))
-        closed = _bool_csr(adj + sp.identity(m, dtype=bool, format="csr"))
-        step = max(1, int(2e7 // max(1, int(deg.max()))))
-        for s in range(0, len(cu), step):
-            a = adj[cu[s : s + step]]
-            b = closed[cv[s : s + step]]
-            inter[s : s + step] = np.asarray(a.multiply(b).sum(axis=1)).ravel()
-        ok[check] = inter == deg[cu]
+        # A merge of the sorted rows per pair (``adj`` is a _bool_csr: sorted, no duplicates),
+        # not the row copies and their elementwise product (395 MiB on Helsinki 300 m).
+        ok[check] = _neighbourhoods_within(adj.indptr, adj.indices, tu[check], tv[check])
     return drop | _witness_drop(m, tu[ok], tv[ok], forced)
+
+
+@numba.njit(cache=True)
+def _neighbourhoods_within(
+    indptr: NDArray[np.integer[Any]],
+    indices: NDArray[np.int32],
+    u: NDArray[np.int64],
+    v: NDArray[np.int64],
+) -> NDArray[np.bool_]:
+    """``N(u[e]) ⊆ N[v[e]]`` for each pair, on a CSR graph with sorted rows."""
+    out = np.empty(len(u), np.bool_)
+    for e in range(len(u)):
+        a, b = u[e], v[e]
+        out[e] = _subset_sorted(indices, indptr[a], indptr[a + 1], indptr[b], indptr[b + 1], b)
+    return out
 
 
 def presolve(
@@ -604,7 +701,8 @@ def presolve(
     """
     t0 = time.perf_counter()
     n = problem.n_candidates
-    tmat = _bool_csr(target_matrix(problem))  # sorted, no stored zeros: _restrict may share it
+    # sorted, no stored zeros: _restrict may share it; only the latest restriction is held
+    tmat = _Targets(_bool_csr(target_matrix(problem)))
     full_adj = overlap_adjacency(problem) if connectivity else None
     alive = np.ones(n, bool) if allowed is None else np.asarray(allowed, bool).copy()
     if alive.shape != (n,):
@@ -613,7 +711,7 @@ def presolve(
     forced[problem.pinned] = True
     if np.any(forced & ~alive):
         raise ParameterError("presolve: a pinned candidate is not among the allowed ones.")
-    r = tmat.shape[1]
+    r = tmat.matrix.shape[1]
     tgt_alive = np.ones(r, bool)
     stats: dict[str, float | int] = {
         "candidates_before": int(n),
@@ -632,7 +730,8 @@ def presolve(
                 break
     rows = np.flatnonzero(alive).astype(np.int64)
     cols = np.flatnonzero(tgt_alive)
-    cover = _restrict(tmat, rows, cols)
+    cover = tmat.restrict(rows, cols)
+    del tmat
     if np.any(_column_counts(cover) == 0):
         raise ParameterError(_NO_SCANNER)
     adj = _bool_csr(full_adj[rows][:, rows]) if full_adj is not None else None
@@ -657,7 +756,7 @@ def presolve(
 
 
 def _round(
-    tmat: sp.csr_matrix,
+    tmat: _Targets,
     full_adj: sp.csr_matrix | None,
     alive: NDArray[np.bool_],
     forced: NDArray[np.bool_],
@@ -676,13 +775,13 @@ def _round(
     frows = np.flatnonzero(alive & forced)
     if len(frows):
         covered = np.zeros(len(tgt_alive), bool)
-        covered[tmat[frows].indices] = True
+        covered[tmat.scanned(frows)] = True
         hit = covered & tgt_alive
         if hit.any():
             tgt_alive &= ~hit
             changed = True
     cols = np.flatnonzero(tgt_alive)
-    sub = _restrict(tmat, rows, cols)
+    sub = tmat.restrict(rows, cols)
     col_size = _column_counts(sub)
     if np.any(col_size == 0):
         raise ParameterError(_NO_SCANNER)
@@ -728,7 +827,7 @@ def _round(
 
 
 def _component_filter(
-    tmat: sp.csr_matrix,
+    tmat: _Targets,
     full_adj: sp.csr_matrix,
     alive: NDArray[np.bool_],
     forced: NDArray[np.bool_],
@@ -738,16 +837,11 @@ def _component_filter(
     rows = np.flatnonzero(alive)
     cols = np.flatnonzero(tgt_alive)
     adj = full_adj[rows][:, rows]
-    n_comp, labels = connected_components(adj, directed=False)
+    n_comp, labels = component_labels(adj)
     if n_comp <= 1:
         return False
-    sub = tmat[rows][:, cols].astype(np.float64)
-    member = sp.csr_matrix(
-        (np.ones(len(rows)), (labels, np.arange(len(rows)))), shape=(n_comp, len(rows))
-    )
-    scanned = (member @ sub).tocsr()
-    scanned.data = scanned.data > 0
-    scanned.eliminate_zeros()
+    # Pieces each component scans, without a float64 copy of the matrix for a product.
+    scanned = component_cover(labels, n_comp, tmat.restrict(rows, cols))
     ok = np.diff(scanned.indptr) == len(cols)
     f = forced[rows]
     if f.any():

@@ -16,6 +16,9 @@ from numpy.typing import NDArray
 
 from planner.errors import ParameterError
 
+#: Tolerance on ``overlap_m >= min_overlap_m`` of an overlap-graph edge, metres.
+EDGE_TOLERANCE_M = 1e-9
+
 
 @dataclass(frozen=True, slots=True, eq=False)
 class CoverProblem:
@@ -74,7 +77,7 @@ class CoverProblem:
     def edges(self) -> NDArray[np.int64]:
         """Overlap-graph edges ``(u, v)``, ``u < v``, with ``overlap_m >= min_overlap_m``."""
         m = sp.triu(self.overlap_m, k=1).tocoo()
-        keep = m.data >= self.min_overlap_m - 1e-9
+        keep = m.data >= self.min_overlap_m - EDGE_TOLERANCE_M
         return np.stack([m.row[keep], m.col[keep]], axis=1).astype(np.int64)
 
 
