@@ -16,6 +16,7 @@ stops at once and nothing after the solve runs.
 
 from __future__ import annotations
 
+import ctypes
 import datetime
 import math
 import signal
@@ -255,6 +256,7 @@ def solve_milp(pre: Presolved, built: BuiltModel, settings: MilpSettings) -> Mil
     KeyboardInterrupt
         Ctrl-C during the solve (after SCIP has stopped).
     """
+    release_freed_heap()
     params = mathopt.SolveParameters(
         time_limit=datetime.timedelta(seconds=settings.time_limit_s),
         random_seed=settings.seed,
@@ -289,6 +291,28 @@ def solve_milp(pre: Presolved, built: BuiltModel, settings: MilpSettings) -> Mil
     if sep.interrupted:
         raise KeyboardInterrupt
     return _outcome(result, built, sep)
+
+
+def release_freed_heap() -> bool:
+    """Give the C heap's free memory back to the operating system (glibc ``malloc_trim``).
+
+    Each solve frees its model, LP and cut pool when it ends, but glibc keeps most of that in
+    its arenas; the next solve then grows the resident set again instead of reusing it (on
+    Helsinki 300 m at 35 m, 200 MiB were held this way after the large-neighbourhood search).
+    Called before every solve; nothing is read or changed but the allocator's free lists.
+
+    Returns
+    -------
+    bool
+        Whether memory was released (``False`` off glibc, e.g. macOS or musl: a no-op there).
+    """
+    try:
+        trim = ctypes.CDLL("libc.so.6").malloc_trim
+    except (OSError, AttributeError):
+        return False
+    trim.argtypes = [ctypes.c_size_t]
+    trim.restype = ctypes.c_int
+    return bool(trim(0))
 
 
 def _outcome(result: mathopt.SolveResult, built: BuiltModel, sep: _Separator) -> MilpOutcome:
