@@ -237,7 +237,7 @@ def component_cover(labels: NDArray[np.int64], n_comp: int, cover: sp.csr_matrix
     nonzero = m.data if m.data.dtype == np.bool_ else m.data != 0  # no copy for bool
     order = np.argsort(labels, kind="stable")
     ptr, idx = _components_scan(
-        m.indptr, m.indices, nonzero, np.asarray(labels, np.int64), order, n_comp, m.shape[1]
+        m.indptr, m.indices, nonzero, np.asarray(labels, np.int64), order, n_comp, m.shape[1], True
     )
     return sp.csr_matrix((np.ones(len(idx), dtype=bool), idx, ptr), shape=(n_comp, int(m.shape[1])))
 
@@ -251,8 +251,10 @@ def _components_scan(
     order: NDArray[np.int64],
     n_comp: int,
     n_cols: int,
+    pattern: bool,
 ) -> tuple[NDArray[np.int64], NDArray[np.int32]]:
-    """CSR pattern of the columns each component's rows hit (rows of ``order``, by label)."""
+    """CSR pattern of the columns each component's rows hit (rows of ``order``, by label);
+    without ``pattern`` only the row pointers (distinct columns per component)."""
     stamp = np.full(n_cols, -1, np.int64)
     count = np.zeros(n_comp + 1, np.int64)
     for i in order:
@@ -263,6 +265,8 @@ def _components_scan(
                 stamp[j] = c
                 count[c + 1] += 1
     ptr = np.cumsum(count)
+    if not pattern:
+        return ptr, np.empty(0, np.int32)
     out = np.empty(ptr[-1], np.int32)
     fill = ptr[:-1].copy()
     stamp[:] = -1
@@ -285,15 +289,40 @@ def _feasible_components(
     """Component labels, labels of the feasible components, component x target cover."""
     n_comp, labels = component_labels(adjacency)
     comp_cover = component_cover(labels, n_comp, cover)
-    counts = np.diff(comp_cover.indptr)
-    ok = counts == cover.shape[1]
+    ok = _feasible_mask(labels, n_comp, np.diff(comp_cover.indptr), cover.shape[1], pinned)
+    return labels, np.flatnonzero(ok).astype(np.int64), comp_cover
+
+
+def _any_feasible(
+    adjacency: sp.csr_matrix, cover: sp.csr_matrix, pinned: NDArray[np.int64]
+) -> bool:
+    """Whether a component is feasible (as :func:`_feasible_components`, counts only)."""
+    n_comp, labels = component_labels(adjacency)
+    m = sp.csr_matrix(cover)
+    nonzero = m.data if m.data.dtype == np.bool_ else m.data != 0  # no copy for bool
+    order = np.argsort(labels, kind="stable")
+    counts = _components_scan(
+        m.indptr, m.indices, nonzero, labels, order, n_comp, m.shape[1], False
+    )[0]
+    return bool(_feasible_mask(labels, n_comp, np.diff(counts), m.shape[1], pinned).any())
+
+
+def _feasible_mask(
+    labels: NDArray[np.int64],
+    n_comp: int,
+    counts: NDArray[np.int64],
+    r: int,
+    pinned: NDArray[np.int64],
+) -> NDArray[np.bool_]:
+    """Components that scan all ``r`` targets (``counts`` distinct each) and hold every pin."""
+    ok = counts == r
     if len(pinned):
         pin_labels = np.unique(labels[pinned])
         only = np.zeros(n_comp, bool)
         if len(pin_labels) == 1:
             only[pin_labels[0]] = True
         ok &= only
-    return labels, np.flatnonzero(ok).astype(np.int64), comp_cover
+    return ok
 
 
 def _single_candidate_suffices(problem: CoverProblem, cover: sp.csr_matrix) -> bool:
@@ -414,7 +443,7 @@ def max_connectable_overlap(
     def feasible(threshold: float) -> bool:
         e = edges[weight >= threshold - EDGE_TOLERANCE_M]
         adj = sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
-        return len(_feasible_components(adj, cover, pinned)[1]) > 0
+        return _any_feasible(adj, cover, pinned)
 
     # Bisection for the last index i with feasible(values[i]) (monotone: True ... True False).
     if not feasible(float(values[0])):
