@@ -19,7 +19,10 @@ from shapely.geometry import box
 from planner.coverage.overlap import _sparse_overlap
 from planner.coverage.registrability import warm_up as warm_up_coverage
 from planner.coverage.visibility import compute_visibility
+from planner.network.connectivity import max_connectable_overlap
+from planner.network.greedy import greedy_cover
 from planner.network.presolve import _sole_rows
+from planner.network.problem import problem_from_matrix
 from planner.params import PlanParameters
 from planner.pipeline import make_plan
 from planner.site.model import site_from_metric
@@ -36,6 +39,14 @@ def warm_up() -> float:
     """
     t = time.perf_counter()
     warm_up_coverage()
+    # The connectivity kernels (overlap graph, components, repair, spanning forest) first:
+    # compiled inside the connected plan below they use up its time limit before presolve,
+    # whose kernels would then stay cold.
+    chain = problem_from_matrix(
+        np.array([[1, 1, 0, 0], [0, 1, 1, 0], [0, 0, 1, 1]], bool), np.ones(4), min_overlap_m=0.5
+    )
+    greedy_cover(chain, connectivity=True)
+    max_connectable_overlap(chain)
     site = site_from_metric([box(0, 0, 10, 10)], boundary=box(-30, -30, 40, 40))
     for params, lean in (
         (PlanParameters(max_range_m=30.0, min_overlap_m=5.0), False),

@@ -365,8 +365,10 @@ def excess_row(problem: CoverProblem, pre: Presolved) -> ExcessRow:
     scan = sp.csr_matrix(problem.scan[pre.rows], dtype=bool)
     scan.sort_indices()
     length = np.asarray(problem.piece_length_m, np.float64)
-    # The index arrays as they are (int32): their int64 copies took 134 MiB on Helsinki 300 m.
-    s = _row_length(scan.indptr, scan.indices, length)
+    # int64 row pointers (n + 1) but the column indices as int32 (no copy when they are: their
+    # int64 copies took 134 MiB on Helsinki 300 m); fixed dtypes, one compiled signature.
+    ptr, idx = scan.indptr.astype(np.int64), scan.indices.astype(np.int32, copy=False)
+    s = _row_length(ptr, idx, length)
     w = float(length[problem.targets].sum())
     if pre.cover.shape[1]:  # pieces scanned by every scanner of some remaining target
         scanners = sp.csc_matrix(pre.cover)
@@ -375,17 +377,17 @@ def excess_row(problem: CoverProblem, pre: Presolved) -> ExcessRow:
         in_w[problem.targets] = True  # already in W
         rare = np.argsort(np.diff(scanners.indptr), kind="stable").astype(np.int64)
         must = _always_scanned(
-            scan.indptr,
-            scan.indices,
-            scanners.indptr,
-            scanners.indices,
+            ptr,
+            idx,
+            scanners.indptr.astype(np.int64),
+            scanners.indices.astype(np.int64),
             in_w,
             rare,
             EXCESS_MUST_WORK,
         )
         w += float(length[must].sum())
     eu, ev = _checked_edges(pre, np.diff(scan.indptr))
-    shared = _edge_shared(scan.indptr, scan.indices, length, eu, ev)
+    shared = _edge_shared(ptr, idx, length, eu, ev)
     lp = float(min(problem.min_overlap_m, shared))  # L' (inf without edges: k = 1 only)
     if not math.isfinite(lp):
         lp = 0.0  # no edge: only one-candidate solutions, s_i >= W

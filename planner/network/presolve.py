@@ -207,9 +207,14 @@ def _restrict(
     slot = np.full(tmat.shape[1], -1, np.int64)
     slot[cols] = np.arange(len(cols))
     indptr, indices = _restricted_pattern(tmat.indptr, tmat.indices, keep, slot)
-    return sp.csr_matrix(
+    out = sp.csr_matrix(
         (np.ones(len(indices), dtype=bool), indices, indptr), shape=(len(rows), len(cols))
     )
+    # tmat's index dtype, as fancy indexing keeps it (the numba kernels downstream then see
+    # the signatures the warm-up compiled; no copy when it is int32 already)
+    out.indices = out.indices.astype(tmat.indices.dtype, copy=False)
+    out.indptr = out.indptr.astype(tmat.indptr.dtype, copy=False)
+    return out
 
 
 @numba.njit(cache=True)
