@@ -139,44 +139,48 @@ def kmeans_parts(xy: NDArray[np.float64], m: int, *, seed: int = 0) -> NDArray[n
     return _compact(labels)
 
 
-def bisection_parts(xy: NDArray[np.float64], m: int) -> NDArray[np.int64]:
-    """Labels of a recursive median bisection of ``xy`` (the largest part is split, across its
-    longer side, until there are ``m`` parts)."""
+def _split_largest(
+    n: int, m: int, split: Callable[[NDArray[np.int64]], NDArray[np.bool_]]
+) -> NDArray[np.int64]:
+    """Labels of ``n`` nodes after splitting the largest part in two until there are ``m``
+    parts; ``split(idx)`` says which of the part's nodes ``idx`` form the new part."""
     if m < 1:
         raise ParameterError(f"the number of parts must be >= 1, got {m}.")
-    xy = np.asarray(xy, float)
-    labels = np.zeros(len(xy), np.int64)
+    labels = np.zeros(n, np.int64)
     for new in range(1, m):
-        sizes = np.bincount(labels, minlength=new)
-        big = int(np.argmax(sizes))
+        big = int(np.argmax(np.bincount(labels, minlength=new)))
         idx = np.flatnonzero(labels == big)
         if len(idx) < 2:
             break
-        span = xy[idx].max(axis=0) - xy[idx].min(axis=0)
-        axis = int(np.argmax(span))
-        order = idx[np.argsort(xy[idx, axis], kind="stable")]
-        labels[order[len(order) // 2 :]] = new
+        labels[idx[split(idx)]] = new
     return _compact(labels)
+
+
+def bisection_parts(xy: NDArray[np.float64], m: int) -> NDArray[np.int64]:
+    """Labels of a recursive median bisection of ``xy`` (the largest part is split, across its
+    longer side, until there are ``m`` parts)."""
+    xy = np.asarray(xy, float)
+
+    def halve(idx: NDArray[np.int64]) -> NDArray[np.bool_]:
+        axis = int(np.argmax(xy[idx].max(axis=0) - xy[idx].min(axis=0)))
+        upper = np.zeros(len(idx), bool)
+        upper[np.argsort(xy[idx, axis], kind="stable")[len(idx) // 2 :]] = True
+        return upper
+
+    return _split_largest(len(xy), m, halve)
 
 
 def spectral_parts(adjacency: sp.csr_matrix, m: int) -> NDArray[np.int64]:
     """Labels of a recursive spectral bisection of the graph ``adjacency`` (largest part split
     by the sign of the Fiedler vector of its normalised Laplacian, median threshold)."""
-    if m < 1:
-        raise ParameterError(f"the number of parts must be >= 1, got {m}.")
-    n = adjacency.shape[0]
-    labels = np.zeros(n, np.int64)
-    for new in range(1, m):
-        sizes = np.bincount(labels, minlength=new)
-        big = int(np.argmax(sizes))
-        idx = np.flatnonzero(labels == big)
-        if len(idx) < 2:
-            break
+
+    def fiedler(idx: NDArray[np.int64]) -> NDArray[np.bool_]:
         side = _fiedler_side(sp.csr_matrix(adjacency[idx][:, idx], dtype=float))
         if side.all() or not side.any():  # a degenerate split: halve by index instead
             side = np.arange(len(idx)) >= len(idx) // 2
-        labels[idx[side]] = new
-    return _compact(labels)
+        return side
+
+    return _split_largest(adjacency.shape[0], m, fiedler)
 
 
 def coscan_parts(cover: sp.csr_matrix, m: int) -> NDArray[np.int64]:
