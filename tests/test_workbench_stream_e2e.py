@@ -1,6 +1,9 @@
 """Browser test of the streamed network solve (issue 10): the page shows the provisional
-incumbent ("Improving… … provisional") while the real campus solve runs, and the "Stop and keep
-best" button ends it with a valid plan (Playwright + chromium, process workers)."""
+incumbent ("Improving… … provisional") while a real solve runs, and the "Stop and keep best"
+button ends it with a valid plan (Playwright + chromium, process workers). The site is the town
+block at its default 34 m of overlap, whose optimum no run has proven (README: 35-36
+standpoints against a bound of 28 after 120 s): the campus is proven optimal within a few
+seconds, too fast to show a provisional plan and stop it."""
 
 from __future__ import annotations
 
@@ -34,7 +37,7 @@ def screenshot(page: Any, name: str) -> None:
 
 
 def test_provisional_plan_shown_and_stop_keeps_the_best(browser: Any, samples: Any) -> None:
-    site = load_site(samples / "campus.geojson")
+    site = load_site(samples / "block.geojson")
     opts = AppOptions(backend="process", debounce_s=0.0, time_limit_s=120.0, plan_on_start=False)
     with running_app(site, options=opts) as app:
         page = browser.new_page()
