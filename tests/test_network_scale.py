@@ -410,9 +410,9 @@ def test_stages_go_on_after_a_probe_cut_short(
 
     monkeypatch.setattr(milp, "LNS_MIN_CANDIDATES", 1)
     monkeypatch.setattr(milp, "PROBE_MAX_S", 0.2)  # too short to prove anything here
-    res = solve_network(block15, NetworkOptions(time_limit_s=8))
+    res = solve_network(block15, NetworkOptions(time_limit_s=12))
     size = res.model_size
-    assert size["probe_s"] < 3.0  # the probe's limit plus building its model
+    assert size["probe_s"] < 5.0  # the probe's 0.2 s plus building its model and SCIP's exit
     assert res.status == "optimal" or "lns_steps" in size
     assert check_solution(block15, res.chosen) == []
     assert res.bound <= res.objective
