@@ -167,7 +167,7 @@ COVER_BOUND_SHARE = 0.2
 #: Share of the remaining time given to the large-neighbourhood search before the MILP.
 LNS_SHARE = 0.35
 #: The LNS runs only on reduced problems with at least this many candidates (smaller ones are
-#: solved faster by the MILP directly: campus, 412 candidates, 0.8 s).
+#: solved faster by the MILP directly; the campus, 1023 after presolve, is proven by the probe).
 LNS_MIN_CANDIDATES = 1000
 #: On problems that get the LNS, a first MILP run ("probe") of this share of the remaining time,
 #: at most ``PROBE_MAX_S`` seconds, comes before the plain-cover bound and the LNS: where the
