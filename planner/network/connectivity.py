@@ -233,13 +233,27 @@ def component_cover(labels: NDArray[np.int64], n_comp: int, cover: sp.csr_matrix
     scipy.sparse.csr_matrix, shape (n_comp, r), bool
         Sorted rows: the columns some row of the component scans.
     """
+    ptr, idx = _scan_by_component(labels, n_comp, cover, pattern=True)
+    return sp.csr_matrix((np.ones(len(idx), dtype=bool), idx, ptr), shape=(n_comp, cover.shape[1]))
+
+
+def _scan_by_component(
+    labels: NDArray[np.int64], n_comp: int, cover: sp.csr_matrix, *, pattern: bool
+) -> tuple[NDArray[np.int64], NDArray[np.int32]]:
+    """:func:`_components_scan` on ``cover``'s rows grouped by component (see there)."""
     m = sp.csr_matrix(cover)
     nonzero = m.data if m.data.dtype == np.bool_ else m.data != 0  # no copy for bool
     order = np.argsort(labels, kind="stable")
-    ptr, idx = _components_scan(
-        m.indptr, m.indices, nonzero, np.asarray(labels, np.int64), order, n_comp, m.shape[1], True
+    return _components_scan(
+        m.indptr,
+        m.indices,
+        nonzero,
+        np.asarray(labels, np.int64),
+        order,
+        n_comp,
+        m.shape[1],
+        pattern,
     )
-    return sp.csr_matrix((np.ones(len(idx), dtype=bool), idx, ptr), shape=(n_comp, int(m.shape[1])))
 
 
 @numba.njit(cache=True)
@@ -298,13 +312,8 @@ def _any_feasible(
 ) -> bool:
     """Whether a component is feasible (as :func:`_feasible_components`, counts only)."""
     n_comp, labels = component_labels(adjacency)
-    m = sp.csr_matrix(cover)
-    nonzero = m.data if m.data.dtype == np.bool_ else m.data != 0  # no copy for bool
-    order = np.argsort(labels, kind="stable")
-    counts = _components_scan(
-        m.indptr, m.indices, nonzero, labels, order, n_comp, m.shape[1], False
-    )[0]
-    return bool(_feasible_mask(labels, n_comp, np.diff(counts), m.shape[1], pinned).any())
+    counts = _scan_by_component(labels, n_comp, cover, pattern=False)[0]
+    return bool(_feasible_mask(labels, n_comp, np.diff(counts), cover.shape[1], pinned).any())
 
 
 def _feasible_mask(
