@@ -19,7 +19,15 @@ from scipy.optimize import linprog
 from test_network import bitmasks, exhaustive_optimum, random_problem
 from test_network_scale import FAR_SEEDS, _far_above, _presolved, strip_problem
 
-from planner.network.bounds import cover_lp_dual, excess_bound, excess_row, presolved_cover_dual
+import planner.network.milp as milp
+from planner.network.bounds import (
+    cover_bound,
+    cover_lp_dual,
+    cover_upper,
+    excess_bound,
+    excess_row,
+    presolved_cover_dual,
+)
 from planner.network.milp import NetworkOptions, solve_network
 from planner.network.presolve import ExcessRow, Presolved, presolve
 from planner.network.problem import CoverProblem, problem_from_matrix
@@ -245,6 +253,45 @@ def test_optimum_and_bounds_match_exhaustive_search_with_the_row(k: int, mode: s
     assert size.get("cover_bound") is None or size["cover_bound"] <= expected
     quick = solve_network(problem, NetworkOptions(time_limit_s=0.05, excess_cut=mode))  # what ran
     assert quick.bound <= expected <= quick.objective
+
+
+@pytest.mark.parametrize("k", range(14))
+def test_cover_upper_and_a_stalled_cover_bound_bracket_the_relaxation(k: int) -> None:
+    """``cover_upper`` >= the relaxation's optimum >= the bound of a solve stopped at once."""
+    instances = _instances()
+    if k >= len(instances):
+        pytest.skip("fewer instances")
+    problem = instances[k]
+    expected = exhaustive_optimum(problem, connectivity=True)
+    if expected is None:
+        pytest.skip("the pin makes it infeasible")
+    pre = _presolved(problem)
+    pre = dataclasses.replace(pre, excess=excess_row(problem, pre))
+    hint = np.zeros(0, np.int64)
+    exact, chosen = cover_bound(pre, pre.n_candidates, hint, time_limit_s=30, seed=0)
+    assert chosen is not None  # proven: the relaxation's optimum
+    assert exact <= expected  # a relaxation of the connected problem
+    assert cover_upper(pre) >= exact
+    quick, _ = cover_bound(pre, pre.n_candidates, hint, time_limit_s=30, seed=0, stall_s=0.0)
+    assert quick <= exact
+
+
+def test_cover_bound_stage_is_skipped_when_a_plain_cover_meets_the_bound(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Strip 2: packing bound 2 = a plain cover of 2, so SCIP's plain cover is never run."""
+    problem = strip_problem(2)
+
+    def never(*_args: object, **_kwargs: object) -> None:
+        raise AssertionError("cover_bound ran although it could not raise the bound")
+
+    monkeypatch.setattr(milp, "cover_bound", never)
+    res = solve_network(problem, NetworkOptions(time_limit_s=30))
+    size = res.model_size
+    assert size["cover_upper"] == 2 <= size["packing_bound"]
+    assert "cover_bound" not in size
+    assert res.status == "optimal"
+    assert res.objective == exhaustive_optimum(problem, connectivity=True) == 3
 
 
 @pytest.mark.parametrize("seed", FAR_SEEDS[:3])

@@ -10,6 +10,10 @@ Both are valid for the connected problem too: a connected cover is a cover.
   of the reduced problem is a relaxation of the original connected problem. When the reduced
   problem carries the excess-length row (12) (``Presolved.excess``) it is kept: the cover
   (1)-(4) plus (12) is still a relaxation of the connected problem.
+- :func:`cover_upper`: the size of one feasible solution of that relaxation (greedy plain cover,
+  then the candidates that most help (12) until it holds): the relaxation's optimum, and so
+  :func:`cover_bound`, can be no larger, so where it is at most a bound already proven the
+  SCIP solve of :func:`cover_bound` cannot raise it and is skipped.
 - :func:`cover_lp_dual`: a feasible dual of the plain cover's LP relaxation (HiGHS): any
   ``y >= 0`` with ``Σ_{t scanned by p} y_t <= 1`` for every candidate ``p`` proves
   ``ceil(Σ y_t)`` (weak duality, see its docstring); :func:`presolved_cover_dual` gets one from
@@ -59,6 +63,7 @@ candidates' ``s_i`` are their own, unchanged scans.
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable
 from typing import Any, cast
 
@@ -68,6 +73,7 @@ import scipy.sparse as sp
 from numpy.typing import NDArray
 from scipy.optimize import linprog
 
+from planner.network.greedy import cover_then_repair
 from planner.network.lp import build_cuts_model
 from planner.network.presolve import ExcessRow, Presolved
 from planner.network.problem import CoverProblem
@@ -109,8 +115,28 @@ def cover_bound(
     time_limit_s: float,
     seed: int,
     should_stop: Callable[[], bool] | None = None,
+    stall_s: float | None = None,
 ) -> tuple[float, NDArray[np.int64] | None]:
     """Lower bound from the plain cover of ``pre`` (see the module docstring).
+
+    Parameters
+    ----------
+    pre : Presolved
+        The reduced problem (its ``excess`` row (12) is kept).
+    ub : int
+        Upper bound on the optimum (row (4)).
+    hint : ndarray (int64)
+        A solution to start from (local indices), may be empty.
+    time_limit_s : float
+        SCIP's time limit, seconds.
+    seed : int
+        SCIP's seed.
+    should_stop : callable, optional
+        Polled inside SCIP's callbacks: ``True`` ends the solve with what it has.
+    stall_s : float, optional
+        Also end the solve once the rounded-up dual bound has not risen for this many seconds
+        (the bound is all this stage is for; on Helsinki 300 m at 35 m it reaches its final
+        35 after 7 s and then spends the rest of any limit proving the plain optimum).
 
     Returns
     -------
@@ -131,16 +157,66 @@ def cover_bound(
         excess=pre.excess,  # (12) holds for every connected cover: still a relaxation
     )
     built = build_cuts_model(plain, ub, hint)
+    best = [-math.inf, time.perf_counter()]  # rounded-up dual, when it last rose
+
+    def event(_chosen: NDArray[np.int64] | None, _primal: float, dual: float) -> None:
+        if math.isfinite(dual) and math.ceil(dual - 1e-6) > best[0]:
+            best[0], best[1] = math.ceil(dual - 1e-6), time.perf_counter()
+
+    def stop() -> bool:
+        if should_stop is not None and should_stop():
+            return True
+        stalled = time.perf_counter() - best[1] > stall_s if stall_s is not None else False
+        return math.isfinite(best[0]) and stalled
+
     out = solve_milp(
         plain,
         built,
-        MilpSettings(time_limit_s=time_limit_s, seed=seed, should_stop=should_stop),
+        MilpSettings(time_limit_s=time_limit_s, seed=seed, should_stop=stop, on_event=event),
     )
     if out.optimal and out.chosen is not None:
         return float(len(out.chosen)), out.chosen
     if math.isfinite(out.dual_bound):
         return float(math.ceil(out.dual_bound - 1e-6)), None
     return -math.inf, None
+
+
+def cover_upper(pre: Presolved) -> int:
+    """Size of a feasible solution of the relaxation :func:`cover_bound` solves.
+
+    The greedy plain cover of ``pre`` (forced candidates included), then, while the
+    excess-length row (12) of ``pre.excess`` (if any) is violated, the unchosen candidate with
+    the largest coefficient ``s_i − L'``; if no candidate is left the relaxation has no
+    solution under this construction and ``len(pre.rows)`` (every candidate) is returned, still
+    an upper bound on the size of any of its solutions.
+
+    Parameters
+    ----------
+    pre : Presolved
+        The reduced problem.
+
+    Returns
+    -------
+    int
+        Upper bound on the optimum of the plain cover (1)-(4) of ``pre`` plus (12): a bound
+        proven at least this large cannot be raised by :func:`cover_bound`.
+    """
+    m = pre.n_candidates
+    picked = np.asarray(pre.forced, bool).copy()
+    if pre.cover.shape[1]:
+        picked[cover_then_repair(pre.cover, pre.weight_m, None, pre.forced)] = True
+    if pre.excess is not None:
+        coef = pre.excess.coef_m
+        have = float(coef[picked].sum())
+        for i in np.argsort(-coef, kind="stable"):
+            if have >= pre.excess.rhs_m - 1e-9:
+                break
+            if not picked[i]:
+                picked[i] = True
+                have += float(coef[i])
+        if have < pre.excess.rhs_m - 1e-9:
+            return m
+    return int(picked.sum())
 
 
 def cover_lp_dual(

@@ -16,7 +16,9 @@ Input is a :class:`~planner.network.problem.CoverProblem`; :func:`solve_network`
    time, at most ``PROBE_MAX_S``), which ends the call where it proves the optimum and else
    leaves its plan and dual bound; with connectivity, the lower bound
    of the plain cover (:func:`planner.network.bounds.cover_bound`), so ``bound`` is never below
-   the plain-cover optimum (or its dual bound) once that solve has run;
+   the plain-cover optimum (or its dual bound) once that solve has run; it is skipped when a
+   feasible solution of that relaxation (:func:`planner.network.bounds.cover_upper`) is no
+   larger than the bound already proven (the probe's, on large sites): it could not raise it;
 5. with connectivity on large reduced problems (``LNS_MIN_CANDIDATES``), large-neighbourhood
    search around the incumbent (:func:`planner.network.lns.improve_by_lns`, a share
    ``LNS_SHARE`` of the remaining time);
@@ -126,7 +128,13 @@ import scipy.sparse as sp
 from numpy.typing import NDArray
 
 from planner.errors import ParameterError, SolverError
-from planner.network.bounds import cover_bound, excess_bound, excess_row, packing_bound
+from planner.network.bounds import (
+    cover_bound,
+    cover_upper,
+    excess_bound,
+    excess_row,
+    packing_bound,
+)
 from planner.network.check import check_solution, connected_rows
 from planner.network.connectivity import (
     ConnectivityReport,
@@ -164,6 +172,8 @@ __all__ = [
 
 #: Share of the remaining time the plain-cover bound may use (it is usually done in far less).
 COVER_BOUND_SHARE = 0.2
+#: The plain-cover bound stops once its rounded-up dual bound has not risen for this long, s.
+COVER_BOUND_STALL_S = 5.0
 #: Share of the remaining time given to the large-neighbourhood search before the MILP.
 LNS_SHARE = 0.35
 #: The LNS runs only on reduced problems with at least this many candidates (smaller ones are
@@ -383,11 +393,22 @@ def _trivial(run: _Run, pre: Presolved) -> None:
 
 
 def _cover_bound_stage(run: _Run, pre: Presolved, hint: NDArray[np.int64]) -> None:
+    upper = cover_upper(pre)
+    run.size["cover_upper"] = upper
+    if upper <= run.bound:  # the relaxation's optimum is <= upper: SCIP cannot raise the bound
+        run.say(f"plain-cover bound skipped (a plain cover of {upper} is known)")
+        return
     ub = run.ub()
     limit = run.left() * COVER_BOUND_SHARE
     run.say(f"lower bound from the plain cover (up to {limit:.1f} s)")
     bound, plain = cover_bound(
-        pre, ub, hint, time_limit_s=limit, seed=run.o.seed, should_stop=run.should_stop
+        pre,
+        ub,
+        hint,
+        time_limit_s=limit,
+        seed=run.o.seed,
+        should_stop=run.should_stop,
+        stall_s=COVER_BOUND_STALL_S,
     )
     run.size["cover_bound"] = None if math.isinf(bound) else int(bound)
     run.raise_bound(bound, "cover bound")
