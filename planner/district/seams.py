@@ -498,7 +498,8 @@ def solve_window(inp: WindowInput) -> WindowResult:
         return result("bound", empty, False, bound)
     if conn:
         problem = link_pins(problem, problem.pinned, inp.pin_component)
-    opts = NetworkOptions(connectivity=conn, time_limit_s=inp.time_limit_s)
+    # lns_process off: the windows already run one per CPU (no second process per window)
+    opts = NetworkOptions(connectivity=conn, time_limit_s=inp.time_limit_s, lns_process=False)
     net = solve_network(problem, opts)
     if net.status == "infeasible":
         return result(net.status, empty, False, bound)

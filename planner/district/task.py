@@ -390,8 +390,10 @@ def solve_tile(inp: TileInput) -> TileResult:
     net, message = cover, ""
     if p.connectivity:
         left = max(1.0, inp.time_limit_s - (time.perf_counter() - t0))
+        # lns_process off: the tiles already run one per CPU (no second process per tile)
         net = solve_network(
-            problem, NetworkOptions(connectivity=True, **{**opts, "time_limit_s": left})
+            problem,
+            NetworkOptions(connectivity=True, lns_process=False, **{**opts, "time_limit_s": left}),
         )
         if net.status == "infeasible":
             # net.message's advice (the largest linking min_overlap_m) needs the overlaps below

@@ -20,8 +20,12 @@ Input is a :class:`~planner.network.problem.CoverProblem`; :func:`solve_network`
    feasible solution of that relaxation (:func:`planner.network.bounds.cover_upper`) is no
    larger than the bound already proven (the probe's, on large sites): it could not raise it;
 5. with connectivity on large reduced problems (``LNS_MIN_CANDIDATES``), large-neighbourhood
-   search around the incumbent (:func:`planner.network.lns.improve_by_lns`, a share
-   ``LNS_SHARE`` of the remaining time);
+   search around the incumbent (:func:`planner.network.lns.improve_by_lns`): with
+   ``NetworkOptions.lns_process`` on a machine with two or more CPUs in a second process
+   (:mod:`planner.network.lns_worker`) started after the probe and running beside the
+   plain-cover bound and the MILP until the deadline (its plans are taken in every SCIP
+   callback; a plan meeting the bound ends the MILP), else before the MILP for a share
+   ``LNS_SHARE`` of the remaining time;
 6. the MILP below with SCIP through OR-Tools MathOpt (``SolverType.GSCIP``: its
    lazy-constraint callbacks work; HiGHS ignores them and CP-SAT refuses them) with what is
    left of the time limit (:mod:`planner.network.scip`; skipped when nothing is left);
@@ -122,6 +126,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from collections.abc import Callable
 
 import numpy as np
 import scipy.sparse as sp
@@ -145,6 +150,7 @@ from planner.network.connectivity import (
 )
 from planner.network.greedy import greedy_cover
 from planner.network.lns import LnsSettings, improve_by_lns, warm_start
+from planner.network.lns_worker import LnsWorker, can_run_beside
 from planner.network.lp import build_cuts_model, build_flow_model
 from planner.network.options import (
     CONNECTIVITY_MODELS,
@@ -212,15 +218,22 @@ class _Run:
         self.stopped = False
         self.lstar: float | None = None
         self._last_report = -math.inf
+        self.beside: Callable[[], None] | None = None  # drains the LNS process's plans
 
     # -- time and stopping
     def left(self) -> float:
         return deadline_left(self.deadline)
 
     def should_stop(self) -> bool:
+        if self.beside is not None:
+            self.beside()
         if not self.stopped and self.o.stop is not None and self.o.stop():
             self.stopped = True
         return self.stopped
+
+    def stage_should_stop(self) -> bool:
+        """For a SCIP stage: a stop, or a plan from the LNS process that meets the bound."""
+        return self.should_stop() or (self.beside is not None and self.proven())
 
     def ub(self) -> int:
         """Size of the incumbent (an upper bound on the optimum)."""
@@ -407,7 +420,7 @@ def _cover_bound_stage(run: _Run, pre: Presolved, hint: NDArray[np.int64]) -> No
         hint,
         time_limit_s=limit,
         seed=run.o.seed,
-        should_stop=run.should_stop,
+        should_stop=run.stage_should_stop,
         stall_s=COVER_BOUND_STALL_S,
     )
     run.size["cover_bound"] = None if math.isinf(bound) else int(bound)
@@ -477,7 +490,7 @@ def _milp_stage(
             separator_cuts=run.conn and model == "cuts",
             neighbour_rows=neighbour_rows,
             fractional_cuts=run.o.fractional_cuts,
-            should_stop=run.should_stop,
+            should_stop=run.stage_should_stop,
             on_event=event,
         ),
     )
@@ -519,13 +532,52 @@ def _solve_reduced(run: _Run, pre: Presolved) -> None:
         probe = min(PROBE_MAX_S, run.left() * PROBE_SHARE)
         _milp_stage(run, lean, start, neighbour_rows, limit_s=probe, stage="probe")
         start = _or(run.local(pre), start)
-    if run.conn and not run.over():
-        _cover_bound_stage(run, pre, start)  # with (12) unless excess_cut="none"
-    if lns and not run.over():
-        _lns_stage(run, lean, start, neighbour_rows)
-        start = _or(run.local(pre), start)
-    if not run.over():
-        _milp_stage(run, lean, start, neighbour_rows)
+    worker = None
+    if lns and run.o.lns_process and not run.over() and can_run_beside():
+        worker = _start_lns_process(run, lean, start, neighbour_rows)
+    try:
+        if run.conn and not run.over():
+            _cover_bound_stage(run, pre, start)  # with (12) unless excess_cut="none"
+        if lns and worker is None and not run.over():
+            _lns_stage(run, lean, start, neighbour_rows)
+            start = _or(run.local(pre), start)
+        if not run.over():
+            _milp_stage(run, lean, start, neighbour_rows)
+    finally:
+        if worker is not None:
+            _finish_lns_process(run, lean, worker)
+
+
+def _start_lns_process(
+    run: _Run, pre: Presolved, start: NDArray[np.int64], neighbour_rows: bool
+) -> LnsWorker:
+    """Stage 5 beside stages 4 and 6: the LNS in a second process for all the time left."""
+    run.say(f"large-neighbourhood search in a second process (up to {run.left():.1f} s)")
+    worker = LnsWorker(
+        pre,
+        run.problem.xy[pre.rows],
+        start,
+        seconds=run.left(),
+        seed=run.o.seed,
+        neighbour_rows=neighbour_rows,
+    )
+
+    def take() -> None:
+        for plan in worker.poll():
+            run.offer(pre.rows[plan], "lns", "lns")
+
+    run.beside = take
+    return worker
+
+
+def _finish_lns_process(run: _Run, pre: Presolved, worker: LnsWorker) -> None:
+    run.beside = None
+    plans, summary = worker.finish()
+    for plan in plans:
+        run.offer(pre.rows[plan], "lns", "lns")
+    run.size.update(
+        lns_process=True, lns_steps=summary.steps, lns_improvements=summary.improvements
+    )
 
 
 def _or(a: NDArray[np.int64] | None, b: NDArray[np.int64]) -> NDArray[np.int64]:

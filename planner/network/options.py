@@ -85,6 +85,11 @@ class NetworkOptions:
         Apply the exact reductions of :mod:`planner.network.presolve`.
     lns : bool
         Run the large-neighbourhood search before the MILP (connectivity only).
+    lns_process : bool
+        Run that search in a second process beside the plain-cover bound and the MILP, for all
+        the time they have, instead of before them for a share of it (default ``True``; used
+        only where this process may start one and has two or more CPUs:
+        :func:`planner.network.lns_worker.can_run_beside`).
     fractional_cuts : str
         Separation on LP points by max-flow (cut model only): ``"groups"`` (default: the
         anchor-to-anchor cuts (11) at the root LP), ``"all"`` ((11) and (9), at the root and
@@ -116,6 +121,7 @@ class NetworkOptions:
     seed: int = 0
     presolve: bool = True
     lns: bool = True
+    lns_process: bool = True
     fractional_cuts: str = "groups"
     excess_cut: str = "bound"
     progress: Progress | None = None
@@ -124,7 +130,7 @@ class NetworkOptions:
     keep_presolved: bool = False
 
     def __post_init__(self) -> None:
-        for name in ("connectivity", "presolve", "lns", "keep_presolved"):
+        for name in ("connectivity", "presolve", "lns", "lns_process", "keep_presolved"):
             if not isinstance(getattr(self, name), bool):
                 raise ParameterError(f"{name} must be true or false, got {getattr(self, name)!r}.")
         if self.fractional_cuts not in FRACTIONAL_CUTS:
