@@ -1,0 +1,217 @@
+"""The PySCIPOpt connectivity model of ``bench/pyscip_connected.py`` against exhaustive search.
+
+PySCIPOpt is not in ``environment.txt``: without it the module is skipped. The instances are
+small enough to enumerate every subset: the random geometric ones of ``tests/test_network.py``
+and *relay chains* (candidates along a wall whose targets sit far apart, so the connected
+optimum needs relays and is well above the plain optimum). The propagation rules (P1)-(P3) are
+checked on their own against enumeration of every connected cover within random bounds: they
+must never cut off or fix away a connected cover, in particular never an optimum.
+"""
+
+from __future__ import annotations
+
+import itertools
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+pytest.importorskip("pyscipopt")
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+from pyscip_connected import (  # noqa: E402
+    PROP_CUTOFF,
+    PyscipSettings,
+    propagate_connected,
+    solve_pyscip,
+)
+from test_network import bitmasks, exhaustive_optimum, random_problem  # noqa: E402
+
+from planner.network.check import check_solution  # noqa: E402
+from planner.network.connectivity import analyse_connectivity  # noqa: E402
+from planner.network.presolve import presolve  # noqa: E402
+from planner.network.problem import CoverProblem, problem_from_matrix  # noqa: E402
+
+
+def relay_problem(seed: int, n_cand: int, n_pieces: int, window: int) -> CoverProblem:
+    """Candidates spread along a wall of ``n_pieces`` unit pieces; candidate ``i`` scans the pieces
+    within ``window`` of its position (some dropped at random); the targets are 2-4 pieces far
+    apart, the rest of the wall only carries the overlaps (``min_overlap_m`` = 2 pieces)."""
+    rng = np.random.default_rng(seed)
+    step = n_pieces / n_cand
+    pos = np.sort((np.arange(n_cand) + 0.5 + rng.uniform(-0.5, 0.5, n_cand)) * step)
+    piece = np.arange(n_pieces) + 0.5
+    scan = np.abs(pos[:, None] - piece[None]) <= window
+    scan &= rng.random(scan.shape) > 0.15
+    k = int(rng.integers(2, 5))
+    target = np.zeros(n_pieces, bool)
+    target[np.linspace(0, n_pieces - 1, k).round().astype(int)] = True
+    xy = np.stack([pos, np.zeros(n_cand)], 1)
+    return problem_from_matrix(scan, np.ones(n_pieces), xy=xy, target=target, min_overlap_m=2.0)
+
+
+def _reduced(problem: CoverProblem, enabled: bool):
+    report = analyse_connectivity(problem, with_lstar=False)
+    if not report.feasible:
+        return None
+    allowed = np.isin(report.component, report.feasible_components)
+    return presolve(problem, connectivity=True, enabled=enabled, allowed=allowed)
+
+
+def _solve_and_compare(problem: CoverProblem, enabled: bool, *, propagate: bool = True) -> None:
+    expected = exhaustive_optimum(problem, connectivity=True)
+    pre = _reduced(problem, enabled)
+    if expected is None:
+        assert pre is None  # the exact connectivity analysis agrees: no connected cover
+        return
+    assert pre is not None
+    from planner.network.milp import _single_solution
+
+    out = solve_pyscip(
+        pre,
+        pre.n_candidates,
+        np.zeros(0, np.int64),  # no warm start: the handler has to find and prove it
+        PyscipSettings(time_limit_s=30, propagate=propagate),
+        neighbour_rows=_single_solution(pre) is None,
+    )
+    assert out.optimal
+    assert out.chosen is not None
+    assert len(out.chosen) == expected
+    assert out.dual_bound <= expected + 1e-6
+    assert check_solution(problem, pre.rows[out.chosen], connectivity=True) == []
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_random_instances_match_exhaustive_search(seed: int) -> None:
+    problem = random_problem(seed, pinned=seed % 4 == 3)
+    _solve_and_compare(problem, enabled=False)
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    seed=st.integers(0, 10_000),
+    n_cand=st.integers(6, 12),
+    n_pieces=st.integers(10, 24),
+    window=st.integers(2, 4),
+    enabled=st.booleans(),
+    propagate=st.booleans(),
+)
+def test_relay_chains_match_exhaustive_search(
+    seed: int, n_cand: int, n_pieces: int, window: int, enabled: bool, propagate: bool
+) -> None:
+    problem = relay_problem(seed, n_cand, n_pieces, window)
+    _solve_and_compare(problem, enabled, propagate=propagate)
+
+
+def test_relay_chains_need_relays() -> None:
+    """The relay instances are the hard kind: connected optimum well above the plain one."""
+    gaps = []
+    for seed in range(30):
+        problem = relay_problem(seed, 12, 20, 3)
+        conn = exhaustive_optimum(problem, connectivity=True)
+        plain = exhaustive_optimum(problem, connectivity=False)
+        if conn is not None and plain is not None:
+            gaps.append(conn - plain)
+    assert len(gaps) >= 10
+    assert max(gaps) >= 3
+    assert np.mean(gaps) >= 1.0
+
+
+def _connected_covers(problem: CoverProblem) -> list[int]:
+    """Every connected cover as a bit mask (pinned nodes included)."""
+    cover, full, nb, pins = bitmasks(problem)
+    n = problem.n_candidates
+    out = []
+    for k in range(1, n + 1):
+        for combo in itertools.combinations(range(n), k):
+            mask = sum(1 << i for i in combo)
+            got = 0
+            for i in combo:
+                got |= cover[i]
+            if got != full or mask & pins != pins:
+                continue
+            seen = frontier = mask & -mask
+            while frontier:
+                new = 0
+                for i in range(n):
+                    if frontier >> i & 1:
+                        new |= nb[i]
+                frontier = new & mask & ~seen
+                seen |= frontier
+            if seen == mask:
+                out.append(mask)
+    return out
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    seed=st.integers(0, 10_000),
+    relay=st.booleans(),
+    p_zero=st.floats(0.0, 0.5),
+    p_one=st.floats(0.0, 0.3),
+)
+def test_propagation_never_cuts_off_a_connected_cover(
+    seed: int, relay: bool, p_zero: float, p_one: float
+) -> None:
+    problem = relay_problem(seed, 10, 18, 3) if relay else random_problem(seed, n_cand=10)
+    n = problem.n_candidates
+    rng = np.random.default_rng(seed + 1)
+    alive = rng.random(n) >= p_zero
+    one = alive & (rng.random(n) < p_one)
+    covers = [
+        c
+        for c in _connected_covers(problem)
+        if all((c >> i & 1) <= alive[i] and (c >> i & 1) >= one[i] for i in range(n))
+    ]
+    adj = _adj(problem)
+    scanners = sp.csr_matrix(problem.scan, dtype=bool)[:, problem.targets].T.tocsr()
+    code, fix0, fix1 = propagate_connected(adj, scanners, alive, one)
+    if code == PROP_CUTOFF:
+        assert covers == []
+        return
+    assert not (fix0 & ~alive).any() and not (fix1 & one).any()
+    for c in covers:
+        chosen = np.array([c >> i & 1 for i in range(n)], bool)
+        assert not (chosen & fix0).any(), "a connected cover was fixed away"
+        assert (chosen | ~fix1).all(), "a node fixed to 1 is missing from a connected cover"
+    if not covers:  # nothing to keep: the rules may or may not notice it
+        return
+    # the propagation is a real reduction where the bounds say so: a node outside every
+    # component that can hold a solution is fixed to 0
+    usable = np.zeros(n, bool)
+    for c in covers:
+        usable |= np.array([c >> i & 1 for i in range(n)], bool)
+    assert not (fix0 & usable).any()
+
+
+def _adj(problem: CoverProblem) -> sp.csr_matrix:
+    n = problem.n_candidates
+    e = problem.edges()
+    a = sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n)) if len(e) else None
+    if a is None:
+        return sp.csr_matrix((n, n), dtype=bool)
+    return sp.csr_matrix(a + a.T, dtype=bool)
+
+
+def test_propagation_fixes_an_articulation_between_forced_nodes() -> None:
+    """Path 0-1-2-3-4 with 0 and 4 fixed to 1: 1, 2, 3 must be taken; 5 (off the path) not."""
+    n = 6
+    rows = [0, 1, 2, 3, 1]
+    cols = [1, 2, 3, 4, 5]
+    a = sp.coo_matrix((np.ones(5), (rows, cols)), shape=(n, n))
+    adj = sp.csr_matrix(a + a.T, dtype=bool)
+    scanners = sp.csr_matrix(np.eye(n, dtype=bool)[[0, 4]])  # two targets: nodes 0 and 4
+    alive = np.ones(n, bool)
+    one = np.zeros(n, bool)
+    one[[0, 4]] = True
+    code, fix0, fix1 = propagate_connected(adj, scanners, alive, one)
+    assert code != PROP_CUTOFF
+    assert fix1.tolist() == [False, True, True, True, False, False]
+    assert not fix0.any()
+    alive[2] = False  # now 0 and 4 are separated: cutoff
+    code, _, _ = propagate_connected(adj, scanners, alive, one)
+    assert code == PROP_CUTOFF
