@@ -147,7 +147,7 @@ def load_instance(name: str, overlap: float, cache: Path) -> Instance:
 
 
 def _load() -> str:
-    return "{:.2f}".format(os.getloadavg()[0])
+    return f"{os.getloadavg()[0]:.2f}"
 
 
 def run_gscip(inst: Instance, limit_s: float, seed: int) -> dict:
@@ -208,9 +208,7 @@ VARIANTS = {
     "pyscip": run_pyscip,
     "pyscip-noprop": lambda inst, limit, seed: run_pyscip(inst, limit, seed, propagate=False),
     "pyscip-deep": lambda inst, limit, seed: run_pyscip(inst, limit, seed, group_cut_depth=5),
-    "pyscip-opt": lambda inst, limit, seed: run_pyscip(
-        inst, limit, seed, emphasis="optimality"
-    ),
+    "pyscip-opt": lambda inst, limit, seed: run_pyscip(inst, limit, seed, emphasis="optimality"),
 }
 
 

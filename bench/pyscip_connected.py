@@ -47,8 +47,9 @@ local lower bound 1 (forced or branched):
      anchors").
 
 Each rule only removes assignments that are not connected covers, so no connected cover (in
-particular no optimum) is ever cut off; ``tests/test_network_pyscip.py`` checks that on random
-instances against exhaustive search and by re-solving with the optimum's complement fixed.
+particular no optimum) is ever cut off; ``tests/test_network_pyscip.py`` checks the rules under
+random bounds against every connected cover (enumerated), and the whole solve, with and without
+them, against exhaustive search.
 Results are re-checked independently with :func:`planner.network.check.check_solution` by the
 callers.
 """
@@ -121,6 +122,9 @@ class PyscipSettings:
     emphasis : str
         ``"default"``, ``"optimality"`` (SCIP's ``SCIP_PARAMEMPHASIS.OPTIMALITY``) or
         ``"feasibility"``.
+    scip_cuts : bool
+        Keep SCIP's Gomory and aggregation (c-MIR) separators; off by default (on the campus
+        they took 3.5 s of a 7 s proof and never raised the bound).
     params : dict
         Further SCIP parameters (name to value), set last.
     verbose : bool
@@ -135,6 +139,7 @@ class PyscipSettings:
     group_cuts: bool = True
     group_cut_depth: int = 0
     emphasis: str = "default"
+    scip_cuts: bool = False
     params: dict = field(default_factory=dict)
     verbose: bool = False
 
@@ -280,9 +285,65 @@ def _articulation_dfs(indptr, indices, inside, root):  # pragma: no cover - comp
 
 
 @numba.njit(cache=True)
-def _must_take(
-    indptr, indices, inside, one, t_indptr, t_indices, max_tests
-):  # pragma: no cover - compiled
+def _pieces(
+    a, order, disc, low, parent, size, indptr, indices, inside, piece_of
+):  # pragma: no cover
+    """Label the nodes of ``inside`` by their piece of ``inside − a`` (``a`` itself -1):
+    0 = the part through ``a``'s parent, ``r + 1`` = the subtree of its ``r``-th separating
+    child (a preorder interval). Returns the number of pieces."""
+    starts = np.empty(indptr[a + 1] - indptr[a], np.int64)
+    ends = np.empty_like(starts)
+    k = 0
+    for kk in range(indptr[a], indptr[a + 1]):
+        c = indices[kk]
+        if inside[c] and parent[c] == a and low[c] >= disc[a]:
+            starts[k] = disc[c]
+            ends[k] = disc[c] + size[c]
+            k += 1
+    for j in range(len(order)):
+        piece_of[order[j]] = 0
+        for r in range(k):
+            if starts[r] <= j < ends[r]:
+                piece_of[order[j]] = r + 1
+                break
+    piece_of[a] = -1
+    return k + 1
+
+
+@numba.njit(cache=True)
+def _piece_ok(
+    a, is_root, n_pieces, order, piece_of, one, inside, t_indptr, t_indices
+):  # pragma: no cover
+    """Whether some piece of ``inside − a`` holds all of ``one`` and a scanner of every target."""
+    ok = np.ones(n_pieces, np.bool_)
+    ok[0] = not is_root  # the root has no piece through a parent
+    first = -1
+    for j in range(len(order)):
+        v = order[j]
+        if one[v]:
+            if first < 0:
+                first = piece_of[v]
+            elif piece_of[v] != first:
+                return False
+    if first >= 0:
+        keep = ok[first]
+        ok[:] = False
+        ok[first] = keep
+    seen = np.zeros(n_pieces, np.bool_)
+    for t in range(len(t_indptr) - 1):
+        seen[:] = False
+        for kk in range(t_indptr[t], t_indptr[t + 1]):
+            v = t_indices[kk]
+            if inside[v] and v != a:
+                seen[piece_of[v]] = True
+        ok &= seen
+        if not ok.any():
+            return False
+    return ok.any()
+
+
+@numba.njit(cache=True)
+def _must_take(indptr, indices, inside, one, t_indptr, t_indices, max_tests):  # pragma: no cover
     """Articulation points ``a`` of the connected node set ``inside`` that every solution
     inside it must contain (rule (P3)); returns a boolean mask."""
     m = len(inside)
@@ -295,92 +356,23 @@ def _must_take(
     if root < 0:
         return must
     disc, low, parent, size, order = _articulation_dfs(indptr, indices, inside, root)
-    n = len(order)
-    # separating children of each node: child c of a with low[c] >= disc[a]
-    n_sep = np.zeros(m, np.int64)
-    for i in range(1, n):
+    n_sep = np.zeros(m, np.int64)  # separating children: child c of a with low[c] >= disc[a]
+    for i in range(1, len(order)):
         c = order[i]
-        a = parent[c]
-        if low[c] >= disc[a]:
-            n_sep[a] += 1
-    q = len(t_indptr) - 1
-    tests = 0
+        if low[c] >= disc[parent[c]]:
+            n_sep[parent[c]] += 1
     piece_of = np.full(m, -1, np.int64)
-    for i in range(n):
+    tests = 0
+    for i in range(len(order)):
         a = order[i]
-        if one[a]:
-            continue
-        is_art = n_sep[a] >= 2 if a == root else n_sep[a] >= 1
-        if not is_art:
+        if one[a] or n_sep[a] < (2 if a == root else 1):
             continue
         tests += 1
         if tests > max_tests:
             break
-        # pieces: 0 = the rest (through the parent; empty for the root), 1.. = separating
-        # subtrees, each a preorder interval [disc[c], disc[c] + size[c])
-        starts = np.empty(n_sep[a], np.int64)
-        ends = np.empty(n_sep[a], np.int64)
-        k = 0
-        for kk in range(indptr[a], indptr[a + 1]):
-            c = indices[kk]
-            if inside[c] and parent[c] == a and disc[c] > disc[a] and low[c] >= disc[a]:
-                starts[k] = disc[c]
-                ends[k] = disc[c] + size[c]
-                k += 1
-        n_pieces = k + 1
-        # piece of every node of inside (by preorder position), a itself -1
-        for j in range(n):
-            v = order[j]
-            piece_of[v] = 0
-            for r in range(k):
-                if starts[r] <= j < ends[r]:
-                    piece_of[v] = r + 1
-                    break
-        piece_of[a] = -1
-        ok = np.ones(n_pieces, np.bool_)
-        if a != root:
-            pass
-        else:
-            ok[0] = False  # the root has no "rest" piece
-        first = -1
-        bad = False
-        for j in range(n):
-            v = order[j]
-            if one[v]:
-                if first < 0:
-                    first = piece_of[v]
-                elif piece_of[v] != first:
-                    bad = True
-                    break
-        if bad:
+        n_pieces = _pieces(a, order, disc, low, parent, size, indptr, indices, inside, piece_of)
+        if not _piece_ok(a, a == root, n_pieces, order, piece_of, one, inside, t_indptr, t_indices):
             must[a] = True
-            continue
-        if first >= 0:
-            ok[:] = False
-            ok[first] = True
-        seen = np.zeros(n_pieces, np.bool_)
-        for t in range(q):
-            seen[:] = False
-            for kk in range(t_indptr[t], t_indptr[t + 1]):
-                v = t_indices[kk]
-                if inside[v] and v != a:
-                    seen[piece_of[v]] = True
-            any_ok = False
-            for r in range(n_pieces):
-                if not seen[r]:
-                    ok[r] = False
-                if ok[r]:
-                    any_ok = True
-            if not any_ok:
-                break
-        feasible = False
-        for r in range(n_pieces):
-            if ok[r]:
-                feasible = True
-        if not feasible:
-            must[a] = True
-    for j in range(n):
-        piece_of[order[j]] = -1
     return must
 
 
@@ -693,6 +685,9 @@ def build_model(
     model.setParam("presolving/maxrestarts", 0)  # the handler keeps transformed variables
     model.setParam("misc/allowstrongdualreds", False)
     model.setParam("misc/allowweakdualreds", False)
+    if not settings.scip_cuts:
+        model.setParam("separating/gomory/freq", -1)
+        model.setParam("separating/aggregation/freq", -1)
     for name, value in settings.params.items():
         model.setParam(name, value)
     if len(hint):

@@ -23,18 +23,18 @@ from hypothesis import strategies as st
 pytest.importorskip("pyscipopt")
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
-from pyscip_connected import (  # noqa: E402
+from pyscip_connected import (
     PROP_CUTOFF,
     PyscipSettings,
     propagate_connected,
     solve_pyscip,
 )
-from test_network import bitmasks, exhaustive_optimum, random_problem  # noqa: E402
+from test_network import bitmasks, exhaustive_optimum, random_problem
 
-from planner.network.check import check_solution  # noqa: E402
-from planner.network.connectivity import analyse_connectivity  # noqa: E402
-from planner.network.presolve import presolve  # noqa: E402
-from planner.network.problem import CoverProblem, problem_from_matrix  # noqa: E402
+from planner.network.check import check_solution
+from planner.network.connectivity import analyse_connectivity
+from planner.network.presolve import presolve
+from planner.network.problem import CoverProblem, problem_from_matrix
 
 
 def relay_problem(seed: int, n_cand: int, n_pieces: int, window: int) -> CoverProblem:
@@ -147,6 +147,31 @@ def _connected_covers(problem: CoverProblem) -> list[int]:
     return out
 
 
+def _check_propagation(seed: int, relay: bool, p_zero: float, p_one: float) -> str:
+    """Propagate under random bounds and compare with every connected cover within them;
+    returns what the rules did (``"cutoff"``, ``"reduced"`` or ``"nothing"``)."""
+    problem = relay_problem(seed, 10, 18, 3) if relay else random_problem(seed, n_cand=10)
+    n = problem.n_candidates
+    rng = np.random.default_rng(seed + 1)
+    alive = rng.random(n) >= p_zero
+    one = alive & (rng.random(n) < p_one)
+    covers = [
+        np.array([c >> i & 1 for i in range(n)], bool)
+        for c in _connected_covers(problem)
+        if all((c >> i & 1) <= alive[i] and (c >> i & 1) >= one[i] for i in range(n))
+    ]
+    scanners = sp.csr_matrix(problem.scan, dtype=bool)[:, problem.targets].T.tocsr()
+    code, fix0, fix1 = propagate_connected(_adj(problem), scanners, alive, one)
+    if code == PROP_CUTOFF:
+        assert covers == [], "cutoff although a connected cover exists within the bounds"
+        return "cutoff"
+    assert not (fix0 & ~alive).any() and not (fix1 & one).any()
+    for chosen in covers:
+        assert not (chosen & fix0).any(), "a connected cover was fixed away"
+        assert (chosen | ~fix1).all(), "a node fixed to 1 is missing from a connected cover"
+    return "reduced" if fix0.any() or fix1.any() else "nothing"
+
+
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(
     seed=st.integers(0, 10_000),
@@ -157,35 +182,14 @@ def _connected_covers(problem: CoverProblem) -> list[int]:
 def test_propagation_never_cuts_off_a_connected_cover(
     seed: int, relay: bool, p_zero: float, p_one: float
 ) -> None:
-    problem = relay_problem(seed, 10, 18, 3) if relay else random_problem(seed, n_cand=10)
-    n = problem.n_candidates
-    rng = np.random.default_rng(seed + 1)
-    alive = rng.random(n) >= p_zero
-    one = alive & (rng.random(n) < p_one)
-    covers = [
-        c
-        for c in _connected_covers(problem)
-        if all((c >> i & 1) <= alive[i] and (c >> i & 1) >= one[i] for i in range(n))
-    ]
-    adj = _adj(problem)
-    scanners = sp.csr_matrix(problem.scan, dtype=bool)[:, problem.targets].T.tocsr()
-    code, fix0, fix1 = propagate_connected(adj, scanners, alive, one)
-    if code == PROP_CUTOFF:
-        assert covers == []
-        return
-    assert not (fix0 & ~alive).any() and not (fix1 & one).any()
-    for c in covers:
-        chosen = np.array([c >> i & 1 for i in range(n)], bool)
-        assert not (chosen & fix0).any(), "a connected cover was fixed away"
-        assert (chosen | ~fix1).all(), "a node fixed to 1 is missing from a connected cover"
-    if not covers:  # nothing to keep: the rules may or may not notice it
-        return
-    # the propagation is a real reduction where the bounds say so: a node outside every
-    # component that can hold a solution is fixed to 0
-    usable = np.zeros(n, bool)
-    for c in covers:
-        usable |= np.array([c >> i & 1 for i in range(n)], bool)
-    assert not (fix0 & usable).any()
+    _check_propagation(seed, relay, p_zero, p_one)
+
+
+def test_propagation_acts_on_relay_chains() -> None:
+    """The rules do fire (fixings and cutoffs), and stay sound, on relay chains."""
+    seen = [_check_propagation(seed, True, 0.2, 0.2) for seed in range(40)]
+    assert seen.count("reduced") >= 5
+    assert seen.count("cutoff") >= 1
 
 
 def _adj(problem: CoverProblem) -> sp.csr_matrix:
