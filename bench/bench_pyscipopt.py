@@ -152,29 +152,40 @@ def _load() -> str:
 
 def run_gscip(inst: Instance, limit_s: float, seed: int) -> dict:
     """The current solve: :func:`solve_milp` on :func:`build_cuts_model` (GSCIP callbacks)."""
+    import planner.network.scip as scip
     from planner.network.lp import build_cuts_model
-    from planner.network.scip import MilpSettings, solve_milp
+
+    stats: list = []
+    solve = scip.mathopt.solve
+
+    def recording_solve(*args: object, **kwargs: object):  # keeps MathOpt's node count
+        result = solve(*args, **kwargs)  # type: ignore[arg-type]
+        stats.append(result.solve_stats)
+        return result
 
     t = time.perf_counter()
     built = build_cuts_model(inst.pre, len(inst.hint), inst.hint)
-    out = solve_milp(
-        inst.pre,
-        built,
-        MilpSettings(
-            time_limit_s=limit_s,
-            seed=seed,
-            separator_cuts=True,
-            neighbour_rows=inst.neighbour_rows,
-            fractional_cuts="groups",
-        ),
-    )
+    scip.mathopt.solve = recording_solve  # type: ignore[assignment]
+    try:
+        out = scip.solve_milp(
+            inst.pre,
+            built,
+            scip.MilpSettings(
+                time_limit_s=limit_s,
+                seed=seed,
+                separator_cuts=True,
+                neighbour_rows=inst.neighbour_rows,
+                fractional_cuts="groups",
+            ),
+        )
+    finally:
+        scip.mathopt.solve = solve
     seconds = time.perf_counter() - t
-    # MathOpt does not report the node count of a finished solve; the callback count stands in
     return {
         "chosen": out.chosen,
         "dual": out.dual_bound,
         "optimal": out.optimal,
-        "nodes": f"({out.counters['callbacks']} callbacks)",
+        "nodes": int(stats[0].node_count) if stats else "-",
         "seconds": seconds,
         "counters": out.counters,
     }

@@ -32,7 +32,7 @@ from pyscip_connected import (
 from test_network import bitmasks, exhaustive_optimum, random_problem
 
 from planner.network.check import check_solution
-from planner.network.connectivity import analyse_connectivity
+from planner.network.connectivity import analyse_connectivity, overlap_adjacency
 from planner.network.presolve import presolve
 from planner.network.problem import CoverProblem, problem_from_matrix
 
@@ -161,7 +161,7 @@ def _check_propagation(seed: int, relay: bool, p_zero: float, p_one: float) -> s
         if all((c >> i & 1) <= alive[i] and (c >> i & 1) >= one[i] for i in range(n))
     ]
     scanners = sp.csr_matrix(problem.scan, dtype=bool)[:, problem.targets].T.tocsr()
-    code, fix0, fix1 = propagate_connected(_adj(problem), scanners, alive, one)
+    code, fix0, fix1 = propagate_connected(overlap_adjacency(problem), scanners, alive, one)
     if code == PROP_CUTOFF:
         assert covers == [], "cutoff although a connected cover exists within the bounds"
         return "cutoff"
@@ -192,22 +192,12 @@ def test_propagation_acts_on_relay_chains() -> None:
     assert seen.count("cutoff") >= 1
 
 
-def _adj(problem: CoverProblem) -> sp.csr_matrix:
-    n = problem.n_candidates
-    e = problem.edges()
-    a = sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n)) if len(e) else None
-    if a is None:
-        return sp.csr_matrix((n, n), dtype=bool)
-    return sp.csr_matrix(a + a.T, dtype=bool)
-
-
 def test_propagation_fixes_an_articulation_between_forced_nodes() -> None:
     """Path 0-1-2-3-4 with 0 and 4 fixed to 1: 1, 2, 3 must be taken; 5 (off the path) not."""
     n = 6
-    rows = [0, 1, 2, 3, 1]
-    cols = [1, 2, 3, 4, 5]
-    a = sp.coo_matrix((np.ones(5), (rows, cols)), shape=(n, n))
-    adj = sp.csr_matrix(a + a.T, dtype=bool)
+    dense = np.zeros((n, n), bool)
+    dense[[0, 1, 2, 3, 1], [1, 2, 3, 4, 5]] = True
+    adj = sp.csr_matrix(dense | dense.T)
     scanners = sp.csr_matrix(np.eye(n, dtype=bool)[[0, 4]])  # two targets: nodes 0 and 4
     alive = np.ones(n, bool)
     one = np.zeros(n, bool)
