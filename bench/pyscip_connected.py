@@ -14,7 +14,8 @@ Formulation (on a :class:`~planner.network.presolve.Presolved` problem, ``x_p`` 
 (2) ``Σ_{p∈Scan(t)} x_p >= 1`` for every target ``t`` -- the rarest pieces' rows
     (:func:`planner.network.lp.initial_pieces`) in the initial model, as in the MathOpt model,
     the others separated by the handler on LP and integer points (``all_cover_rows``: all of
-    them up front; measured slower: the campus root LP alone took 7 s with every row);
+    them up front; measured slower: the campus's first root LP bound came 4.7 s after presolve
+    with every row, 0.7 s with the lazy ones);
 (3) ``x_p = 1`` for forced ``p`` (bounds);
 (4) ``Σ_p x_p <= UB`` (UB = size of the warm start);
 (5) ``x_u <= Σ_{w∈N(u)} x_w`` when no one-node solution exists -- separated on LP and
