@@ -118,13 +118,29 @@ def test_solve_with_the_worker_matches_exhaustive_search(
     seed: int, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     monkeypatch.setattr(milp, "LNS_MIN_CANDIDATES", 1)  # every problem "gets the LNS"
-    monkeypatch.setattr(milp, "PROBE_MAX_S", 0.0)  # no probe: the worker must start
     monkeypatch.setattr(lw, "usable_cpus", lambda: 2)
     problem = _far_above(seed)
     expected = exhaustive_optimum(problem, connectivity=True)
+    t = time.perf_counter()
     res = solve_network(problem, NetworkOptions(time_limit_s=30))
     assert res.status == "optimal" and res.objective == expected == res.bound
     assert check_solution(problem, res.chosen) == []
+    size = res.model_size
+    assert size["lns_process"] is True and "probe_s" not in size  # beside the MILP: no probe
+    # proven: the worker is killed, not waited for (its start-up alone takes 1-3 s)
+    assert time.perf_counter() - t < lw.JOIN_S
+
+
+def test_finish_without_waiting_kills_at_once(block15: CoverProblem) -> None:
+    pre = _presolved(block15)
+    worker = LnsWorker(
+        pre, block15.xy[pre.rows], _component_start(block15, pre), seconds=120.0, seed=3,
+        neighbour_rows=True,
+    )  # fmt: skip
+    t = time.perf_counter()
+    _plans, _summary = worker.finish(wait=False)
+    assert time.perf_counter() - t < 1.5
+    assert worker._proc.returncode is not None
 
 
 def test_worker_runs_beside_the_milp_and_the_plan_is_valid(

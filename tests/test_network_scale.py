@@ -312,6 +312,32 @@ def test_stop_at_any_moment_keeps_a_valid_plan(polls: int) -> None:
     assert res.status == ("optimal" if res.objective == res.bound else "feasible")
 
 
+@pytest.mark.parametrize("polls", [1, 2, 3, 5, 8, 13, 21])
+def test_a_milp_stopped_in_any_callback_returns_a_plan_or_none(
+    block15: CoverProblem, polls: int
+) -> None:
+    """A stop at a candidate solution must not hand back a plan whose lazy rows never came."""
+    from planner.network.lp import build_cuts_model
+    from planner.network.scip import MilpSettings, solve_milp
+
+    pre = _presolved(block15)
+    start = warm_start(pre, connectivity=True, deadline=time.perf_counter() + 30)
+    count = {"n": 0}
+
+    def stop() -> bool:
+        count["n"] += 1
+        return count["n"] > polls
+
+    built = build_cuts_model(pre, len(start), start)
+    out = solve_milp(
+        pre,
+        built,
+        MilpSettings(time_limit_s=30, separator_cuts=True, neighbour_rows=True, should_stop=stop),
+    )
+    if out.chosen is not None:
+        assert check_solution(block15, pre.rows[out.chosen]) == []
+
+
 def test_stop_from_another_thread(block15: CoverProblem) -> None:
     stop = threading.Event()
     timer = threading.Timer(3.0, stop.set)
@@ -395,7 +421,7 @@ def test_a_probe_that_proves_the_optimum_ends_the_call(monkeypatch: pytest.Monke
     monkeypatch.setattr(milp, "LNS_MIN_CANDIDATES", 1)  # every problem "gets the LNS"
     problem = _far_above(FAR_SEEDS[0])
     expected = exhaustive_optimum(problem, connectivity=True)
-    res = solve_network(problem, NetworkOptions(time_limit_s=30))
+    res = solve_network(problem, NetworkOptions(time_limit_s=30, lns_process=False))
     assert res.status == "optimal" and res.objective == expected
     assert res.model_size["probe_bound"] == expected
     assert "lns_steps" not in res.model_size  # nothing ran after the probe
@@ -410,7 +436,7 @@ def test_stages_go_on_after_a_probe_cut_short(
 
     monkeypatch.setattr(milp, "LNS_MIN_CANDIDATES", 1)
     monkeypatch.setattr(milp, "PROBE_MAX_S", 0.2)  # too short to prove anything here
-    res = solve_network(block15, NetworkOptions(time_limit_s=12))
+    res = solve_network(block15, NetworkOptions(time_limit_s=12, lns_process=False))
     size = res.model_size
     assert size["probe_s"] < 5.0  # the probe's 0.2 s plus building its model and SCIP's exit
     assert res.status == "optimal" or "lns_steps" in size

@@ -149,15 +149,20 @@ class LnsWorker:
             elif msg[0] == "done":
                 self._summary = WorkerSummary(int(msg[1]), int(msg[2]))
 
-    def finish(self) -> tuple[list[NDArray[np.int64]], WorkerSummary]:
-        """Stop the child, wait for it (at most ``JOIN_S``), and return its last plans."""
+    def finish(self, *, wait: bool = True) -> tuple[list[NDArray[np.int64]], WorkerSummary]:
+        """Stop the child and return its last plans.
+
+        With ``wait`` the child may end its current step and send what it has (at most
+        ``JOIN_S``, then it is killed); without, it is killed at once (its plans are not
+        needed, e.g. once the MILP has proven the optimum).
+        """
         if self._proc.stdin is not None:
             try:
                 self._proc.stdin.close()  # the child's watcher sees EOF and stops the search
             except OSError:
                 pass
         try:
-            self._proc.wait(JOIN_S)
+            self._proc.wait(JOIN_S if wait else 0.0)
         except subprocess.TimeoutExpired:
             self._proc.kill()
             self._proc.wait()

@@ -12,9 +12,9 @@ Input is a :class:`~planner.network.problem.CoverProblem`; :func:`solve_network`
 3. presolve (:mod:`planner.network.presolve`, exact: rules P1-P8; stops between rounds at the
    deadline, which is still exact);
 4. warm start (:func:`planner.network.lns.warm_start`); on problems that get the LNS (stage 5)
-   a first short run of the MILP of stage 6 (the *probe*: ``PROBE_SHARE`` of the remaining
-   time, at most ``PROBE_MAX_S``), which ends the call where it proves the optimum and else
-   leaves its plan and dual bound; with connectivity, the lower bound
+   before the MILP (not beside it) a first short run of the MILP of stage 6 (the *probe*:
+   ``PROBE_SHARE`` of the remaining time, at most ``PROBE_MAX_S``), which ends the call where
+   it proves the optimum and else leaves its plan and dual bound; with connectivity, the lower bound
    of the plain cover (:func:`planner.network.bounds.cover_bound`), so ``bound`` is never below
    the plain-cover optimum (or its dual bound) once that solve has run; it is skipped when a
    feasible solution of that relaxation (:func:`planner.network.bounds.cover_upper`) is no
@@ -22,7 +22,7 @@ Input is a :class:`~planner.network.problem.CoverProblem`; :func:`solve_network`
 5. with connectivity on large reduced problems (``LNS_MIN_CANDIDATES``), large-neighbourhood
    search around the incumbent (:func:`planner.network.lns.improve_by_lns`): with
    ``NetworkOptions.lns_process`` on a machine with two or more CPUs in a second process
-   (:mod:`planner.network.lns_worker`) started after the probe and running beside the
+   (:mod:`planner.network.lns_worker`) started after the warm start and running beside the
    plain-cover bound and the MILP until the deadline (its plans are taken in every SCIP
    callback; a plan meeting the bound ends the MILP), else before the MILP for a share
    ``LNS_SHARE`` of the remaining time;
@@ -528,12 +528,15 @@ def _solve_reduced(run: _Run, pre: Presolved) -> None:
     # (12) only in the bounds unless excess_cut="model": the MILP and LNS go without
     lean = pre if run.o.excess_cut == "model" else dataclasses.replace(pre, excess=None)
     lns = run.conn and run.o.lns and pre.n_candidates >= LNS_MIN_CANDIDATES and len(start) > 0
-    if lns and not run.over():  # probe: the MILP may prove the optimum before the LNS is needed
+    beside = lns and run.o.lns_process and can_run_beside()
+    if lns and not beside and not run.over():
+        # probe: the MILP may prove the optimum before the LNS is needed (with the LNS beside
+        # the MILP nothing waits for it, so there is no probe)
         probe = min(PROBE_MAX_S, run.left() * PROBE_SHARE)
         _milp_stage(run, lean, start, neighbour_rows, limit_s=probe, stage="probe")
         start = _or(run.local(pre), start)
     worker = None
-    if lns and run.o.lns_process and not run.over() and can_run_beside():
+    if beside and not run.over():
         worker = _start_lns_process(run, lean, start, neighbour_rows)
     try:
         if run.conn and not run.over():
@@ -572,7 +575,7 @@ def _start_lns_process(
 
 def _finish_lns_process(run: _Run, pre: Presolved, worker: LnsWorker) -> None:
     run.beside = None
-    plans, summary = worker.finish()
+    plans, summary = worker.finish(wait=not run.proven())  # proven: its plans cannot help
     for plan in plans:
         run.offer(pre.rows[plan], "lns", "lns")
     run.size.update(

@@ -31,6 +31,7 @@ from numpy.typing import NDArray
 from ortools.math_opt.python import mathopt
 from ortools.math_opt.solvers.gscip import gscip_pb2
 from ortools.util.python.solve_interrupter import SolveInterrupter
+from scipy.sparse.csgraph import connected_components
 
 from planner.errors import SolverError
 from planner.network.lp import BuiltModel
@@ -163,19 +164,33 @@ class _Separator:
     def __call__(self, data: mathopt.CallbackData) -> mathopt.CallbackResult:
         result = mathopt.CallbackResult()
         self.counters["callbacks"] += 1
+        integral = data.event == mathopt.Event.MIP_SOLUTION
         if self._stop_now():
             result.terminate = True
-            return result
+            if not integral:  # a candidate solution is still rejected if it violates a row
+                return result
         if data.solution is None:
             return result
         vals = np.fromiter((data.solution.get(v, 0.0) for v in self.x), float, len(self.x))
-        integral = data.event == mathopt.Event.MIP_SOLUTION
         added = self._separate(vals, integral, data, result)
         if self.s.on_event is not None:
             stats = data.mip_stats
             chosen = np.flatnonzero(vals > 0.5) if integral and not added else None
             self.s.on_event(chosen, stats.primal_bound, stats.dual_bound)
         return result
+
+    def valid(self, chosen: NDArray[np.int64]) -> bool:
+        """Whether ``chosen`` (local indices) meets every row (2) and, in the cut model, is
+        connected: a solve stopped inside a callback may end on a candidate solution whose
+        lazy rows were never added."""
+        x = np.zeros(len(self.x))
+        x[chosen] = 1.0
+        if np.any(self.scanners @ x < 0.5):
+            return False
+        if self.graph is None or not self.s.separator_cuts or len(chosen) <= 1:
+            return True  # no connectivity, or the flow model's own rows hold it
+        n_comp, _ = connected_components(self.graph.adj[chosen][:, chosen], directed=False)
+        return n_comp == 1
 
     def _add(self, result: mathopt.CallbackResult, expr, integral: bool, kind: str) -> None:
         if integral:
@@ -331,6 +346,8 @@ def _outcome(result: mathopt.SolveResult, built: BuiltModel, sep: _Separator) ->
     if result.has_primal_feasible_solution():
         vals = np.array([result.variable_values(v) for v in built.x])
         chosen = np.flatnonzero(vals > 0.5).astype(np.int64)
+        if not sep.valid(chosen):  # only after a stop inside a callback: not a plan
+            chosen = None
     dual = result.termination.objective_bounds.dual_bound
     return MilpOutcome(
         chosen=chosen,
