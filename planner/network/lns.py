@@ -2,7 +2,8 @@
 
 :func:`warm_start` runs the greedy heuristics of :mod:`planner.network.greedy` on the reduced
 problem (weighting pieces by length and by count) and improves each by drop-and-repair local
-search.
+search and, with connectivity, by the 2-for-1 and 3-for-2 exchanges of
+:mod:`planner.network.moves`.
 
 :func:`improve_by_lns` repeatedly *frees a region* around the incumbent and re-solves it
 exactly: pick a standpoint ``c`` of the incumbent ``I`` (in turn, shuffled), take the disc
@@ -14,19 +15,40 @@ same callback), so its optimum ``S`` is a connected cover of the whole problem w
 larger (equal: a different solution to move on from). ``k`` grows while the sub-problems solve
 to optimality quickly and shrinks when they time out. It stops at the deadline, on
 ``should_stop()``, or when every centre was tried at the largest ``k`` without a gain.
+
+Neighbourhoods (``LnsSettings.neighbourhoods``), tried in turn:
+
+* ``"disc"``: the disc above, centred on a standpoint;
+* ``"relay"``: centred on a *relay* of ``I`` (a standpoint that scans no target piece no other
+  standpoint of ``I`` scans: it is there to link, :func:`relay_standpoints`); the freed
+  standpoints are the ``k`` nearest to it *by hops* in the induced graph ``G[I]`` (ties by
+  distance) — the relay and the chain it links — and the free candidates are those whose
+  nearest standpoint of ``I`` is a freed one (their Voronoi cells), so the region follows the
+  chain instead of a circle. Without relays it falls back to a disc.
+
+Each sub-problem is the connected cover problem with the fixed standpoints forced, so every
+neighbourhood shape keeps the argument above (``S`` is a connected cover, ``|S| <= |I|``).
+
+Before the first step and after every step that changed ``I``, the exchange moves of
+:mod:`planner.network.moves` (2-for-1, 3-for-2) run on ``I`` (a few milliseconds to a fraction
+of a second; ``LnsSettings.exchanges``).
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.sparse.csgraph import shortest_path
+from scipy.spatial import cKDTree
 
+from planner.errors import ParameterError
 from planner.network.greedy import best_connected_heuristic, cover_then_repair, improve_connected
 from planner.network.lp import build_cuts_model
+from planner.network.moves import MoveArrays, improve_by_exchanges
 from planner.network.presolve import Presolved
 from planner.network.scip import MilpSettings, deadline_left, solve_milp
 
@@ -38,22 +60,37 @@ LNS_K = (4, 3, 16)
 LNS_STEP_S = 4.0
 #: A sub-problem proven optimal faster than this grows the region.
 LNS_FAST_S = 1.0
+#: Kinds of neighbourhood :func:`improve_by_lns` knows (module docstring).
+NEIGHBOURHOOD_KINDS = ("disc", "relay")
+#: The default: a relay-centred step, then a disc step, in turn.
+NEIGHBOURHOODS = ("relay", "disc")
+#: Time the exchange moves may take each time they run, seconds.
+EXCHANGE_S = 1.0
 
 
 def warm_start(pre: Presolved, *, connectivity: bool, deadline: float) -> NDArray[np.int64] | None:
-    """Smallest heuristic solution of the reduced problem (local indices), or ``None``."""
+    """Smallest heuristic solution of the reduced problem (local indices), or ``None``.
+
+    With connectivity, each heuristic plan is improved by drop-and-repair
+    (:func:`planner.network.greedy.improve_connected`), then by the exchange moves of
+    :mod:`planner.network.moves` (at most ``EXCHANGE_S`` seconds).
+    """
     q = pre.cover.shape[1]
     tries: list[NDArray[np.int64]] = []
+    arrays = MoveArrays.of(pre) if connectivity else None
     for weight in (pre.weight_m, np.ones(q)):
         if tries and deadline_left(deadline) <= 0:
             break
-        if connectivity:
+        if arrays is not None:
             adj = pre.graph()
             got = best_connected_heuristic(pre.cover, weight, adj, pre.forced)
             if got is not None and deadline_left(deadline) > 0:
                 got = improve_connected(
                     pre.cover, weight, adj, pre.forced, got, max_tries=LOCAL_SEARCH_TRIES
                 )
+            if got is not None and deadline_left(deadline) > 0:
+                end = min(deadline, time.perf_counter() + EXCHANGE_S)
+                got = improve_by_exchanges(arrays, got, deadline=end).chosen
         else:
             got = cover_then_repair(pre.cover, weight, None, pre.forced)
         if got is not None:
@@ -77,6 +114,10 @@ class LnsSettings:
         Polled between and inside steps.
     on_improve : callable, optional
         ``on_improve(chosen_local)`` after each strict improvement.
+    neighbourhoods : tuple of str
+        Kinds of region freed, used in turn (:data:`NEIGHBOURHOOD_KINDS`; module docstring).
+    exchanges : bool
+        Run the exchange moves of :mod:`planner.network.moves` on the incumbent.
     """
 
     deadline: float
@@ -84,15 +125,52 @@ class LnsSettings:
     neighbour_rows: bool = True
     should_stop: Callable[[], bool] | None = None
     on_improve: Callable[[NDArray[np.int64]], None] | None = None
+    neighbourhoods: tuple[str, ...] = field(default=NEIGHBOURHOODS)
+    exchanges: bool = True
+
+    def __post_init__(self) -> None:
+        bad = set(self.neighbourhoods) - set(NEIGHBOURHOOD_KINDS)
+        if bad or not self.neighbourhoods:
+            raise ParameterError(
+                f"LnsSettings.neighbourhoods must be a non-empty tuple of {NEIGHBOURHOOD_KINDS}, "
+                f"got {self.neighbourhoods!r}."
+            )
 
 
 @dataclass(frozen=True, slots=True)
 class LnsResult:
-    """Best solution (local indices), steps run, steps that improved strictly."""
+    """Best solution (local indices), steps run, steps that improved strictly, exchange moves
+    applied (2-for-1 and 3-for-2 together) and the steps of each neighbourhood kind."""
 
     chosen: NDArray[np.int64]
     steps: int
     improvements: int
+    exchanges: int = 0
+    kinds: dict[str, int] = field(default_factory=dict)
+
+
+def relay_standpoints(pre: Presolved, chosen: NDArray[np.int64]) -> NDArray[np.int64]:
+    """Standpoints of ``chosen`` that scan no target piece no other one of ``chosen`` scans.
+
+    Parameters
+    ----------
+    pre : Presolved
+    chosen : ndarray, shape (k,), int64
+        Local indices.
+
+    Returns
+    -------
+    ndarray, int64
+        The relays among ``chosen`` (sorted); forced standpoints are never relays.
+    """
+    chosen = np.unique(np.asarray(chosen, np.int64))
+    sub = pre.cover[chosen]
+    counts = np.zeros(pre.cover.shape[1], np.int64)
+    np.add.at(counts, sub.indices, 1)
+    own = np.add.reduceat(
+        np.r_[(counts[sub.indices] == 1).astype(np.int64), 0], sub.indptr[:-1]
+    ) * (np.diff(sub.indptr) > 0)
+    return chosen[(own == 0) & ~pre.forced[chosen]]
 
 
 def _sub_problem(pre: Presolved, fixed: NDArray[np.int64], free: NDArray[np.int64]) -> Presolved:
@@ -116,14 +194,46 @@ def _sub_problem(pre: Presolved, fixed: NDArray[np.int64], free: NDArray[np.int6
     )
 
 
-def _step(
-    pre: Presolved, xy: NDArray[np.float64], best: NDArray[np.int64], c: int, k: int, s: LnsSettings
-) -> tuple[NDArray[np.int64] | None, bool, float]:
-    """One LNS step around standpoint ``c``: (new solution or None, proven optimal, seconds)."""
-    t = time.perf_counter()
+def _disc(xy: NDArray[np.float64], best: NDArray[np.int64], c: int, k: int) -> NDArray[np.bool_]:
+    """Candidates in the disc around ``c`` holding its ``k`` nearest standpoints."""
     d_best = np.linalg.norm(xy[best] - xy[c], axis=1)
     radius = np.sort(d_best)[min(k, len(best)) - 1] + 1e-6
-    inside = np.linalg.norm(xy - xy[c], axis=1) <= radius
+    return np.asarray(np.linalg.norm(xy - xy[c], axis=1) <= radius)
+
+
+def _hop_ball(
+    pre: Presolved, xy: NDArray[np.float64], best: NDArray[np.int64], c: int, k: int
+) -> NDArray[np.int64]:
+    """The ``k`` standpoints of ``best`` nearest to ``c`` by hops in ``G[best]`` (ties by
+    distance; standpoints not reached come last, by distance)."""
+    induced = pre.graph()[best][:, best]
+    start = int(np.searchsorted(best, c))
+    hops = shortest_path(induced, unweighted=True, indices=start, directed=False)
+    dist = np.linalg.norm(xy[best] - xy[c], axis=1)
+    order = np.lexsort((dist, hops))
+    return best[order[: min(k, len(best))]]
+
+
+def _voronoi(
+    xy: NDArray[np.float64], best: NDArray[np.int64], freed: NDArray[np.int64]
+) -> NDArray[np.bool_]:
+    """Candidates whose nearest standpoint of ``best`` is in ``freed`` (plus ``freed``)."""
+    tree = cKDTree(xy[best])
+    nearest = best[tree.query(xy, k=1)[1]]
+    inside = np.isin(nearest, freed)
+    inside[freed] = True
+    return np.asarray(inside)
+
+
+def _step(
+    pre: Presolved,
+    inside: NDArray[np.bool_],
+    best: NDArray[np.int64],
+    s: LnsSettings,
+) -> tuple[NDArray[np.int64] | None, bool, float]:
+    """One LNS step freeing the candidates ``inside``: (new solution or None, proven optimal,
+    seconds)."""
+    t = time.perf_counter()
     fixed = best[~inside[best]]
     sub = _sub_problem(pre, fixed, np.flatnonzero(inside))
     if sub.cover.shape[1] == 0:
@@ -148,6 +258,46 @@ def _step(
     return got, out.optimal, time.perf_counter() - t
 
 
+def _adapt(k: int, optimal: bool, secs: float) -> tuple[int, bool]:
+    """The next region size: grow after a fast proven step, shrink after a timed-out one."""
+    _, k_min, k_max = LNS_K
+    if optimal and secs < LNS_FAST_S and k < k_max:
+        return k + 1, True
+    if not optimal and k > k_min:
+        return k - 1, False
+    return k, False
+
+
+class _Centres:
+    """Centres of the LNS steps: the standpoints in a shuffled order, the relays likewise
+    (each list refilled from the current incumbent when it runs out or the incumbent shrank)."""
+
+    def __init__(self, pre: Presolved, xy: NDArray[np.float64], seed: int) -> None:
+        self.pre, self.xy = pre, xy
+        self.rng = np.random.default_rng(seed)
+        self.todo: dict[str, list[int]] = {"disc": [], "relay": []}
+
+    def reset(self) -> None:
+        self.todo = {"disc": [], "relay": []}
+
+    def region(
+        self, kind: str, best: NDArray[np.int64], k: int
+    ) -> tuple[str, NDArray[np.bool_]] | None:
+        """(kind used, candidates freed), or ``None`` if the centre drawn left the incumbent."""
+        if kind == "relay" and not self.todo["relay"]:
+            self.todo["relay"] = list(self.rng.permutation(relay_standpoints(self.pre, best)))
+        if kind != "relay" or not self.todo["relay"]:
+            kind = "disc"  # no relays: a disc instead
+            if not self.todo["disc"]:
+                self.todo["disc"] = list(self.rng.permutation(best))
+        c = int(self.todo[kind].pop())
+        if c not in best:
+            return None
+        if kind == "relay":
+            return kind, _voronoi(self.xy, best, _hop_ball(self.pre, self.xy, best, c, k))
+        return kind, _disc(self.xy, best, c, k)
+
+
 def improve_by_lns(
     pre: Presolved, xy: NDArray[np.float64], start: NDArray[np.int64], s: LnsSettings
 ) -> LnsResult:
@@ -163,33 +313,56 @@ def improve_by_lns(
         A connected cover (local indices).
     s : LnsSettings
     """
-    rng = np.random.default_rng(s.seed)
     best = np.sort(np.asarray(start, np.int64))
-    k, k_min, k_max = LNS_K
-    steps = gains = 0
-    centres: list[int] = []
+    k = LNS_K[0]
+    steps = gains = moved = 0
+    kinds: dict[str, int] = {}
+    centres = _Centres(pre, xy, s.seed)
+    arrays = MoveArrays.of(pre) if s.exchanges else None
     idle = 0  # centres tried since the last gain at the current k
-    while deadline_left(s.deadline) > 0.05 and not (s.should_stop and s.should_stop()):
-        if not centres:
-            centres = list(rng.permutation(best))
-        c = int(centres.pop())
-        if c not in best:
+
+    def exchange(chosen: NDArray[np.int64]) -> NDArray[np.int64]:
+        nonlocal moved
+        if arrays is None:
+            return chosen
+        res = improve_by_exchanges(
+            arrays,
+            chosen,
+            deadline=min(s.deadline, time.perf_counter() + EXCHANGE_S),
+            seed=s.seed + steps,
+        )
+        moved += res.two_for_one + res.three_for_two
+        return res.chosen
+
+    def stop() -> bool:
+        return deadline_left(s.deadline) <= 0.05 or bool(s.should_stop and s.should_stop())
+
+    got = exchange(best)
+    if len(got) < len(best):
+        best, gains = got, gains + 1
+        if s.on_improve is not None:
+            s.on_improve(best)
+    while not stop():
+        drawn = centres.region(s.neighbourhoods[steps % len(s.neighbourhoods)], best, k)
+        if drawn is None:
             continue
-        got, optimal, secs = _step(pre, xy, best, c, k, s)
+        kind, inside = drawn
+        new, optimal, secs = _step(pre, inside, best, s)
         steps += 1
-        if got is not None and len(got) < len(best):
-            best, idle, gains = np.sort(got), 0, gains + 1
-            centres = []
+        kinds[kind] = kinds.get(kind, 0) + 1
+        if new is not None and len(new) <= len(best) and not np.array_equal(np.sort(new), best):
+            new = exchange(np.sort(new))  # a different plan: the moves may apply now
+        if new is not None and len(new) < len(best):
+            best, idle, gains = np.sort(new), 0, gains + 1
+            centres.reset()
             if s.on_improve is not None:
                 s.on_improve(best)
         else:
-            if got is not None and len(got) == len(best):
-                best = np.sort(got)
+            if new is not None and len(new) == len(best):
+                best = np.sort(new)
             idle += 1
-        if optimal and secs < LNS_FAST_S and k < k_max:
-            k, idle = min(k_max, k + 1), 0
-        elif not optimal and k > k_min:
-            k = max(k_min, k - 1)
-        if idle > len(best) and k >= min(k_max, len(best)):
+        k, grew = _adapt(k, optimal, secs)
+        idle = 0 if grew else idle
+        if idle > len(best) * len(s.neighbourhoods) and k >= min(LNS_K[2], len(best)):
             break
-    return LnsResult(best, steps, gains)
+    return LnsResult(best, steps, gains, moved, kinds)
