@@ -20,7 +20,13 @@ from test_network import exhaustive_optimum, random_problem
 from planner.network.check import check_solution
 from planner.network.connectivity import analyse_connectivity
 from planner.network.greedy import is_connected
-from planner.network.lns import LnsSettings, improve_by_lns, relay_standpoints, warm_start
+from planner.network.lns import (
+    LnsSettings,
+    _sub_problem,
+    improve_by_lns,
+    relay_standpoints,
+    warm_start,
+)
 from planner.network.moves import MoveArrays, improve_by_exchanges
 from planner.network.presolve import Presolved, presolve
 from planner.network.problem import CoverProblem, problem_from_matrix
@@ -190,3 +196,42 @@ def test_lns_with_moves_and_relay_centres_stays_valid(seed: int) -> None:
     opt = exhaustive_optimum(problem, connectivity=True)
     assert opt is not None and len(res.chosen) >= opt
     assert res.steps == sum(res.kinds.values())
+
+
+def _sub_optimum(sub: Presolved) -> int | None:
+    """Fewest rows of a sub-problem (forced rows in, every piece scanned, connected graph),
+    by enumeration."""
+    m = sub.n_candidates
+    forced = set(np.flatnonzero(sub.forced).tolist())
+    free = [i for i in range(m) if i not in forced]
+    cover = sub.cover.toarray()
+    for extra in range(len(free) + 1):
+        for combo in itertools.combinations(free, extra):
+            rows = np.array(sorted(forced | set(combo)), np.int64)
+            if len(rows) == 0:
+                continue
+            if cover[rows].any(axis=0).all() and is_connected(sub.graph(), rows):
+                return len(rows)
+    return None
+
+
+def test_dominance_in_a_sub_problem_keeps_its_optimum() -> None:
+    """Dropping dominated free candidates (P7 with the fixed standpoints forced) leaves the
+    sub-problem's optimum unchanged and keeps the protected rows; on these instances it
+    drops something (38 candidates over the 10 usable seeds when written)."""
+    dropped = 0
+    for seed in range(60):
+        problem = random_problem(seed, n_cand=11, n_pieces=18)
+        start = _start(problem)
+        if start is None or len(start) < 3:
+            continue
+        pre = _unreduced(problem)
+        rng = np.random.default_rng(seed)
+        fixed = np.sort(rng.choice(start, int(rng.integers(1, len(start))), replace=False))
+        free = np.setdiff1d(np.arange(pre.n_candidates), fixed)
+        full = _sub_problem(pre, fixed, free)
+        reduced = _sub_problem(pre, fixed, free, keep=fixed)
+        assert np.all(np.isin(fixed, reduced.rows))
+        assert _sub_optimum(reduced) == _sub_optimum(full), seed
+        dropped += full.n_candidates - reduced.n_candidates
+    assert dropped > 0

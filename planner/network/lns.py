@@ -49,7 +49,7 @@ from planner.errors import ParameterError
 from planner.network.greedy import best_connected_heuristic, cover_then_repair, improve_connected
 from planner.network.lp import build_cuts_model
 from planner.network.moves import MoveArrays, improve_by_exchanges
-from planner.network.presolve import Presolved
+from planner.network.presolve import Presolved, _graph_dominance
 from planner.network.scip import MilpSettings, deadline_left, solve_milp
 
 #: Repairs the local search of the warm start may try (drop one standpoint, repair, prune).
@@ -118,6 +118,10 @@ class LnsSettings:
         Kinds of region freed, used in turn (:data:`NEIGHBOURHOOD_KINDS`; module docstring).
     exchanges : bool
         Run the exchange moves of :mod:`planner.network.moves` on the incumbent.
+    reduce : bool
+        Drop dominated free candidates from each sub-problem (exact; ``_sub_problem``). Off
+        by default: on the block at 30 m it cut the sub-problems from 669 to 526 candidates on
+        average but not the time per step (0.42 against 0.45 steps per second).
     """
 
     deadline: float
@@ -127,6 +131,7 @@ class LnsSettings:
     on_improve: Callable[[NDArray[np.int64]], None] | None = None
     neighbourhoods: tuple[str, ...] = field(default=NEIGHBOURHOODS)
     exchanges: bool = True
+    reduce: bool = False
 
     def __post_init__(self) -> None:
         bad = set(self.neighbourhoods) - set(NEIGHBOURHOOD_KINDS)
@@ -173,21 +178,44 @@ def relay_standpoints(pre: Presolved, chosen: NDArray[np.int64]) -> NDArray[np.i
     return chosen[(own == 0) & ~pre.forced[chosen]]
 
 
-def _sub_problem(pre: Presolved, fixed: NDArray[np.int64], free: NDArray[np.int64]) -> Presolved:
-    """The problem with ``fixed`` forced and only ``free`` (and ``fixed``) as candidates."""
+def _sub_problem(
+    pre: Presolved,
+    fixed: NDArray[np.int64],
+    free: NDArray[np.int64],
+    keep: NDArray[np.int64] | None = None,
+) -> Presolved:
+    """The problem with ``fixed`` forced and only ``free`` (and ``fixed``) as candidates.
+
+    With ``keep`` (local indices never to drop: the incumbent, so the hint stays feasible),
+    the free candidates dominated in the sub-problem are dropped (rule P7 of
+    :mod:`planner.network.presolve` on the sub-problem: ``T_u ⊆ T_v`` on the targets the fixed
+    standpoints leave, ``N(u) ⊆ N[v]`` in the sub-problem's graph, which holds the fixed
+    standpoints too). Exact for the sub-problem: P7's proof allows any forced set, so a
+    candidate that is the only link to a fixed standpoint is kept (a witness must be adjacent
+    to that standpoint as well); the rows in ``keep`` are treated as forced by the rule only,
+    which keeps them and lets them serve as witnesses.
+    """
     sub = np.union1d(fixed, free)
     forced = pre.forced[sub] | np.isin(sub, fixed)
     cover = pre.cover[sub]
     covered = np.zeros(cover.shape[1], bool)
     covered[cover[np.flatnonzero(forced)].indices] = True
     cols = np.flatnonzero(~covered)
+    cover = cover[:, cols].tocsr()
+    adjacency = pre.graph()[sub][:, sub].tocsr()
+    if keep is not None and len(cols):
+        adjacency.sort_indices()
+        drop = _graph_dominance(cover, adjacency, forced | np.isin(sub, keep))
+        if drop.any():
+            sub, forced, cover = sub[~drop], forced[~drop], cover[~drop]
+            adjacency = adjacency[~drop][:, ~drop].tocsr()
     return Presolved(
         rows=sub,
         forced=forced,
         targets=pre.targets[cols],
-        cover=cover[:, cols].tocsr(),
+        cover=cover,
         weight_m=pre.weight_m[cols],
-        adjacency=pre.graph()[sub][:, sub].tocsr(),
+        adjacency=adjacency,
         connectivity=True,
         stats={},
         excess=None if pre.excess is None else pre.excess.restrict(sub),  # (12) still holds
@@ -235,7 +263,7 @@ def _step(
     seconds)."""
     t = time.perf_counter()
     fixed = best[~inside[best]]
-    sub = _sub_problem(pre, fixed, np.flatnonzero(inside))
+    sub = _sub_problem(pre, fixed, np.flatnonzero(inside), best if s.reduce else None)
     if sub.cover.shape[1] == 0:
         return None, True, 0.0
     limit = min(LNS_STEP_S, deadline_left(s.deadline))
