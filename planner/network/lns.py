@@ -30,8 +30,8 @@ Each sub-problem is the connected cover problem with the fixed standpoints force
 neighbourhood shape keeps the argument above (``S`` is a connected cover, ``|S| <= |I|``).
 
 Before the first step and after every step that changed ``I``, the exchange moves of
-:mod:`planner.network.moves` (2-for-1, 3-for-2) run on ``I`` (a few milliseconds to a fraction
-of a second; ``LnsSettings.exchanges``).
+:mod:`planner.network.moves` (2-for-1, 3-for-2) run on ``I`` (at most ``EXCHANGE_S``; one
+complete search took 0.4-0.6 s on the block with 28-42 standpoints; ``LnsSettings.exchanges``).
 """
 
 from __future__ import annotations
