@@ -100,7 +100,7 @@ def test_a_script_without_a_main_guard_runs_once(tmp_path: Path) -> None:
         "from test_network import _sample_problem\n"
         "from planner.network.milp import NetworkOptions, solve_network\n"
         "milp.LNS_MIN_CANDIDATES = 1\n"
-        "milp.PROBE_MAX_S = 0.2\n"
+        "milp.PROBE_BESIDE_MAX_S = 0.2\n"
         "p = _sample_problem('block', grid_step_m=4.0, min_overlap_m=15.0)\n"
         "r = solve_network(p, NetworkOptions(time_limit_s=8))\n"
         "print(r.model_size.get('lns_process'), r.objective)\n"
@@ -118,6 +118,7 @@ def test_solve_with_the_worker_matches_exhaustive_search(
     seed: int, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     monkeypatch.setattr(milp, "LNS_MIN_CANDIDATES", 1)  # every problem "gets the LNS"
+    monkeypatch.setattr(milp, "PROBE_SHARE", 0.0)  # no probe: the worker must start
     monkeypatch.setattr(lw, "usable_cpus", lambda: 2)
     problem = _far_above(seed)
     expected = exhaustive_optimum(problem, connectivity=True)
@@ -125,8 +126,7 @@ def test_solve_with_the_worker_matches_exhaustive_search(
     res = solve_network(problem, NetworkOptions(time_limit_s=30))
     assert res.status == "optimal" and res.objective == expected == res.bound
     assert check_solution(problem, res.chosen) == []
-    size = res.model_size
-    assert size["lns_process"] is True and "probe_s" not in size  # beside the MILP: no probe
+    assert res.model_size["lns_process"] is True  # no probe: it started, then was ended
     # proven: the worker is killed, not waited for (its start-up alone takes 1-3 s)
     assert time.perf_counter() - t < lw.JOIN_S
 
@@ -147,7 +147,7 @@ def test_worker_runs_beside_the_milp_and_the_plan_is_valid(
     block15: CoverProblem, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     monkeypatch.setattr(milp, "LNS_MIN_CANDIDATES", 1)
-    monkeypatch.setattr(milp, "PROBE_MAX_S", 0.2)  # too short to prove anything here
+    monkeypatch.setattr(milp, "PROBE_BESIDE_MAX_S", 0.2)  # too short to prove anything here
     monkeypatch.setattr(lw, "usable_cpus", lambda: 2)
     res = solve_network(block15, NetworkOptions(time_limit_s=10))
     size = res.model_size
@@ -161,6 +161,7 @@ def test_one_cpu_or_the_option_off_runs_the_lns_before_the_milp(
 ) -> None:
     monkeypatch.setattr(milp, "LNS_MIN_CANDIDATES", 1)
     monkeypatch.setattr(milp, "PROBE_MAX_S", 0.2)
+    monkeypatch.setattr(milp, "PROBE_BESIDE_MAX_S", 0.2)
 
     def no_worker(*_args: object, **_kwargs: object) -> None:
         raise AssertionError("no second process on one CPU or with lns_process=False")
@@ -178,6 +179,7 @@ def test_one_cpu_or_the_option_off_runs_the_lns_before_the_milp(
 def test_stop_ends_the_worker_too(block15: CoverProblem, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(milp, "LNS_MIN_CANDIDATES", 1)
     monkeypatch.setattr(milp, "PROBE_MAX_S", 0.2)
+    monkeypatch.setattr(milp, "PROBE_BESIDE_MAX_S", 0.2)
     monkeypatch.setattr(lw, "usable_cpus", lambda: 2)
     started: list[LnsWorker] = []
     real = milp.LnsWorker
@@ -197,3 +199,23 @@ def test_stop_ends_the_worker_too(block15: CoverProblem, monkeypatch: pytest.Mon
     assert check_solution(block15, res.chosen) == []
     for w in started:
         assert w._proc.returncode is not None
+
+
+def test_a_child_that_dies_at_start_up_leaves_the_solve_unharmed(
+    block15: CoverProblem, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(lw, "_CHILD", "import sys; sys.exit(3)")
+    pre = _presolved(block15)
+    worker = LnsWorker(
+        pre, block15.xy[pre.rows], _component_start(block15, pre), seconds=60.0, seed=0,
+        neighbour_rows=True,
+    )  # fmt: skip
+    t = time.perf_counter()
+    plans, summary = worker.finish()
+    assert time.perf_counter() - t < lw.JOIN_S
+    assert plans == [] and summary.steps is None
+    monkeypatch.setattr(milp, "LNS_MIN_CANDIDATES", 1)
+    monkeypatch.setattr(lw, "usable_cpus", lambda: 2)
+    res = solve_network(block15, NetworkOptions(time_limit_s=6))
+    assert check_solution(block15, res.chosen) == []
+    assert res.model_size["lns_process"] is True and res.model_size["lns_steps"] is None

@@ -12,17 +12,18 @@ Input is a :class:`~planner.network.problem.CoverProblem`; :func:`solve_network`
 3. presolve (:mod:`planner.network.presolve`, exact: rules P1-P8; stops between rounds at the
    deadline, which is still exact);
 4. warm start (:func:`planner.network.lns.warm_start`); on problems that get the LNS (stage 5)
-   before the MILP (not beside it) a first short run of the MILP of stage 6 (the *probe*:
-   ``PROBE_SHARE`` of the remaining time, at most ``PROBE_MAX_S``), which ends the call where
-   it proves the optimum and else leaves its plan and dual bound; with connectivity, the lower bound
-   of the plain cover (:func:`planner.network.bounds.cover_bound`), so ``bound`` is never below
-   the plain-cover optimum (or its dual bound) once that solve has run; it is skipped when a
-   feasible solution of that relaxation (:func:`planner.network.bounds.cover_upper`) is no
-   larger than the bound already proven (the probe's, on large sites): it could not raise it;
+   a first short run of the MILP of stage 6 (the *probe*: ``PROBE_SHARE`` of the remaining
+   time, at most ``PROBE_MAX_S``, or ``PROBE_BESIDE_MAX_S`` with the LNS in a second
+   process), which ends the call where it proves the optimum and else leaves its plan and dual
+   bound; with connectivity, the lower bound of the plain cover
+   (:func:`planner.network.bounds.cover_bound`), so ``bound`` is never below the plain-cover
+   optimum (or its dual bound) once that solve has run; it is skipped when a feasible solution
+   of that relaxation (:func:`planner.network.bounds.cover_upper`) is no larger than the bound
+   already proven (the probe's, on large sites): it could not raise it;
 5. with connectivity on large reduced problems (``LNS_MIN_CANDIDATES``), large-neighbourhood
    search around the incumbent (:func:`planner.network.lns.improve_by_lns`): with
    ``NetworkOptions.lns_process`` on a machine with two or more CPUs in a second process
-   (:mod:`planner.network.lns_worker`) started after the warm start and running beside the
+   (:mod:`planner.network.lns_worker`) started after the probe and running beside the
    plain-cover bound and the MILP until the deadline (its plans are taken in every SCIP
    callback; a plan meeting the bound ends the MILP), else before the MILP for a share
    ``LNS_SHARE`` of the remaining time;
@@ -192,6 +193,9 @@ LNS_MIN_CANDIDATES = 1000
 PROBE_SHARE = 0.25
 #: Longest probe, seconds.
 PROBE_MAX_S = 10.0
+#: Longest probe with the LNS in a second process (nothing waits for the LNS then; the campus,
+#: proven by the probe in ~2 s, needs it; elsewhere its root work is redone by the MILP).
+PROBE_BESIDE_MAX_S = 5.0
 #: Below this many seconds left, a SCIP stage is skipped rather than started.
 MIN_STAGE_S = 0.05
 
@@ -529,10 +533,11 @@ def _solve_reduced(run: _Run, pre: Presolved) -> None:
     lean = pre if run.o.excess_cut == "model" else dataclasses.replace(pre, excess=None)
     lns = run.conn and run.o.lns and pre.n_candidates >= LNS_MIN_CANDIDATES and len(start) > 0
     beside = lns and run.o.lns_process and can_run_beside()
-    if lns and not beside and not run.over():
-        # probe: the MILP may prove the optimum before the LNS is needed (with the LNS beside
-        # the MILP nothing waits for it, so there is no probe)
-        probe = min(PROBE_MAX_S, run.left() * PROBE_SHARE)
+    if lns and not run.over():
+        # probe: the MILP may prove the optimum before the plain-cover bound and the LNS are
+        # needed (no process is started then); with the LNS process to come it is shorter
+        cap = PROBE_BESIDE_MAX_S if beside else PROBE_MAX_S
+        probe = min(cap, run.left() * PROBE_SHARE)
         _milp_stage(run, lean, start, neighbour_rows, limit_s=probe, stage="probe")
         start = _or(run.local(pre), start)
     worker = None
