@@ -214,6 +214,7 @@ def test_a_child_that_dies_at_start_up_leaves_the_solve_unharmed(
     plans, summary = worker.finish()
     assert time.perf_counter() - t < lw.JOIN_S
     assert plans == [] and summary.steps is None
+    assert not Path(worker._path).exists()  # the job file it never read is gone too
     monkeypatch.setattr(milp, "LNS_MIN_CANDIDATES", 1)
     monkeypatch.setattr(lw, "usable_cpus", lambda: 2)
     res = solve_network(block15, NetworkOptions(time_limit_s=6))

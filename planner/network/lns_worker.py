@@ -118,6 +118,7 @@ class LnsWorker:
             pickle.dump(job, f, protocol=pickle.HIGHEST_PROTOCOL)
         env = dict(os.environ)
         env["PYTHONPATH"] = os.pathsep.join(p for p in (str(_ROOT), env.get("PYTHONPATH", "")) if p)
+        self._path = path
         self._messages: queue.Queue = queue.Queue()
         self._summary = WorkerSummary(None, None)
         try:
@@ -167,6 +168,10 @@ class LnsWorker:
             self._proc.kill()
             self._proc.wait()
         self._reader.join(JOIN_S)
+        try:
+            os.unlink(self._path)  # the child deletes it once read; not if it died before
+        except FileNotFoundError:
+            pass
         return self.poll(), self._summary
 
 
