@@ -236,9 +236,8 @@ def _instances() -> list[CoverProblem]:
     return _validity_instances() + [strip_problem(s) for s in FAR_SEEDS[:4]]
 
 
-@pytest.mark.parametrize("mode", ["bound", "model"])
-@pytest.mark.parametrize("k", range(14))
-def test_optimum_and_bounds_match_exhaustive_search_with_the_row(k: int, mode: str) -> None:
+def _instance(k: int) -> tuple[CoverProblem, int]:
+    """Instance ``k`` of :func:`_instances` and its connected optimum (skips when absent)."""
     instances = _instances()
     if k >= len(instances):
         pytest.skip("fewer instances")
@@ -246,6 +245,13 @@ def test_optimum_and_bounds_match_exhaustive_search_with_the_row(k: int, mode: s
     expected = exhaustive_optimum(problem, connectivity=True)
     if expected is None:
         pytest.skip("the pin makes it infeasible")
+    return problem, expected
+
+
+@pytest.mark.parametrize("mode", ["bound", "model"])
+@pytest.mark.parametrize("k", range(14))
+def test_optimum_and_bounds_match_exhaustive_search_with_the_row(k: int, mode: str) -> None:
+    problem, expected = _instance(k)
     res = solve_network(problem, NetworkOptions(time_limit_s=30, excess_cut=mode))
     assert res.status == "optimal" and res.objective == expected == res.bound
     size = res.model_size
@@ -258,13 +264,7 @@ def test_optimum_and_bounds_match_exhaustive_search_with_the_row(k: int, mode: s
 @pytest.mark.parametrize("k", range(14))
 def test_cover_upper_and_a_stalled_cover_bound_bracket_the_relaxation(k: int) -> None:
     """``cover_upper`` >= the relaxation's optimum >= the bound of a solve stopped at once."""
-    instances = _instances()
-    if k >= len(instances):
-        pytest.skip("fewer instances")
-    problem = instances[k]
-    expected = exhaustive_optimum(problem, connectivity=True)
-    if expected is None:
-        pytest.skip("the pin makes it infeasible")
+    problem, expected = _instance(k)
     pre = _presolved(problem)
     pre = dataclasses.replace(pre, excess=excess_row(problem, pre))
     hint = np.zeros(0, np.int64)

@@ -33,17 +33,19 @@ def block15() -> CoverProblem:
     return _sample_problem("block", grid_step_m=4.0, min_overlap_m=15.0)
 
 
-def _component_start(problem: CoverProblem, pre) -> np.ndarray:
-    """A deliberately poor connected cover: every candidate of the reduced problem."""
-    chosen = np.arange(pre.n_candidates, dtype=np.int64)
-    assert check_solution(problem, pre.rows[chosen]) == []
-    return chosen
+def _worker(problem: CoverProblem, *, seconds: float, seed: int = 0):
+    """A worker from a deliberately poor connected cover: every reduced candidate."""
+    pre = _presolved(problem)
+    start = np.arange(pre.n_candidates, dtype=np.int64)
+    assert check_solution(problem, pre.rows[start]) == []
+    worker = LnsWorker(
+        pre, problem.xy[pre.rows], start, seconds=seconds, seed=seed, neighbour_rows=True
+    )
+    return worker, pre, start
 
 
 def test_worker_sends_shrinking_connected_covers_and_ends(block15: CoverProblem) -> None:
-    pre = _presolved(block15)
-    start = _component_start(block15, pre)
-    worker = LnsWorker(pre, block15.xy[pre.rows], start, seconds=8.0, seed=0, neighbour_rows=True)
+    worker, pre, start = _worker(block15, seconds=8.0)
     plans = []
     t = time.perf_counter()
     while time.perf_counter() - t < 6.0:
@@ -63,11 +65,7 @@ def test_worker_sends_shrinking_connected_covers_and_ends(block15: CoverProblem)
 
 
 def test_worker_ends_at_once_when_asked(block15: CoverProblem) -> None:
-    pre = _presolved(block15)
-    worker = LnsWorker(
-        pre, block15.xy[pre.rows], _component_start(block15, pre), seconds=120.0, seed=1,
-        neighbour_rows=True,
-    )  # fmt: skip
+    worker, _pre, _start = _worker(block15, seconds=120.0, seed=1)
     time.sleep(3.0)
     t = time.perf_counter()
     _plans, _summary = worker.finish()
@@ -76,11 +74,7 @@ def test_worker_ends_at_once_when_asked(block15: CoverProblem) -> None:
 
 
 def test_worker_keeps_to_its_deadline(block15: CoverProblem) -> None:
-    pre = _presolved(block15)
-    worker = LnsWorker(
-        pre, block15.xy[pre.rows], _component_start(block15, pre), seconds=4.0, seed=2,
-        neighbour_rows=True,
-    )  # fmt: skip
+    worker, _pre, _start = _worker(block15, seconds=4.0, seed=2)
     try:
         worker._proc.wait(4.0 + 10.0)  # start-up, one sub-MILP step past the deadline at most
     finally:
@@ -132,11 +126,7 @@ def test_solve_with_the_worker_matches_exhaustive_search(
 
 
 def test_finish_without_waiting_kills_at_once(block15: CoverProblem) -> None:
-    pre = _presolved(block15)
-    worker = LnsWorker(
-        pre, block15.xy[pre.rows], _component_start(block15, pre), seconds=120.0, seed=3,
-        neighbour_rows=True,
-    )  # fmt: skip
+    worker, _pre, _start = _worker(block15, seconds=120.0, seed=3)
     t = time.perf_counter()
     _plans, _summary = worker.finish(wait=False)
     assert time.perf_counter() - t < 1.5
@@ -205,11 +195,7 @@ def test_a_child_that_dies_at_start_up_leaves_the_solve_unharmed(
     block15: CoverProblem, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     monkeypatch.setattr(lw, "_CHILD", "import sys; sys.exit(3)")
-    pre = _presolved(block15)
-    worker = LnsWorker(
-        pre, block15.xy[pre.rows], _component_start(block15, pre), seconds=60.0, seed=0,
-        neighbour_rows=True,
-    )  # fmt: skip
+    worker, _pre, _start = _worker(block15, seconds=60.0, seed=0)
     t = time.perf_counter()
     plans, summary = worker.finish()
     assert time.perf_counter() - t < lw.JOIN_S
