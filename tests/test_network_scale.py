@@ -389,6 +389,23 @@ def test_first_sigint_during_the_solve_stops_at_once(tmp_path: Path) -> None:
     assert rc == 130, "".join(lines) + proc.stderr.read()
     assert time.perf_counter() - t < 10
     assert not out.exists()
+    time.sleep(1.0)
+    assert _lns_children() == [], "the LNS process outlived the Ctrl-C"
+
+
+def _lns_children() -> list[int]:
+    """Running LNS worker processes (planner.network.lns_worker's children), by pid."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            cmd = (entry / "cmdline").read_bytes()
+        except OSError:
+            continue
+        if b"lns_worker import _child" in cmd:
+            found.append(int(entry.name))
+    return found
 
 
 def test_make_plan_passes_progress_and_stop_through() -> None:

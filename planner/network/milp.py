@@ -551,9 +551,13 @@ def _solve_reduced(run: _Run, pre: Presolved) -> None:
             start = _or(run.local(pre), start)
         if not run.over():
             _milp_stage(run, lean, start, neighbour_rows)
-    finally:
+    except BaseException:  # Ctrl-C or an error: end the child at once, keep nothing of it
         if worker is not None:
-            _finish_lns_process(run, lean, worker)
+            run.beside = None
+            worker.finish(wait=False)
+        raise
+    if worker is not None:
+        _finish_lns_process(run, lean, worker)
 
 
 def _start_lns_process(
