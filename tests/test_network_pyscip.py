@@ -10,7 +10,6 @@ must never cut off or fix away a connected cover, in particular never an optimum
 
 from __future__ import annotations
 
-import itertools
 import sys
 from pathlib import Path
 
@@ -29,7 +28,8 @@ from pyscip_connected import (
     propagate_connected,
     solve_pyscip,
 )
-from test_network import bitmasks, exhaustive_optimum, random_problem
+from test_network import exhaustive_optimum, random_problem
+from test_network_bounds import connected_cover_masks
 
 from planner.network.check import check_solution
 from planner.network.connectivity import analyse_connectivity, overlap_adjacency
@@ -121,32 +121,6 @@ def test_relay_chains_need_relays() -> None:
     assert np.mean(gaps) >= 1.0
 
 
-def _connected_covers(problem: CoverProblem) -> list[int]:
-    """Every connected cover as a bit mask (pinned nodes included)."""
-    cover, full, nb, pins = bitmasks(problem)
-    n = problem.n_candidates
-    out = []
-    for k in range(1, n + 1):
-        for combo in itertools.combinations(range(n), k):
-            mask = sum(1 << i for i in combo)
-            got = 0
-            for i in combo:
-                got |= cover[i]
-            if got != full or mask & pins != pins:
-                continue
-            seen = frontier = mask & -mask
-            while frontier:
-                new = 0
-                for i in range(n):
-                    if frontier >> i & 1:
-                        new |= nb[i]
-                frontier = new & mask & ~seen
-                seen |= frontier
-            if seen == mask:
-                out.append(mask)
-    return out
-
-
 def _check_propagation(seed: int, relay: bool, p_zero: float, p_one: float) -> str:
     """Propagate under random bounds and compare with every connected cover within them;
     returns what the rules did (``"cutoff"``, ``"reduced"`` or ``"nothing"``)."""
@@ -155,11 +129,12 @@ def _check_propagation(seed: int, relay: bool, p_zero: float, p_one: float) -> s
     rng = np.random.default_rng(seed + 1)
     alive = rng.random(n) >= p_zero
     one = alive & (rng.random(n) < p_one)
-    covers = [
-        np.array([c >> i & 1 for i in range(n)], bool)
-        for c in _connected_covers(problem)
-        if all((c >> i & 1) <= alive[i] and (c >> i & 1) >= one[i] for i in range(n))
-    ]
+    covers = []
+    for rows in connected_cover_masks(problem):  # every connected cover, by enumeration
+        chosen = np.zeros(n, bool)
+        chosen[rows] = True
+        if (chosen <= alive).all() and (chosen >= one).all():
+            covers.append(chosen)
     scanners = sp.csr_matrix(problem.scan, dtype=bool)[:, problem.targets].T.tocsr()
     code, fix0, fix1 = propagate_connected(overlap_adjacency(problem), scanners, alive, one)
     if code == PROP_CUTOFF:
