@@ -46,7 +46,12 @@ from scipy.sparse.csgraph import shortest_path
 from scipy.spatial import cKDTree
 
 from planner.errors import ParameterError
-from planner.network.greedy import best_connected_heuristic, cover_then_repair, improve_connected
+from planner.network.greedy import (
+    _covered_counts,
+    best_connected_heuristic,
+    cover_then_repair,
+    improve_connected,
+)
 from planner.network.lp import build_cuts_model
 from planner.network.moves import MoveArrays, improve_by_exchanges
 from planner.network.presolve import Presolved, _graph_dominance
@@ -170,8 +175,7 @@ def relay_standpoints(pre: Presolved, chosen: NDArray[np.int64]) -> NDArray[np.i
     """
     chosen = np.unique(np.asarray(chosen, np.int64))
     sub = pre.cover[chosen]
-    counts = np.zeros(pre.cover.shape[1], np.int64)
-    np.add.at(counts, sub.indices, 1)
+    counts = _covered_counts(pre.cover, chosen)
     own = np.add.reduceat(
         np.r_[(counts[sub.indices] == 1).astype(np.int64), 0], sub.indptr[:-1]
     ) * (np.diff(sub.indptr) > 0)

@@ -31,9 +31,9 @@ from numpy.typing import NDArray
 from ortools.math_opt.python import mathopt
 from ortools.math_opt.solvers.gscip import gscip_pb2
 from ortools.util.python.solve_interrupter import SolveInterrupter
-from scipy.sparse.csgraph import connected_components
 
 from planner.errors import SolverError
+from planner.network.greedy import is_connected
 from planner.network.lp import BuiltModel
 from planner.network.presolve import Presolved
 from planner.network.separation import (
@@ -187,10 +187,9 @@ class _Separator:
         x[chosen] = 1.0
         if np.any(self.scanners @ x < 0.5):
             return False
-        if self.graph is None or not self.s.separator_cuts or len(chosen) <= 1:
+        if self.graph is None or not self.s.separator_cuts:
             return True  # no connectivity, or the flow model's own rows hold it
-        n_comp, _ = connected_components(self.graph.adj[chosen][:, chosen], directed=False)
-        return n_comp == 1
+        return is_connected(self.graph.adj, chosen)
 
     def _add(self, result: mathopt.CallbackResult, expr, integral: bool, kind: str) -> None:
         if integral:
