@@ -28,6 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
+from ortools.math_opt import callback_pb2
 from ortools.math_opt.python import mathopt
 from ortools.math_opt.solvers.gscip import gscip_pb2
 from ortools.util.python.solve_interrupter import SolveInterrupter
@@ -116,11 +117,58 @@ class MilpOutcome:
     counters: dict[str, int]
 
 
+class _Rows(mathopt.CallbackResult):
+    """A callback result whose rows are kept as index arrays and written straight to the proto.
+
+    MathOpt's ``add_lazy_constraint``/``add_user_cut`` build each row as a Python linear
+    expression and normalise it term by term: on the campus at 45 m that took 7 of the 16 s of
+    a SCIP solve (1821 rows of ~500 terms: the neighbour rows (5) and cover rows (2) are dense).
+    Here a row is two index arrays, summed and sorted with numpy, and :meth:`to_proto` (what
+    MathOpt calls on the result) appends them to the
+    ``CallbackResultProto`` it builds for the other fields; the rows are the same
+    (``tests/test_network_scip.py`` compares both protos).
+    """
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.rows: list[tuple[NDArray[np.int64], NDArray[np.float64], float, float, bool]] = []
+
+    def add_row(
+        self,
+        ids: NDArray[np.int64],
+        plus: NDArray[np.integer],
+        minus: NDArray[np.integer],
+        bounds: tuple[float, float],
+        *,
+        lazy: bool,
+    ) -> None:
+        """``lb <= Σ_{i∈plus} x_i − Σ_{i∈minus} x_i <= ub`` with ``x_i`` the variable of id
+        ``ids[i]`` (repeated indices add up, zero coefficients are dropped)."""
+        var = np.concatenate((ids[np.asarray(plus, np.int64)], ids[np.asarray(minus, np.int64)]))
+        coef = np.concatenate((np.ones(len(plus)), -np.ones(len(minus))))
+        uniq, inv = np.unique(var, return_inverse=True)  # sorted ids, as the proto needs
+        vals = np.bincount(inv, weights=coef, minlength=len(uniq))
+        keep = vals != 0
+        self.rows.append((uniq[keep], vals[keep], bounds[0], bounds[1], lazy))
+
+    def to_proto(self) -> callback_pb2.CallbackResultProto:
+        proto = super().to_proto()
+        for var, vals, lb, ub, lazy in self.rows:
+            cut = proto.cuts.add()
+            cut.is_lazy = lazy
+            cut.lower_bound = lb
+            cut.upper_bound = ub
+            cut.linear_expression.ids.extend(var.tolist())
+            cut.linear_expression.values.extend(vals.tolist())
+        return proto
+
+
 class _Separator:
     """The callback: lazy cover rows (2), neighbour rows (5) and separator cuts (9)/(10)."""
 
     def __init__(self, pre: Presolved, built: BuiltModel, settings: MilpSettings):
         self.x = built.x
+        self.ids = np.fromiter((v.id for v in built.x), np.int64, len(built.x))
         self.scanners = pre.cover.T.tocsr()  # (q, m)
         self.size = np.diff(self.scanners.indptr)
         self.s = settings
@@ -145,15 +193,6 @@ class _Separator:
         self.stopped = False
         self.interrupted = False
 
-    def _expr(self, plus: NDArray[np.integer], minus: NDArray[np.integer]):
-        x = self.x
-        if not len(plus):
-            return -mathopt.fast_sum(x[int(s)] for s in minus)
-        expr = mathopt.fast_sum(x[int(a)] for a in plus)
-        if len(minus):
-            expr = expr - mathopt.fast_sum(x[int(s)] for s in minus)
-        return expr
-
     def _stop_now(self) -> bool:
         if self.interrupted:
             return True
@@ -162,7 +201,7 @@ class _Separator:
         return self.stopped
 
     def __call__(self, data: mathopt.CallbackData) -> mathopt.CallbackResult:
-        result = mathopt.CallbackResult()
+        result = _Rows()
         self.counters["callbacks"] += 1
         integral = data.event == mathopt.Event.MIP_SOLUTION
         if self._stop_now():
@@ -191,12 +230,20 @@ class _Separator:
             return True  # no connectivity, or the flow model's own rows hold it
         return is_connected(self.graph.adj, chosen)
 
-    def _add(self, result: mathopt.CallbackResult, expr, integral: bool, kind: str) -> None:
+    def _add(
+        self,
+        result: _Rows,
+        plus: NDArray[np.integer],
+        minus: NDArray[np.integer],
+        bounds: tuple[float, float],
+        integral: bool,
+        kind: str,
+    ) -> None:
+        """Add ``lb <= Σ_plus x − Σ_minus x <= ub`` as a lazy row (integral) or a user cut."""
+        result.add_row(self.ids, plus, minus, bounds, lazy=integral)
         if integral:
-            result.add_lazy_constraint(expr)
             self.counters["lazy_rows" if kind == "row" else "lazy_cuts"] += 1
         else:
-            result.add_user_cut(expr)
             self.counters["fractional_cuts" if kind == "frac" else "user_cuts"] += 1
 
     def _separate(self, vals, integral: bool, data, result) -> int:
@@ -208,8 +255,8 @@ class _Separator:
         viol = viol[np.lexsort((self.size[viol], lhs[viol]))][:MAX_ROWS_PER_CALL]
         sc = self.scanners
         for t in viol:
-            row = self._expr(sc.indices[sc.indptr[t] : sc.indptr[t + 1]], _EMPTY) >= 1
-            self._add(result, row, integral, "row")
+            plus = sc.indices[sc.indptr[t] : sc.indptr[t + 1]]
+            self._add(result, plus, _EMPTY, (1.0, math.inf), integral, "row")
         g = self.graph
         if g is not None and self.s.neighbour_rows:  # (5) every standpoint needs a neighbour
             nb_sum = g.adj @ vals
@@ -217,17 +264,19 @@ class _Separator:
             bad = bad[np.argsort(nb_sum[bad] - vals[bad], kind="stable")][:MAX_CUTS_PER_CALL]
             for u in bad:
                 nb = g.adj.indices[g.adj.indptr[u] : g.adj.indptr[u + 1]]
-                self._add(result, self._expr(np.array([u]), nb) <= 0, integral, "cut")
+                self._add(result, np.array([u]), nb, (-math.inf, 0.0), integral, "cut")
         if g is not None and self.s.separator_cuts:
             if integral:  # (9)/(10) on the components of the chosen set
                 for cut in separate_integer(g, vals > 0.5):
-                    self._add(result, self._expr(cut.plus, cut.sep) <= cut.rhs, True, "cut")
+                    bounds = (-math.inf, float(cut.rhs))
+                    self._add(result, cut.plus, cut.sep, bounds, True, "cut")
             elif self.s.fractional_cuts != "none" and self._fractional_round(data):
                 cuts = separate_groups(g, vals, self.groups)
                 if self.s.fractional_cuts == "all":
                     cuts += separate_fractional(g, vals)
                 for cut in cuts[:MAX_CUTS_PER_CALL]:
-                    self._add(result, self._expr(cut.plus, cut.sep) <= cut.rhs, False, "frac")
+                    bounds = (-math.inf, float(cut.rhs))
+                    self._add(result, cut.plus, cut.sep, bounds, False, "frac")
         n1 = sum(self.counters[k] for k in ("lazy_rows", "lazy_cuts", "user_cuts"))
         return n1 - n0
 
