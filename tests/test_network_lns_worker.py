@@ -94,7 +94,6 @@ def test_a_script_without_a_main_guard_runs_once(tmp_path: Path) -> None:
         "from test_network import _sample_problem\n"
         "from planner.network.milp import NetworkOptions, solve_network\n"
         "milp.LNS_MIN_CANDIDATES = 1\n"
-        "milp.PROBE_BESIDE_MAX_S = 0.2\n"
         "p = _sample_problem('block', grid_step_m=4.0, min_overlap_m=15.0)\n"
         "r = solve_network(p, NetworkOptions(time_limit_s=8))\n"
         "print(r.model_size.get('lns_process'), r.objective)\n"
@@ -112,7 +111,6 @@ def test_solve_with_the_worker_matches_exhaustive_search(
     seed: int, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     monkeypatch.setattr(milp, "LNS_MIN_CANDIDATES", 1)  # every problem "gets the LNS"
-    monkeypatch.setattr(milp, "PROBE_SHARE", 0.0)  # no probe: the worker must start
     monkeypatch.setattr(lw, "usable_cpus", lambda: 2)
     problem = _far_above(seed)
     expected = exhaustive_optimum(problem, connectivity=True)
@@ -120,7 +118,7 @@ def test_solve_with_the_worker_matches_exhaustive_search(
     res = solve_network(problem, NetworkOptions(time_limit_s=30))
     assert res.status == "optimal" and res.objective == expected == res.bound
     assert check_solution(problem, res.chosen) == []
-    assert res.model_size["lns_process"] is True  # no probe: it started, then was ended
+    assert res.model_size["lns_process"] is True  # it started, then was ended
     # proven: the worker is killed, not waited for (its start-up alone takes 1-3 s)
     assert time.perf_counter() - t < lw.JOIN_S
 
@@ -137,7 +135,6 @@ def test_worker_runs_beside_the_milp_and_the_plan_is_valid(
     block15: CoverProblem, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     monkeypatch.setattr(milp, "LNS_MIN_CANDIDATES", 1)
-    monkeypatch.setattr(milp, "PROBE_BESIDE_MAX_S", 0.2)  # too short to prove anything here
     monkeypatch.setattr(lw, "usable_cpus", lambda: 2)
     res = solve_network(block15, NetworkOptions(time_limit_s=10))
     size = res.model_size
@@ -151,7 +148,6 @@ def test_one_cpu_or_the_option_off_runs_the_lns_before_the_milp(
 ) -> None:
     monkeypatch.setattr(milp, "LNS_MIN_CANDIDATES", 1)
     monkeypatch.setattr(milp, "PROBE_MAX_S", 0.2)
-    monkeypatch.setattr(milp, "PROBE_BESIDE_MAX_S", 0.2)
 
     def no_worker(*_args: object, **_kwargs: object) -> None:
         raise AssertionError("no second process on one CPU or with lns_process=False")
@@ -169,7 +165,6 @@ def test_one_cpu_or_the_option_off_runs_the_lns_before_the_milp(
 def test_stop_ends_the_worker_too(block15: CoverProblem, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(milp, "LNS_MIN_CANDIDATES", 1)
     monkeypatch.setattr(milp, "PROBE_MAX_S", 0.2)
-    monkeypatch.setattr(milp, "PROBE_BESIDE_MAX_S", 0.2)
     monkeypatch.setattr(lw, "usable_cpus", lambda: 2)
     started: list[LnsWorker] = []
     real = milp.LnsWorker

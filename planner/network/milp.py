@@ -12,10 +12,10 @@ Input is a :class:`~planner.network.problem.CoverProblem`; :func:`solve_network`
 3. presolve (:mod:`planner.network.presolve`, exact: rules P1-P8; stops between rounds at the
    deadline, which is still exact);
 4. warm start (:func:`planner.network.lns.warm_start`); on problems that get the LNS (stage 5)
-   a first short run of the MILP of stage 6 (the *probe*: ``PROBE_SHARE`` of the remaining
-   time, at most ``PROBE_MAX_S``, or ``PROBE_BESIDE_MAX_S`` with the LNS in a second
-   process), which ends the call where it proves the optimum and else leaves its plan and dual
-   bound; with connectivity, the lower bound of the plain cover
+   before the MILP in the same process, a first short run of the MILP of stage 6 (the
+   *probe*: ``PROBE_SHARE`` of the remaining time, at most ``PROBE_MAX_S``), which ends the
+   call where it proves the optimum and else leaves its plan and dual bound; with
+   connectivity, the lower bound of the plain cover
    (:func:`planner.network.bounds.cover_bound`), so ``bound`` is never below the plain-cover
    optimum (or its dual bound) once that solve has run; it is skipped when a feasible solution
    of that relaxation (:func:`planner.network.bounds.cover_upper`) is no larger than the bound
@@ -23,10 +23,11 @@ Input is a :class:`~planner.network.problem.CoverProblem`; :func:`solve_network`
 5. with connectivity on large reduced problems (``LNS_MIN_CANDIDATES``), large-neighbourhood
    search around the incumbent (:func:`planner.network.lns.improve_by_lns`): with
    ``NetworkOptions.lns_process`` on a machine with two or more CPUs in a second process
-   (:mod:`planner.network.lns_worker`) started after the probe and running beside the
+   (:mod:`planner.network.lns_worker`) started after the warm start and running beside the
    plain-cover bound and the MILP until the deadline (its plans are taken in every SCIP
-   callback; a plan meeting the bound ends the MILP), else before the MILP for a share
-   ``LNS_SHARE`` of the remaining time;
+   callback; a plan meeting the bound ends the MILP; there is no probe then, so the MILP gets
+   all the time from the start instead of redoing a probe's root work), else before the MILP
+   for a share ``LNS_SHARE`` of the remaining time;
 6. the MILP below with SCIP through OR-Tools MathOpt (``SolverType.GSCIP``: its
    lazy-constraint callbacks work; HiGHS ignores them and CP-SAT refuses them) with what is
    left of the time limit (:mod:`planner.network.scip`; skipped when nothing is left);
@@ -191,11 +192,10 @@ LNS_MIN_CANDIDATES = 1000
 #: MILP proves the optimum quickly (the campus: 1023 reduced candidates, proven in ~2 s) nothing
 #: else runs; elsewhere its dual bound and plan are kept and the stages go on.
 PROBE_SHARE = 0.25
-#: Longest probe, seconds.
+#: Longest probe, seconds. With the LNS in a second process there is no probe: nothing waits
+#: for the LNS then, and a probe's root work would be redone by the MILP after it (campus at
+#: 45 m: proven in 15-20 s with a 5 s probe, 10-13 s without).
 PROBE_MAX_S = 10.0
-#: Longest probe with the LNS in a second process (nothing waits for the LNS then; the campus,
-#: proven by the probe in ~2 s, needs it; elsewhere its root work is redone by the MILP).
-PROBE_BESIDE_MAX_S = 5.0
 #: Below this many seconds left, a SCIP stage is skipped rather than started.
 MIN_STAGE_S = 0.05
 
@@ -533,11 +533,9 @@ def _solve_reduced(run: _Run, pre: Presolved) -> None:
     lean = pre if run.o.excess_cut == "model" else dataclasses.replace(pre, excess=None)
     lns = run.conn and run.o.lns and pre.n_candidates >= LNS_MIN_CANDIDATES and len(start) > 0
     beside = lns and run.o.lns_process and can_run_beside()
-    if lns and not run.over():
-        # probe: the MILP may prove the optimum before the plain-cover bound and the LNS are
-        # needed (no process is started then); with the LNS process to come it is shorter
-        cap = PROBE_BESIDE_MAX_S if beside else PROBE_MAX_S
-        probe = min(cap, run.left() * PROBE_SHARE)
+    if lns and not beside and not run.over():
+        # probe: the MILP may prove the optimum before the plain-cover bound and the LNS
+        probe = min(PROBE_MAX_S, run.left() * PROBE_SHARE)
         _milp_stage(run, lean, start, neighbour_rows, limit_s=probe, stage="probe")
         start = _or(run.local(pre), start)
     worker = None
