@@ -235,3 +235,28 @@ def test_dominance_in_a_sub_problem_keeps_its_optimum() -> None:
         assert _sub_optimum(reduced) == _sub_optimum(full), seed
         dropped += full.n_candidates - reduced.n_candidates
     assert dropped > 0
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_warm_start_without_exchanges_runs_no_move_and_stays_valid(
+    seed: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``exchanges=False`` (the LNS process does the moves) still gives a connected cover."""
+    import planner.network.lns as lns
+
+    problem = random_problem(seed + 200, n_cand=10, n_pieces=20)
+    report = analyse_connectivity(problem)
+    if not report.feasible:
+        return
+    allowed = np.isin(report.component, report.feasible_components)
+    pre = presolve(problem, connectivity=True, allowed=allowed)
+    with_moves = warm_start(pre, connectivity=True, deadline=_far())
+
+    def no_moves(*_args: object, **_kwargs: object) -> None:
+        raise AssertionError("exchange moves ran")
+
+    monkeypatch.setattr(lns, "improve_by_exchanges", no_moves)
+    got = warm_start(pre, connectivity=True, deadline=_far(), exchanges=False)
+    assert got is not None and with_moves is not None
+    assert check_solution(problem, pre.rows[got]) == []
+    assert len(got) >= len(with_moves) >= exhaustive_optimum(problem, connectivity=True)

@@ -73,27 +73,31 @@ NEIGHBOURHOODS = ("relay", "disc")
 EXCHANGE_S = 1.0
 
 
-def warm_start(pre: Presolved, *, connectivity: bool, deadline: float) -> NDArray[np.int64] | None:
+def warm_start(
+    pre: Presolved, *, connectivity: bool, deadline: float, exchanges: bool = True
+) -> NDArray[np.int64] | None:
     """Smallest heuristic solution of the reduced problem (local indices), or ``None``.
 
     With connectivity, each heuristic plan is improved by drop-and-repair
-    (:func:`planner.network.greedy.improve_connected`), then by the exchange moves of
-    :mod:`planner.network.moves` (at most ``EXCHANGE_S`` seconds).
+    (:func:`planner.network.greedy.improve_connected`), then, with ``exchanges``, by the
+    exchange moves of :mod:`planner.network.moves` (at most ``EXCHANGE_S`` seconds each;
+    :func:`improve_by_lns` starts with them too, so a caller whose LNS follows at once may
+    leave them to it).
     """
     q = pre.cover.shape[1]
     tries: list[NDArray[np.int64]] = []
-    arrays = MoveArrays.of(pre) if connectivity else None
+    arrays = MoveArrays.of(pre) if connectivity and exchanges else None
     for weight in (pre.weight_m, np.ones(q)):
         if tries and deadline_left(deadline) <= 0:
             break
-        if arrays is not None:
+        if connectivity:
             adj = pre.graph()
             got = best_connected_heuristic(pre.cover, weight, adj, pre.forced)
             if got is not None and deadline_left(deadline) > 0:
                 got = improve_connected(
                     pre.cover, weight, adj, pre.forced, got, max_tries=LOCAL_SEARCH_TRIES
                 )
-            if got is not None and deadline_left(deadline) > 0:
+            if got is not None and arrays is not None and deadline_left(deadline) > 0:
                 end = min(deadline, time.perf_counter() + EXCHANGE_S)
                 got = improve_by_exchanges(arrays, got, deadline=end).chosen
         else:

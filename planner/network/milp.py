@@ -11,7 +11,8 @@ Input is a :class:`~planner.network.problem.CoverProblem`; :func:`solve_network`
    (:func:`planner.network.bounds.packing_bound`);
 3. presolve (:mod:`planner.network.presolve`, exact: rules P1-P8; stops between rounds at the
    deadline, which is still exact);
-4. warm start (:func:`planner.network.lns.warm_start`); on problems that get the LNS (stage 5)
+4. warm start (:func:`planner.network.lns.warm_start`; without its exchange moves when the LNS
+   runs in a second process, which starts with them); on problems that get the LNS (stage 5)
    before the MILP in the same process, a first short run of the MILP of stage 6 (the
    *probe*: ``PROBE_SHARE`` of the remaining time, at most ``PROBE_MAX_S``), which ends the
    call where it proves the optimum and else leaves its plan and dual bound; with
@@ -521,8 +522,11 @@ def _solve_reduced(run: _Run, pre: Presolved) -> None:
     if run.over():
         return
     neighbour_rows = run.conn and _single_solution(pre) is None  # (5) valid: no 1-node plan
+    lns = run.conn and run.o.lns and pre.n_candidates >= LNS_MIN_CANDIDATES
+    beside = lns and run.o.lns_process and can_run_beside()
     run.say("warm start")
-    local = warm_start(pre, connectivity=run.conn, deadline=run.deadline)
+    # the LNS process starts with the exchange moves: the MILP need not wait for them here
+    local = warm_start(pre, connectivity=run.conn, deadline=run.deadline, exchanges=not beside)
     if local is not None:
         run.offer(pre.rows[local], "heuristic", "warm start")
     hint = run.local(pre)
@@ -531,8 +535,8 @@ def _solve_reduced(run: _Run, pre: Presolved) -> None:
     start = np.zeros(0, np.int64) if hint is None else hint
     # (12) only in the bounds unless excess_cut="model": the MILP and LNS go without
     lean = pre if run.o.excess_cut == "model" else dataclasses.replace(pre, excess=None)
-    lns = run.conn and run.o.lns and pre.n_candidates >= LNS_MIN_CANDIDATES and len(start) > 0
-    beside = lns and run.o.lns_process and can_run_beside()
+    lns = lns and len(start) > 0
+    beside = beside and lns
     if lns and not beside and not run.over():
         # probe: the MILP may prove the optimum before the plain-cover bound and the LNS
         probe = min(PROBE_MAX_S, run.left() * PROBE_SHARE)
