@@ -126,6 +126,15 @@ def _brute_two_for_one(problem: CoverProblem, chosen: np.ndarray) -> np.ndarray 
     return None
 
 
+def _presolved(problem: CoverProblem) -> Presolved | None:
+    """The connected problem presolved as ``solve_network`` does; ``None`` if infeasible."""
+    report = analyse_connectivity(problem)
+    if not report.feasible:
+        return None
+    allowed = np.isin(report.component, report.feasible_components)
+    return presolve(problem, connectivity=True, allowed=allowed)
+
+
 def _start(problem: CoverProblem) -> np.ndarray | None:
     """A connected cover: every candidate of a feasible component of the overlap graph."""
     report = analyse_connectivity(problem)
@@ -160,11 +169,9 @@ def test_exchanges_on_presolved_problems(seed: int) -> None:
     """On the reduced problem (forced candidates, dropped pieces) the result maps back to a
     valid plan of the original problem."""
     problem = random_problem(seed, n_cand=10, n_pieces=20, pinned=seed % 2 == 0)
-    report = analyse_connectivity(problem)
-    if not report.feasible:
+    pre = _presolved(problem)
+    if pre is None:
         return
-    allowed = np.isin(report.component, report.feasible_components)
-    pre = presolve(problem, connectivity=True, allowed=allowed)
     start = warm_start(pre, connectivity=True, deadline=_far())
     if start is None:
         return
@@ -180,11 +187,9 @@ def test_exchanges_on_presolved_problems(seed: int) -> None:
 @pytest.mark.parametrize("seed", range(4))
 def test_lns_with_moves_and_relay_centres_stays_valid(seed: int) -> None:
     problem = random_problem(seed + 100, n_cand=11, n_pieces=24)
-    report = analyse_connectivity(problem)
-    if not report.feasible:
+    pre = _presolved(problem)
+    if pre is None:
         return
-    allowed = np.isin(report.component, report.feasible_components)
-    pre = presolve(problem, connectivity=True, allowed=allowed)
     start = np.arange(pre.n_candidates, dtype=np.int64)  # all: a poor start for the LNS
     if not len(start) or not is_connected(pre.graph(), start):
         return
@@ -245,11 +250,9 @@ def test_warm_start_without_exchanges_runs_no_move_and_stays_valid(
     import planner.network.lns as lns
 
     problem = random_problem(seed + 200, n_cand=10, n_pieces=20)
-    report = analyse_connectivity(problem)
-    if not report.feasible:
+    pre = _presolved(problem)
+    if pre is None:
         return
-    allowed = np.isin(report.component, report.feasible_components)
-    pre = presolve(problem, connectivity=True, allowed=allowed)
     with_moves = warm_start(pre, connectivity=True, deadline=_far())
 
     def no_moves(*_args: object, **_kwargs: object) -> None:
