@@ -263,3 +263,43 @@ def test_warm_start_without_exchanges_runs_no_move_and_stays_valid(
     assert got is not None and with_moves is not None
     assert check_solution(problem, pre.rows[got]) == []
     assert len(got) >= len(with_moves) >= exhaustive_optimum(problem, connectivity=True)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_two_starts_report_one_decreasing_sequence_of_valid_plans(
+    seed: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """:func:`improve_from_two_starts` from a poor start: every reported plan is a connected
+    cover, smaller than the one before, never below the exhaustive optimum; both chains run."""
+    import planner.network.lns as lns
+
+    monkeypatch.setattr(lns, "TURN_S", 0.3)
+    problem = random_problem(seed + 300, n_cand=16, n_pieces=40)
+    pre = _presolved(problem)
+    if pre is None:
+        return
+    start = np.arange(pre.n_candidates, dtype=np.int64)  # all: a poor start
+    if not is_connected(pre.graph(), start):
+        return
+    seen: list[np.ndarray] = []
+    starts: list[int] = []
+    real = lns.improve_by_lns
+
+    def spy(pre_, xy_, chosen, s_):  # type: ignore[no-untyped-def]
+        starts.append(len(chosen))
+        return real(pre_, xy_, chosen, s_)
+
+    monkeypatch.setattr(lns, "improve_by_lns", spy)
+    xy = problem.xy[pre.rows]
+    settings = LnsSettings(deadline=time.perf_counter() + 3.0, seed=seed, on_improve=seen.append)
+    res = lns.improve_from_two_starts(pre, xy, start, settings)
+    opt = exhaustive_optimum(problem, connectivity=True)
+    sizes = [len(p) for p in seen]
+    assert sizes == sorted(set(sizes), reverse=True) and all(n < len(start) for n in sizes)
+    for plan in seen + [res.chosen]:
+        assert check_solution(problem, pre.rows[plan]) == []
+        assert opt is not None and len(plan) >= opt
+    assert len(res.chosen) == (sizes[-1] if sizes else len(start))
+    assert starts[0] == len(start)  # turn 0 from the given start
+    assert len(starts) >= 2 and max(starts[1:]) < len(start)  # then from the chains' plans
+    assert res.improvements == len(seen)

@@ -29,6 +29,12 @@ Neighbourhoods (``LnsSettings.neighbourhoods``), tried in turn:
 Each sub-problem is the connected cover problem with the fixed standpoints forced, so every
 neighbourhood shape keeps the argument above (``S`` is a connected cover, ``|S| <= |I|``).
 
+:func:`improve_from_two_starts` (the LNS process of :mod:`planner.network.lns_worker`) runs
+the LNS from two starts in turns of ``TURN_S`` seconds: the given plan and the warm start with
+its exchange moves, since where the search ends depends on where it starts (README, method
+notes of session 9: from the one start the block reached 25 and Helsinki stopped at 61, from
+the other the block stopped at 27 and Helsinki reached 57).
+
 Before the first step and after every step that changed ``I``, the exchange moves of
 :mod:`planner.network.moves` (2-for-1, 3-for-2) run on ``I`` (at most ``EXCHANGE_S``; one
 complete search took 0.4-0.6 s on the block with 28-42 standpoints; ``LnsSettings.exchanges``).
@@ -38,7 +44,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -71,6 +77,8 @@ NEIGHBOURHOOD_KINDS = ("disc", "relay")
 NEIGHBOURHOODS = ("relay", "disc")
 #: Time the exchange moves may take each time they run, seconds.
 EXCHANGE_S = 1.0
+#: Seconds of LNS each start of :func:`improve_from_two_starts` gets in its turn.
+TURN_S = 15.0
 
 
 def warm_start(
@@ -402,3 +410,69 @@ def improve_by_lns(
         if idle > len(best) * len(s.neighbourhoods) and k >= min(LNS_K[2], len(best)):
             break
     return LnsResult(best, steps, gains, moved, kinds)
+
+
+def improve_from_two_starts(
+    pre: Presolved, xy: NDArray[np.float64], start: NDArray[np.int64], s: LnsSettings
+) -> LnsResult:
+    """:func:`improve_by_lns` from ``start`` and from the warm start, in turns.
+
+    Turn 0 runs from ``start`` for ``TURN_S`` seconds; then the warm start with its exchange
+    moves (:func:`warm_start`) becomes the second chain (unless it equals the first), and the
+    chains take turns of ``TURN_S``, each going on from its own best plan (a turn starts the
+    adaptive region size afresh; its seed is ``s.seed`` plus the turn). ``s.on_improve`` gets
+    only plans smaller than every plan before, so the caller sees one decreasing sequence.
+    It ends at ``s.deadline``, on ``s.should_stop()``, or when in a whole round of turns no
+    chain got smaller and every turn ended before its time (each search had given up).
+
+    Parameters
+    ----------
+    pre, xy, start, s
+        As for :func:`improve_by_lns`.
+
+    Returns
+    -------
+    LnsResult
+        The smaller of the chains' plans; steps, improvements reported and exchanges summed.
+    """
+    chains = [np.sort(np.asarray(start, np.int64))]
+    best = [len(chains[0])]
+    steps = gains = moved = 0
+    kinds: dict[str, int] = {}
+
+    def report(chosen: NDArray[np.int64]) -> None:
+        nonlocal gains
+        if len(chosen) < best[0]:
+            best[0] = len(chosen)
+            gains += 1
+            if s.on_improve is not None:
+                s.on_improve(chosen)
+
+    def stop() -> bool:
+        return deadline_left(s.deadline) <= 0.05 or bool(s.should_stop and s.should_stop())
+
+    turn = 0
+    idle_round = True  # no chain changed and every turn gave up early, in this round
+    while not stop():
+        i = turn % len(chains)
+        end = min(s.deadline, time.perf_counter() + TURN_S)
+        res = improve_by_lns(
+            pre, xy, chains[i], replace(s, deadline=end, seed=s.seed + turn, on_improve=report)
+        )
+        steps, moved = steps + res.steps, moved + res.exchanges
+        for kind, n in res.kinds.items():
+            kinds[kind] = kinds.get(kind, 0) + n
+        gained = len(res.chosen) < len(chains[i])
+        idle_round = idle_round and not gained and deadline_left(end) > 0.05
+        chains[i] = np.sort(res.chosen)
+        turn += 1
+        if turn == 1 and not stop():
+            other = warm_start(pre, connectivity=True, deadline=s.deadline)
+            if other is not None and not np.array_equal(np.sort(other), chains[0]):
+                chains.append(np.sort(other))
+                report(chains[1])
+        if turn % len(chains) == 0:
+            if idle_round:
+                break
+            idle_round = True
+    return LnsResult(min(chains, key=len), steps, gains, moved, kinds)

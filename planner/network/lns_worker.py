@@ -1,7 +1,7 @@
 """The large-neighbourhood search in a second process, beside the MILP.
 
 SCIP (through OR-Tools MathOpt) runs on one CPU. On a machine with two or more, the LNS of
-:func:`planner.network.lns.improve_by_lns` need not take its share of the time limit away
+:func:`planner.network.lns.improve_from_two_starts` need not take its share of the time limit away
 from the MILP: :class:`LnsWorker` runs it in a child interpreter
 (``python -c`` calling :func:`_child`) on a pickled copy of the reduced problem, while the
 calling process goes on with the plain-cover bound and the MILP. The caller drains the
@@ -77,7 +77,7 @@ class WorkerSummary:
 
 
 class LnsWorker:
-    """:func:`~planner.network.lns.improve_by_lns` from ``start`` in a child process.
+    """:func:`~planner.network.lns.improve_from_two_starts` from ``start`` in a child process.
 
     Parameters
     ----------
@@ -196,7 +196,7 @@ def _child(path: str) -> None:
     """The child's main (``_CHILD``): the LNS on the job in ``path``, plans to the channel."""
     import signal
 
-    from planner.network.lns import LnsSettings, improve_by_lns
+    from planner.network.lns import LnsSettings, improve_from_two_starts
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and ends us
     channel = os.fdopen(os.dup(1), "wb", buffering=0)
@@ -222,7 +222,7 @@ def _child(path: str) -> None:
         data = pickle.dumps(msg, protocol=pickle.HIGHEST_PROTOCOL)
         channel.write(_HEADER.pack(len(data)) + data)
 
-    res = improve_by_lns(
+    res = improve_from_two_starts(
         job["pre"],
         job["xy"],
         job["start"],
