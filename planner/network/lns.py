@@ -452,7 +452,7 @@ def improve_from_two_starts(
         return deadline_left(s.deadline) <= 0.05 or bool(s.should_stop and s.should_stop())
 
     turn = 0
-    idle_round = True  # no chain changed and every turn gave up early, in this round
+    idle_round = True  # in this round: no chain got smaller and every turn gave up early
     while not stop():
         i = turn % len(chains)
         end = min(s.deadline, time.perf_counter() + TURN_S)

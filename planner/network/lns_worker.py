@@ -1,8 +1,8 @@
 """The large-neighbourhood search in a second process, beside the MILP.
 
-SCIP (through OR-Tools MathOpt) runs on one CPU. On a machine with two or more, the LNS of
-:func:`planner.network.lns.improve_from_two_starts` need not take its share of the time limit away
-from the MILP: :class:`LnsWorker` runs it in a child interpreter
+SCIP (through OR-Tools MathOpt) runs on one CPU. On a machine with two or more, the LNS
+(:func:`planner.network.lns.improve_from_two_starts`) need not take its share of the time
+limit away from the MILP: :class:`LnsWorker` runs it in a child interpreter
 (``python -c`` calling :func:`_child`) on a pickled copy of the reduced problem, while the
 calling process goes on with the plain-cover bound and the MILP. The caller drains the
 worker's plans with :meth:`LnsWorker.poll` (from SCIP's callbacks) and ends it with

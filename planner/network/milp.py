@@ -24,7 +24,9 @@ Input is a :class:`~planner.network.problem.CoverProblem`; :func:`solve_network`
 5. with connectivity on large reduced problems (``LNS_MIN_CANDIDATES``), large-neighbourhood
    search around the incumbent (:func:`planner.network.lns.improve_by_lns`): with
    ``NetworkOptions.lns_process`` on a machine with two or more CPUs in a second process
-   (:mod:`planner.network.lns_worker`) started after the warm start and running beside the
+   (:mod:`planner.network.lns_worker`, from two starts in turns:
+   :func:`planner.network.lns.improve_from_two_starts`) started after the warm start and
+   running beside the
    plain-cover bound and the MILP until the deadline (its plans are taken in every SCIP
    callback; a plan meeting the bound ends the MILP; there is no probe then, so the MILP gets
    all the time from the start instead of redoing a probe's root work), else before the MILP
