@@ -26,11 +26,10 @@ Input is a :class:`~planner.network.problem.CoverProblem`; :func:`solve_network`
    ``NetworkOptions.lns_process`` on a machine with two or more CPUs in a second process
    (:mod:`planner.network.lns_worker`, from two starts in turns:
    :func:`planner.network.lns.improve_from_two_starts`) started after the warm start and
-   running beside the
-   plain-cover bound and the MILP until the deadline (its plans are taken in every SCIP
-   callback; a plan meeting the bound ends the MILP; there is no probe then, so the MILP gets
-   all the time from the start instead of redoing a probe's root work), else before the MILP
-   for a share ``LNS_SHARE`` of the remaining time;
+   running beside the plain-cover bound and the MILP until the deadline (its plans are taken
+   in every SCIP callback; a plan meeting the bound ends the MILP; there is no probe then,
+   so the MILP gets all the time from the start instead of redoing a probe's root work),
+   else before the MILP for a share ``LNS_SHARE`` of the remaining time;
 6. the MILP below with SCIP through OR-Tools MathOpt (``SolverType.GSCIP``: its
    lazy-constraint callbacks work; HiGHS ignores them and CP-SAT refuses them) with what is
    left of the time limit (:mod:`planner.network.scip`; skipped when nothing is left);
@@ -524,11 +523,11 @@ def _solve_reduced(run: _Run, pre: Presolved) -> None:
     if run.over():
         return
     neighbour_rows = run.conn and _single_solution(pre) is None  # (5) valid: no 1-node plan
-    lns = run.conn and run.o.lns and pre.n_candidates >= LNS_MIN_CANDIDATES
-    beside = lns and run.o.lns_process and can_run_beside()
+    large = run.conn and run.o.lns and pre.n_candidates >= LNS_MIN_CANDIDATES
+    two_cpus = large and run.o.lns_process and can_run_beside()
     run.say("warm start")
     # the LNS process starts with the exchange moves: the MILP need not wait for them here
-    local = warm_start(pre, connectivity=run.conn, deadline=run.deadline, exchanges=not beside)
+    local = warm_start(pre, connectivity=run.conn, deadline=run.deadline, exchanges=not two_cpus)
     if local is not None:
         run.offer(pre.rows[local], "heuristic", "warm start")
     hint = run.local(pre)
@@ -537,8 +536,8 @@ def _solve_reduced(run: _Run, pre: Presolved) -> None:
     start = np.zeros(0, np.int64) if hint is None else hint
     # (12) only in the bounds unless excess_cut="model": the MILP and LNS go without
     lean = pre if run.o.excess_cut == "model" else dataclasses.replace(pre, excess=None)
-    lns = lns and len(start) > 0
-    beside = beside and lns
+    lns = large and len(start) > 0
+    beside = two_cpus and lns
     if lns and not beside and not run.over():
         # probe: the MILP may prove the optimum before the plain-cover bound and the LNS
         probe = min(PROBE_MAX_S, run.left() * PROBE_SHARE)
