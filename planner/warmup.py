@@ -21,7 +21,8 @@ from planner.coverage.registrability import warm_up as warm_up_coverage
 from planner.coverage.visibility import compute_visibility
 from planner.network.connectivity import max_connectable_overlap
 from planner.network.greedy import greedy_cover
-from planner.network.presolve import _sole_rows
+from planner.network.kcover import connected_cover_at_most
+from planner.network.presolve import _sole_rows, presolve
 from planner.network.problem import problem_from_matrix
 from planner.params import PlanParameters
 from planner.pipeline import make_plan
@@ -47,6 +48,9 @@ def warm_up() -> float:
     )
     greedy_cover(chain, connectivity=True)
     max_connectable_overlap(chain)
+    # the exact small-k search: 2 of the chain's 3 is "none", 3 is "found" (both paths)
+    for k in (2, 3):
+        connected_cover_at_most(presolve(chain, connectivity=True), k, time_limit_s=600.0)
     site = site_from_metric([box(0, 0, 10, 10)], boundary=box(-30, -30, 40, 40))
     for params, lean in (
         (PlanParameters(max_range_m=30.0, min_overlap_m=5.0), False),

@@ -64,6 +64,23 @@ def random_problem(
     return problem_from_matrix(scan, length, xy=cand, min_overlap_m=min_overlap_m, pinned=pins)
 
 
+def relay_problem(seed: int, n_cand: int, n_pieces: int, window: int) -> CoverProblem:
+    """Candidates spread along a wall of ``n_pieces`` unit pieces; candidate ``i`` scans the pieces
+    within ``window`` of its position (some dropped at random); the targets are 2-4 pieces far
+    apart, the rest of the wall only carries the overlaps (``min_overlap_m`` = 2 pieces)."""
+    rng = np.random.default_rng(seed)
+    step = n_pieces / n_cand
+    pos = np.sort((np.arange(n_cand) + 0.5 + rng.uniform(-0.5, 0.5, n_cand)) * step)
+    piece = np.arange(n_pieces) + 0.5
+    scan = np.abs(pos[:, None] - piece[None]) <= window
+    scan &= rng.random(scan.shape) > 0.15
+    k = int(rng.integers(2, 5))
+    target = np.zeros(n_pieces, bool)
+    target[np.linspace(0, n_pieces - 1, k).round().astype(int)] = True
+    xy = np.stack([pos, np.zeros(n_cand)], 1)
+    return problem_from_matrix(scan, np.ones(n_pieces), xy=xy, target=target, min_overlap_m=2.0)
+
+
 def bitmasks(problem: CoverProblem) -> tuple[list[int], int, list[int], int]:
     """The problem as bit masks for enumeration (written here, independent of the planner):
     the targets each candidate scans, all targets, each candidate's overlap-graph
@@ -148,7 +165,8 @@ def test_square_needs_two_without_connectivity(square_problem: CoverProblem) -> 
 
 @pytest.mark.parametrize("model", CONNECTIVITY_MODELS)
 def test_square_needs_three_with_connectivity(square_problem: CoverProblem, model: str) -> None:
-    res = solve_network(square_problem, NetworkOptions(connectivity_model=model, time_limit_s=30))
+    opts = NetworkOptions(connectivity_model=model, time_limit_s=30, exact_search=False)
+    res = solve_network(square_problem, opts)
     assert res.status == "optimal" and res.objective == 3
     assert check_solution(square_problem, res.chosen) == []
     assert res.greedy_count >= res.objective
@@ -180,7 +198,9 @@ def test_flow_and_cuts_agree_on_campus() -> None:
     # min_gap_m=0: every piece a target (with the 0.05 m default the flow model needs ~100 s)
     problem = _sample_problem("campus", grid_step_m=3.0, min_overlap_m=30.0, min_gap_m=0.0)
     got = {
-        m: solve_network(problem, NetworkOptions(connectivity_model=m, time_limit_s=60))
+        m: solve_network(
+            problem, NetworkOptions(connectivity_model=m, time_limit_s=60, exact_search=False)
+        )
         for m in CONNECTIVITY_MODELS
     }
     assert all(r.status == "optimal" for r in got.values())
@@ -193,7 +213,9 @@ def test_flow_and_cuts_agree_on_campus() -> None:
 def test_flow_and_cuts_agree_on_block() -> None:
     problem = _sample_problem("block", grid_step_m=8.0, min_overlap_m=10.0)
     got = {
-        m: solve_network(problem, NetworkOptions(connectivity_model=m, time_limit_s=120))
+        m: solve_network(
+            problem, NetworkOptions(connectivity_model=m, time_limit_s=120, exact_search=False)
+        )
         for m in CONNECTIVITY_MODELS
     }
     assert all(r.status == "optimal" for r in got.values()), {m: r.status for m, r in got.items()}
@@ -224,16 +246,18 @@ def test_campus_with_paper_parameters_is_connected_and_optimal() -> None:
 def test_matches_exhaustive_search(seed: int, connectivity: bool) -> None:
     problem = random_problem(seed, pinned=seed % 4 == 3)
     expected = exhaustive_optimum(problem, connectivity=connectivity)
-    variants = [("cuts", True), ("cuts", False)]
+    # the MILP models proving it alone (exact_search=False), and the default path
+    variants = [("cuts", True, False), ("cuts", False, False), ("cuts", True, True)]
     if connectivity:
-        variants += [("flow", True), ("flow", False)]
-    for model, presolve in variants:
+        variants += [("flow", True, False), ("flow", False, False)]
+    for model, presolve, exact in variants:
         res = solve_network(
             problem,
             NetworkOptions(
                 connectivity=connectivity,
                 connectivity_model=model,
                 presolve=presolve,
+                exact_search=exact,
                 time_limit_s=30,
             ),
         )

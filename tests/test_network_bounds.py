@@ -252,7 +252,8 @@ def _instance(k: int) -> tuple[CoverProblem, int]:
 @pytest.mark.parametrize("k", range(14))
 def test_optimum_and_bounds_match_exhaustive_search_with_the_row(k: int, mode: str) -> None:
     problem, expected = _instance(k)
-    res = solve_network(problem, NetworkOptions(time_limit_s=30, excess_cut=mode))
+    opts = NetworkOptions(time_limit_s=30, excess_cut=mode, exact_search=False)
+    res = solve_network(problem, opts)  # the MILP with the row proves it, not stage 3a
     assert res.status == "optimal" and res.objective == expected == res.bound
     size = res.model_size
     assert size.get("excess_bound", 0) <= expected  # absent when the greedy was proven at once
@@ -286,7 +287,7 @@ def test_cover_bound_stage_is_skipped_when_a_plain_cover_meets_the_bound(
         raise AssertionError("cover_bound ran although it could not raise the bound")
 
     monkeypatch.setattr(milp, "cover_bound", never)
-    res = solve_network(problem, NetworkOptions(time_limit_s=30))
+    res = solve_network(problem, NetworkOptions(time_limit_s=30, exact_search=False))
     size = res.model_size
     assert size["cover_upper"] == 2 <= size["packing_bound"]
     assert "cover_bound" not in size
@@ -299,7 +300,9 @@ def test_flow_model_with_the_row_matches_exhaustive_search(seed: int) -> None:
     problem = _far_above(seed)
     assert problem is not None
     expected = exhaustive_optimum(problem, connectivity=True)
-    opts = NetworkOptions(time_limit_s=30, connectivity_model="flow", excess_cut="model")
+    opts = NetworkOptions(
+        time_limit_s=30, connectivity_model="flow", excess_cut="model", exact_search=False
+    )
     res = solve_network(problem, opts)
     assert res.status == "optimal" and res.objective == expected == res.bound
 

@@ -95,7 +95,7 @@ def test_a_script_without_a_main_guard_runs_once(tmp_path: Path) -> None:
         "from planner.network.milp import NetworkOptions, solve_network\n"
         "milp.LNS_MIN_CANDIDATES = 1\n"
         "p = _sample_problem('block', grid_step_m=4.0, min_overlap_m=15.0)\n"
-        "r = solve_network(p, NetworkOptions(time_limit_s=8))\n"
+        "r = solve_network(p, NetworkOptions(time_limit_s=8, exact_search=False))\n"
         "print(r.model_size.get('lns_process'), r.objective)\n"
     )
     out = subprocess.run(
@@ -115,7 +115,7 @@ def test_solve_with_the_worker_matches_exhaustive_search(
     problem = _far_above(seed)
     expected = exhaustive_optimum(problem, connectivity=True)
     t = time.perf_counter()
-    res = solve_network(problem, NetworkOptions(time_limit_s=30))
+    res = solve_network(problem, NetworkOptions(time_limit_s=30, exact_search=False))
     assert res.status == "optimal" and res.objective == expected == res.bound
     assert check_solution(problem, res.chosen) == []
     assert res.model_size["lns_process"] is True  # it started, then was ended
@@ -136,7 +136,7 @@ def test_worker_runs_beside_the_milp_and_the_plan_is_valid(
 ) -> None:
     monkeypatch.setattr(milp, "LNS_MIN_CANDIDATES", 1)
     monkeypatch.setattr(lw, "usable_cpus", lambda: 2)
-    res = solve_network(block15, NetworkOptions(time_limit_s=10))
+    res = solve_network(block15, NetworkOptions(time_limit_s=10, exact_search=False))
     size = res.model_size
     assert res.status == "optimal" or size.get("lns_process") is True
     assert check_solution(block15, res.chosen) == []
@@ -154,11 +154,13 @@ def test_one_cpu_or_the_option_off_runs_the_lns_before_the_milp(
 
     monkeypatch.setattr(milp, "LnsWorker", no_worker)
     monkeypatch.setattr(lw, "usable_cpus", lambda: 1)
-    res = solve_network(block15, NetworkOptions(time_limit_s=6))
+    res = solve_network(block15, NetworkOptions(time_limit_s=6, exact_search=False))
     assert check_solution(block15, res.chosen) == []
     assert "lns_process" not in res.model_size
     monkeypatch.setattr(lw, "usable_cpus", lambda: 2)
-    res = solve_network(block15, NetworkOptions(time_limit_s=6, lns_process=False))
+    res = solve_network(
+        block15, NetworkOptions(time_limit_s=6, lns_process=False, exact_search=False)
+    )
     assert "lns_process" not in res.model_size
 
 
@@ -178,7 +180,9 @@ def test_stop_ends_the_worker_too(block15: CoverProblem, monkeypatch: pytest.Mon
     t0 = time.perf_counter()
     res = solve_network(
         block15,
-        NetworkOptions(time_limit_s=120, stop=lambda: time.perf_counter() - t0 > 6.0),
+        NetworkOptions(
+            time_limit_s=120, exact_search=False, stop=lambda: time.perf_counter() - t0 > 6.0
+        ),
     )
     assert time.perf_counter() - t0 < 6.0 + lw.JOIN_S + 5.0
     assert check_solution(block15, res.chosen) == []
@@ -198,6 +202,6 @@ def test_a_child_that_dies_at_start_up_leaves_the_solve_unharmed(
     assert not Path(worker._path).exists()  # the job file it never read is gone too
     monkeypatch.setattr(milp, "LNS_MIN_CANDIDATES", 1)
     monkeypatch.setattr(lw, "usable_cpus", lambda: 2)
-    res = solve_network(block15, NetworkOptions(time_limit_s=6))
+    res = solve_network(block15, NetworkOptions(time_limit_s=6, exact_search=False))
     assert check_solution(block15, res.chosen) == []
     assert res.model_size["lns_process"] is True and res.model_size["lns_steps"] is None

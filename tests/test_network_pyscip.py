@@ -28,30 +28,13 @@ from pyscip_connected import (
     propagate_connected,
     solve_pyscip,
 )
-from test_network import exhaustive_optimum, random_problem
+from test_network import exhaustive_optimum, random_problem, relay_problem
 from test_network_bounds import connected_cover_masks
 
 from planner.network.check import check_solution
 from planner.network.connectivity import analyse_connectivity, overlap_adjacency
 from planner.network.presolve import presolve
-from planner.network.problem import CoverProblem, problem_from_matrix
-
-
-def relay_problem(seed: int, n_cand: int, n_pieces: int, window: int) -> CoverProblem:
-    """Candidates spread along a wall of ``n_pieces`` unit pieces; candidate ``i`` scans the pieces
-    within ``window`` of its position (some dropped at random); the targets are 2-4 pieces far
-    apart, the rest of the wall only carries the overlaps (``min_overlap_m`` = 2 pieces)."""
-    rng = np.random.default_rng(seed)
-    step = n_pieces / n_cand
-    pos = np.sort((np.arange(n_cand) + 0.5 + rng.uniform(-0.5, 0.5, n_cand)) * step)
-    piece = np.arange(n_pieces) + 0.5
-    scan = np.abs(pos[:, None] - piece[None]) <= window
-    scan &= rng.random(scan.shape) > 0.15
-    k = int(rng.integers(2, 5))
-    target = np.zeros(n_pieces, bool)
-    target[np.linspace(0, n_pieces - 1, k).round().astype(int)] = True
-    xy = np.stack([pos, np.zeros(n_cand)], 1)
-    return problem_from_matrix(scan, np.ones(n_pieces), xy=xy, target=target, min_overlap_m=2.0)
+from planner.network.problem import CoverProblem
 
 
 def _reduced(problem: CoverProblem, enabled: bool):

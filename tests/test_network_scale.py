@@ -438,7 +438,9 @@ def test_a_probe_that_proves_the_optimum_ends_the_call(monkeypatch: pytest.Monke
     monkeypatch.setattr(milp, "LNS_MIN_CANDIDATES", 1)  # every problem "gets the LNS"
     problem = _far_above(FAR_SEEDS[0])
     expected = exhaustive_optimum(problem, connectivity=True)
-    res = solve_network(problem, NetworkOptions(time_limit_s=30, lns_process=False))
+    res = solve_network(
+        problem, NetworkOptions(time_limit_s=30, lns_process=False, exact_search=False)
+    )
     assert res.status == "optimal" and res.objective == expected
     assert res.model_size["probe_bound"] == expected
     assert "lns_steps" not in res.model_size  # nothing ran after the probe
@@ -453,7 +455,9 @@ def test_stages_go_on_after_a_probe_cut_short(
 
     monkeypatch.setattr(milp, "LNS_MIN_CANDIDATES", 1)
     monkeypatch.setattr(milp, "PROBE_MAX_S", 0.2)  # too short to prove anything here
-    res = solve_network(block15, NetworkOptions(time_limit_s=12, lns_process=False))
+    res = solve_network(
+        block15, NetworkOptions(time_limit_s=12, lns_process=False, exact_search=False)
+    )
     size = res.model_size
     assert size["probe_s"] < 5.0  # the probe's 0.2 s plus building its model and SCIP's exit
     assert res.status == "optimal" or "lns_steps" in size

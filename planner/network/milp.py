@@ -11,6 +11,11 @@ Input is a :class:`~planner.network.problem.CoverProblem`; :func:`solve_network`
    (:func:`planner.network.bounds.packing_bound`);
 3. presolve (:mod:`planner.network.presolve`, exact: rules P1-P8; stops between rounds at the
    deadline, which is still exact);
+3a. with connectivity, while the plan has at most ``KCOVER_MAX_K + 1`` standpoints, the exact
+   search of :mod:`planner.network.kcover` for a connected cover of one fewer (a share
+   ``KCOVER_SHARE`` of the remaining time, at most ``KCOVER_MAX_S``): "found" is the new plan
+   and it asks again, "none" proves the plan optimal and ends the call (the campus: proven in
+   0.1-0.3 s where SCIP took 2-10 s); ``NetworkOptions.exact_search=False`` skips it;
 4. warm start (:func:`planner.network.lns.warm_start`; without its exchange moves when the LNS
    runs in a second process, which starts with them); on problems that get the LNS (stage 5)
    before the MILP in the same process, a first short run of the MILP of stage 6 (the
@@ -153,6 +158,7 @@ from planner.network.connectivity import (
     target_matrix,
 )
 from planner.network.greedy import greedy_cover
+from planner.network.kcover import connected_cover_at_most
 from planner.network.lns import LnsSettings, improve_by_lns, warm_start
 from planner.network.lns_worker import LnsWorker, can_run_beside
 from planner.network.lp import build_cuts_model, build_flow_model
@@ -200,6 +206,13 @@ PROBE_SHARE = 0.25
 PROBE_MAX_S = 10.0
 #: Below this many seconds left, a SCIP stage is skipped rather than started.
 MIN_STAGE_S = 0.05
+#: The exact small-k search (stage 4a, :mod:`planner.network.kcover`) asks for a connected
+#: cover of at most ``KCOVER_MAX_K`` standpoints at most (it is exponential in k), ...
+KCOVER_MAX_K = 8
+#: ... with this share of the remaining time, at most ``KCOVER_MAX_S`` seconds per call (the
+#: campus at 20-50 m: 0.13-0.25 s each, where SCIP's proof took 2-10 s).
+KCOVER_SHARE = 0.25
+KCOVER_MAX_S = 3.0
 
 # --------------------------------------------------------------------------------------------
 # State of one call
@@ -411,6 +424,27 @@ def _trivial(run: _Run, pre: Presolved) -> None:
         run.offer(pre.rows[[single]], "heuristic", "presolve")
 
 
+def _kcover_stage(run: _Run, pre: Presolved) -> None:
+    """Stage 3a: while the plan is small, ask the exact search for one standpoint fewer."""
+    while not run.over():
+        k = run.ub() - 1
+        if k > KCOVER_MAX_K or k < run.bound:
+            return
+        limit = min(KCOVER_MAX_S, run.left() * KCOVER_SHARE)
+        run.say(f"exact search for a network of {k} standpoints (up to {limit:.1f} s)")
+        out = connected_cover_at_most(pre, k, time_limit_s=limit, should_stop=run.should_stop)
+        run.size["kcover_nodes"] = run.size.get("kcover_nodes", 0) + out.nodes
+        if out.status == "none":
+            run.raise_bound(k + 1, "exact search")
+            if run.by in ("heuristic", "lns"):
+                run.by = "exact search"  # it proved the heuristic's plan optimal
+            return
+        if out.status != "found" or not run.offer(
+            pre.rows[out.chosen], "exact search", "exact search"
+        ):
+            return
+
+
 def _cover_bound_stage(run: _Run, pre: Presolved, hint: NDArray[np.int64]) -> None:
     upper = cover_upper(pre)
     run.size["cover_upper"] = upper
@@ -522,6 +556,10 @@ def _solve_reduced(run: _Run, pre: Presolved) -> None:
     _trivial(run, pre)
     if run.over():
         return
+    if run.conn and run.o.exact_search:
+        _kcover_stage(run, pre)
+        if run.over():
+            return
     neighbour_rows = run.conn and _single_solution(pre) is None  # (5) valid: no 1-node plan
     large = run.conn and run.o.lns and pre.n_candidates >= LNS_MIN_CANDIDATES
     two_cpus = large and run.o.lns_process and can_run_beside()

@@ -36,9 +36,9 @@ class NetworkProgress:
     Attributes
     ----------
     stage : str
-        ``"greedy"``, ``"presolve"``, ``"warm start"``, ``"probe"`` (a first short MILP
-        run on problems that get the LNS), ``"cover bound"``, ``"lns"``, ``"solve"`` or
-        ``"done"``.
+        ``"greedy"``, ``"presolve"``, ``"exact search"``, ``"warm start"``, ``"probe"`` (a
+        first short MILP run on problems that get the LNS), ``"cover bound"``, ``"lns"``,
+        ``"solve"`` or ``"done"``.
     seconds : float
         Since the call started, seconds.
     objective : int or None
@@ -90,6 +90,11 @@ class NetworkOptions:
         the time they have, instead of before them for a share of it (default ``True``; used
         only where this process may start one and has two or more CPUs:
         :func:`planner.network.lns_worker.can_run_beside`).
+    exact_search : bool
+        With connectivity, while the plan has at most ``KCOVER_MAX_K + 1`` standpoints, ask
+        the exact search of :mod:`planner.network.kcover` for a connected cover of one
+        standpoint fewer before the MILP (a "none" proves the plan optimal; default ``True``;
+        ``False`` leaves every proof to the MILP, e.g. to test its models).
     fractional_cuts : str
         Separation on LP points by max-flow (cut model only): ``"groups"`` (default: the
         anchor-to-anchor cuts (11) at the root LP), ``"all"`` ((11) and (9), at the root and
@@ -122,6 +127,7 @@ class NetworkOptions:
     presolve: bool = True
     lns: bool = True
     lns_process: bool = True
+    exact_search: bool = True
     fractional_cuts: str = "groups"
     excess_cut: str = "bound"
     progress: Progress | None = None
@@ -130,7 +136,14 @@ class NetworkOptions:
     keep_presolved: bool = False
 
     def __post_init__(self) -> None:
-        for name in ("connectivity", "presolve", "lns", "lns_process", "keep_presolved"):
+        for name in (
+            "connectivity",
+            "presolve",
+            "lns",
+            "lns_process",
+            "exact_search",
+            "keep_presolved",
+        ):
             if not isinstance(getattr(self, name), bool):
                 raise ParameterError(f"{name} must be true or false, got {getattr(self, name)!r}.")
         if self.fractional_cuts not in FRACTIONAL_CUTS:
@@ -206,7 +219,9 @@ class NetworkResult:
         The connectivity formulation used (``None`` without connectivity).
     solved_by : str
         What produced the plan: ``"flow"``, ``"cuts"``, ``"cover"`` (MILP without
-        connectivity), ``"lns"``, ``"heuristic"`` (no MILP improved it) or ``"none"``.
+        connectivity), ``"lns"``, ``"exact search"`` (:mod:`planner.network.kcover` found it
+        or proved the heuristic's plan optimal), ``"heuristic"`` (nothing improved it) or
+        ``"none"``.
     presolved : Presolved or None
         The reduced problem the solver worked on, with ``keep_presolved`` (else ``None``, and
         ``None`` when it stopped before presolve);
