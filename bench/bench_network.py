@@ -17,7 +17,8 @@ plan, and seconds for each connectivity model (``solve``: :func:`solve_network` 
 ``--overlaps 30,34`` runs the given ``min_overlap_m`` values instead (issue 10's rows).
 ``--excess-cut none|bound|model`` sets ``NetworkOptions.excess_cut`` (the excess-length
 inequality (12); default ``bound``) for before/after comparisons; the ``excess LB`` column is
-its instant bound.
+its instant bound. ``--no-exact-search`` turns off the exact small-k search (stage 3a of
+:mod:`planner.network.milp`) to compare with SCIP's proofs.
 
 Targets: campus solved to proven optimality in <= 20 s; block 30 m gap <= 5 % in 120 s;
 Helsinki 300 m gap <= 10 % in 300 s; a first plan in <= 5 s; the MILP never uses more
@@ -77,6 +78,8 @@ def _print_progress(p: NetworkProgress) -> None:
 
 #: ``NetworkOptions.excess_cut`` for every row (``--excess-cut``).
 EXCESS_CUT = ["bound"]
+#: ``NetworkOptions.exact_search`` for every row (``--no-exact-search``).
+EXACT_SEARCH = [True]
 
 
 def solve(
@@ -89,6 +92,7 @@ def solve(
         time_limit_s=time_limit_s,
         seed=seed,
         excess_cut=EXCESS_CUT[0],
+        exact_search=EXACT_SEARCH[0],
         on_progress=_print_progress if verbose else None,
     )
     res = solve_network(problem, opts)
@@ -190,8 +194,14 @@ def main(argv: list[str] | None = None) -> int:
         choices=EXCESS_CUTS,
         help="use of the excess-length inequality (12) (NetworkOptions.excess_cut)",
     )
+    ap.add_argument(
+        "--no-exact-search",
+        action="store_true",
+        help="leave every proof to the MILP (NetworkOptions.exact_search=False)",
+    )
     args = ap.parse_args(argv)
     EXCESS_CUT[0] = args.excess_cut
+    EXACT_SEARCH[0] = not args.no_exact_search
     rows: list[list] = []
     for name in args.sites.split(","):
         overlaps = [float(v) for v in args.overlaps.split(",") if v]
