@@ -118,7 +118,7 @@ def test_cycle_lp_bound_rises_to_the_connected_optimum(n: int) -> None:
     assert root_lp(pre, row) == pytest.approx(n - 1, abs=1e-5)
     assert excess_bound(row, pre.forced) == n - 1
     assert exhaustive_optimum(problem, connectivity=True) == n - 1
-    res = solve_network(problem, NetworkOptions(time_limit_s=20))
+    res = solve_network(problem, NetworkOptions(time_limit_s=20, exact_search=False))
     assert res.status == "optimal" and res.objective == n - 1 == res.bound
     assert res.model_size["excess_bound"] == n - 1
     off = solve_network(problem, NetworkOptions(time_limit_s=20, excess_cut="none"))

@@ -17,7 +17,7 @@ from test_network import exhaustive_optimum, random_problem, relay_problem
 
 from planner.network.check import check_solution
 from planner.network.connectivity import analyse_connectivity
-from planner.network.kcover import connected_cover_at_most
+from planner.network.kcover import KCoverResult, connected_cover_at_most
 from planner.network.milp import NetworkOptions, solve_network
 from planner.network.presolve import Presolved, presolve
 from planner.network.problem import CoverProblem, problem_from_matrix
@@ -160,12 +160,31 @@ def test_solve_network_proves_relay_chains_with_the_exact_search(seed: int) -> N
 def test_a_search_cut_short_leaves_the_proof_to_the_milp(monkeypatch: pytest.MonkeyPatch) -> None:
     import planner.network.milp as milp
 
-    monkeypatch.setattr(milp, "KCOVER_MAX_S", 0.0)  # stopped at its first poll
+    calls = []
+
+    def stopped(*_args: object, **_kwargs: object) -> KCoverResult:
+        calls.append(1)
+        return KCoverResult(status="stopped", chosen=np.zeros(0, np.int64), nodes=256)
+
+    monkeypatch.setattr(milp, "connected_cover_at_most", stopped)  # as at its time limit
     problem = relay_problem(9, 13, 24, 3)
     expected = exhaustive_optimum(problem, connectivity=True)
     res = solve_network(problem, NetworkOptions(time_limit_s=30, lns_process=False))
+    assert calls == [1]  # asked once, then the MILP
     assert res.status == "optimal" and res.objective == expected == res.bound
+    assert res.model_size["variables"] > 0
     assert check_solution(problem, res.chosen) == []
+
+
+def test_a_stop_request_reaches_the_search() -> None:
+    problem = relay_problem(9, 13, 24, 3)
+    expected = exhaustive_optimum(problem, connectivity=True)
+    pre = _reduced(problem, enabled=False)
+    assert expected is not None and pre is not None
+    out = connected_cover_at_most(pre, expected - 1, time_limit_s=30, should_stop=lambda: True)
+    assert out.status in ("stopped", "none")
+    res = solve_network(problem, NetworkOptions(time_limit_s=30, stop=lambda: True))
+    assert res.status == "feasible" and check_solution(problem, res.chosen) == []
 
 
 def test_exact_search_off_runs_no_search() -> None:

@@ -12,10 +12,11 @@ Input is a :class:`~planner.network.problem.CoverProblem`; :func:`solve_network`
 3. presolve (:mod:`planner.network.presolve`, exact: rules P1-P8; stops between rounds at the
    deadline, which is still exact);
 3a. with connectivity, while the plan has at most ``KCOVER_MAX_K + 1`` standpoints, the exact
-   search of :mod:`planner.network.kcover` for a connected cover of one fewer (a share
-   ``KCOVER_SHARE`` of the remaining time, at most ``KCOVER_MAX_S``): "found" is the new plan
-   and it asks again, "none" proves the plan optimal and ends the call (the campus: proven in
-   0.1-0.3 s where SCIP took 2-10 s); ``NetworkOptions.exact_search=False`` skips it;
+   search of :mod:`planner.network.kcover` for a connected cover of one fewer (together a
+   share ``KCOVER_SHARE`` of the remaining time, at most ``KCOVER_MAX_S``): "found" is the new
+   plan and it asks again, "none" proves the plan optimal and ends the call (the campus:
+   0.05-0.1 s of search where SCIP took 2-10 s); ``NetworkOptions.exact_search=False`` skips
+   it;
 4. warm start (:func:`planner.network.lns.warm_start`; without its exchange moves when the LNS
    runs in a second process, which starts with them); on problems that get the LNS (stage 5)
    before the MILP in the same process, a first short run of the MILP of stage 6 (the
@@ -209,8 +210,8 @@ MIN_STAGE_S = 0.05
 #: The exact small-k search (stage 4a, :mod:`planner.network.kcover`) asks for a connected
 #: cover of at most ``KCOVER_MAX_K`` standpoints at most (it is exponential in k), ...
 KCOVER_MAX_K = 8
-#: ... with this share of the remaining time, at most ``KCOVER_MAX_S`` seconds per call (the
-#: campus at 20-50 m: 0.13-0.25 s each, where SCIP's proof took 2-10 s).
+#: ... with this share of the remaining time, at most ``KCOVER_MAX_S`` seconds for all its
+#: calls (the campus at 20-50 m: 0.05-0.1 s of search each, where SCIP's proof took 2-10 s).
 KCOVER_SHARE = 0.25
 KCOVER_MAX_S = 3.0
 
@@ -425,14 +426,17 @@ def _trivial(run: _Run, pre: Presolved) -> None:
 
 
 def _kcover_stage(run: _Run, pre: Presolved) -> None:
-    """Stage 3a: while the plan is small, ask the exact search for one standpoint fewer."""
+    """Stage 3a: while the plan is small, ask the exact search for one standpoint fewer (all
+    its calls together within ``KCOVER_SHARE`` of the time left, at most ``KCOVER_MAX_S``)."""
+    end = time.perf_counter() + min(KCOVER_MAX_S, run.left() * KCOVER_SHARE)
     while not run.over():
         k = run.ub() - 1
-        if k > KCOVER_MAX_K or k < run.bound:
+        limit = end - time.perf_counter()
+        if k > KCOVER_MAX_K or k < run.bound or limit <= MIN_STAGE_S:
             return
-        limit = min(KCOVER_MAX_S, run.left() * KCOVER_SHARE)
         run.say(f"exact search for a network of {k} standpoints (up to {limit:.1f} s)")
-        out = connected_cover_at_most(pre, k, time_limit_s=limit, should_stop=run.should_stop)
+        # the user's stop() is polled from the search's watcher thread; run.over() re-polls it
+        out = connected_cover_at_most(pre, k, time_limit_s=limit, should_stop=run.o.stop)
         run.size["kcover_nodes"] = run.size.get("kcover_nodes", 0) + out.nodes
         if out.status == "none":
             run.raise_bound(k + 1, "exact search")
@@ -552,14 +556,14 @@ def _milp_stage(
 
 
 def _solve_reduced(run: _Run, pre: Presolved) -> None:
-    """Stages 4-6 of the module docstring on the reduced problem."""
+    """Stages 3a-6 of the module docstring on the reduced problem."""
     _trivial(run, pre)
+    if run.conn and run.o.exact_search and not run.over():
+        _kcover_stage(run, pre)
     if run.over():
         return
-    if run.conn and run.o.exact_search:
-        _kcover_stage(run, pre)
-        if run.over():
-            return
+    if run.conn and run.o.excess_cut != "none":  # built only now: stage 3a may prove it first
+        pre = _with_excess(run, run.problem, pre)
     neighbour_rows = run.conn and _single_solution(pre) is None  # (5) valid: no 1-node plan
     large = run.conn and run.o.lns and pre.n_candidates >= LNS_MIN_CANDIDATES
     two_cpus = large and run.o.lns_process and can_run_beside()
@@ -711,8 +715,6 @@ def solve_network(problem: CoverProblem, options: NetworkOptions) -> NetworkResu
         )
         run.size.update(pre.stats)
         run.presolved = pre if options.keep_presolved else None
-        if run.conn and options.excess_cut != "none":
-            pre = _with_excess(run, problem, pre)
         _solve_reduced(run, pre)
     run.lstar = lstar
     return run.finish()

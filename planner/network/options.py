@@ -112,9 +112,9 @@ class NetworkOptions:
         done, then every better plan and every better bound (at most every
         ``PROGRESS_EVERY_S`` for bounds), from the calling thread.
     stop : callable, optional
-        ``stop() -> bool``, polled between stages and in every SCIP callback; ``True`` ends the
-        run with the best plan so far ("stop and keep the best"), e.g.
-        ``stop=threading.Event().is_set``.
+        ``stop() -> bool``, polled between stages, in every SCIP callback and (from a watcher
+        thread, every 20 ms) during the exact search; ``True`` ends the run with the best plan
+        so far ("stop and keep the best"), e.g. ``stop=threading.Event().is_set``.
     keep_presolved : bool
         Return the reduced problem in :attr:`NetworkResult.presolved` (default ``False``: the
         result holds no matrix).
