@@ -150,7 +150,10 @@ for L in [1.0, 10.0, 19.9, 20.5, 25.0]:
 #   solution is disconnected (and as user cuts on fractional LP points).
 #
 # Both are exact; they differ in model size and speed. A small two-building site shows
-# the price of registrability, too: compare with the plain cover.
+# the price of registrability, too: compare with the plain cover. (The table asks the MILP
+# alone, `exact_search=False`; by default a plan of at most 9 standpoints is first handed to
+# an exact branch-and-bound, `planner.network.kcover`, which asks "is there a connected
+# cover of one fewer?" and usually answers in milliseconds: the last line.)
 
 # %%
 two = site_from_metric([box(0, 0, 30, 12), box(0, 24, 30, 36)], boundary=box(-15, -15, 45, 51),
@@ -163,7 +166,7 @@ print("model   standpoints  status    seconds  variables  constraints  lazy cuts
 nets = {}
 for conn, model in [(False, "cuts"), (True, "flow"), (True, "cuts")]:
     net = solve_network(prob2, NetworkOptions(connectivity=conn, connectivity_model=model,
-                                              time_limit_s=20))
+                                              time_limit_s=20, exact_search=False))
     assert not check_solution(prob2, net.chosen, connectivity=conn)  # independent re-check
     nets[(conn, model)] = net
     ms = net.model_size
@@ -173,6 +176,10 @@ for conn, model in [(False, "cuts"), (True, "flow"), (True, "cuts")]:
 print(f"\ngreedy baseline with connectivity: {nets[(True, 'cuts')].greedy_count} standpoints")
 assert nets[(True, "flow")].objective == nets[(True, "cuts")].objective == 6  # both exact
 assert nets[(False, "cuts")].objective == 4
+default = solve_network(prob2, NetworkOptions(time_limit_s=20))  # the exact small-k search first
+print(f"default: {default.objective} standpoints, {default.status} in {default.seconds:.2f} s "
+      f"(by {default.solved_by!r}, {default.model_size.get('kcover_nodes', 0)} search nodes)")
+assert default.objective == 6 and default.status == "optimal"
 
 # %%
 fig, axes = plt.subplots(1, 2, figsize=(12, 5.5))
