@@ -15,6 +15,7 @@ import pytest
 import scipy.sparse as sp
 
 from planner.errors import ParameterError, SolverError
+from planner.network.connectivity import analyse_connectivity
 from planner.network.milp import (
     CONNECTIVITY_MODELS,
     DEFAULT_CONNECTIVITY_MODEL,
@@ -22,6 +23,7 @@ from planner.network.milp import (
     check_solution,
     solve_network,
 )
+from planner.network.presolve import Presolved, presolve
 from planner.network.problem import CoverProblem, problem_from_matrix
 
 SAMPLES = Path(__file__).resolve().parents[1] / "sample_sites"
@@ -79,6 +81,16 @@ def relay_problem(seed: int, n_cand: int, n_pieces: int, window: int) -> CoverPr
     target[np.linspace(0, n_pieces - 1, k).round().astype(int)] = True
     xy = np.stack([pos, np.zeros(n_cand)], 1)
     return problem_from_matrix(scan, np.ones(n_pieces), xy=xy, target=target, min_overlap_m=2.0)
+
+
+def presolved_connected(problem: CoverProblem, *, enabled: bool = True) -> Presolved | None:
+    """The connected problem presolved as ``solve_network`` presolves it (on its feasible
+    components; ``enabled=False``: unreduced); ``None`` if no connected cover exists."""
+    report = analyse_connectivity(problem, with_lstar=False)
+    if not report.feasible:
+        return None
+    allowed = np.isin(report.component, report.feasible_components)
+    return presolve(problem, connectivity=True, enabled=enabled, allowed=allowed)
 
 
 def bitmasks(problem: CoverProblem) -> tuple[list[int], int, list[int], int]:
@@ -250,23 +262,23 @@ def test_matches_exhaustive_search(seed: int, connectivity: bool) -> None:
     variants = [("cuts", True, False), ("cuts", False, False), ("cuts", True, True)]
     if connectivity:
         variants += [("flow", True, False), ("flow", False, False)]
-    for model, presolve, exact in variants:
+    for model, with_presolve, exact in variants:
         res = solve_network(
             problem,
             NetworkOptions(
                 connectivity=connectivity,
                 connectivity_model=model,
-                presolve=presolve,
+                presolve=with_presolve,
                 exact_search=exact,
                 time_limit_s=30,
             ),
         )
         if expected is None:
-            assert res.status == "infeasible", (model, presolve)
+            assert res.status == "infeasible", (model, with_presolve)
             assert len(res.unlinked) > 0 and res.message
             continue
-        assert res.status == "optimal", (model, presolve, res.message)
-        assert res.objective == expected, (model, presolve)
+        assert res.status == "optimal", (model, with_presolve, res.message)
+        assert res.objective == expected, (model, with_presolve)
         assert res.bound == expected and res.gap == 0.0
         assert check_solution(problem, res.chosen, connectivity=connectivity) == []
         assert res.greedy_count >= expected

@@ -13,27 +13,17 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from test_network import exhaustive_optimum, random_problem, relay_problem
+from test_network import exhaustive_optimum, presolved_connected, random_problem, relay_problem
 
 from planner.network.check import check_solution
-from planner.network.connectivity import analyse_connectivity
 from planner.network.kcover import KCoverResult, connected_cover_at_most
 from planner.network.milp import NetworkOptions, solve_network
-from planner.network.presolve import Presolved, presolve
 from planner.network.problem import CoverProblem, problem_from_matrix
-
-
-def _reduced(problem: CoverProblem, enabled: bool) -> Presolved | None:
-    report = analyse_connectivity(problem, with_lstar=False)
-    if not report.feasible:
-        return None
-    allowed = np.isin(report.component, report.feasible_components)
-    return presolve(problem, connectivity=True, enabled=enabled, allowed=allowed)
 
 
 def _agrees(problem: CoverProblem, enabled: bool) -> None:
     expected = exhaustive_optimum(problem, connectivity=True)
-    pre = _reduced(problem, enabled)
+    pre = presolved_connected(problem, enabled=enabled)
     if expected is None:
         assert pre is None
         return
@@ -107,7 +97,7 @@ def square() -> CoverProblem:
 def test_square_by_hand() -> None:
     problem = square()
     assert exhaustive_optimum(problem, connectivity=False) == 2
-    pre = _reduced(problem, enabled=False)
+    pre = presolved_connected(problem, enabled=False)
     assert pre is not None
     assert connected_cover_at_most(pre, 2, time_limit_s=5).status == "none"
     out = connected_cover_at_most(pre, 3, time_limit_s=5)
@@ -121,7 +111,7 @@ def test_a_stop_flag_set_before_the_start_stops_or_answers_correctly() -> None:
     for seed in range(6):
         problem = relay_problem(seed, 13, 24, 3)
         expected = exhaustive_optimum(problem, connectivity=True)
-        pre = _reduced(problem, enabled=False)
+        pre = presolved_connected(problem, enabled=False)
         if expected is None or pre is None:
             continue
         out = connected_cover_at_most(pre, expected - 1, time_limit_s=30, stop=np.ones(1, np.int8))
@@ -131,7 +121,7 @@ def test_a_stop_flag_set_before_the_start_stops_or_answers_correctly() -> None:
 def test_k_below_the_forced_count_is_none() -> None:
     checked = 0
     for seed in range(40):
-        pre = _reduced(random_problem(seed, n_cand=8, pinned=True), enabled=True)
+        pre = presolved_connected(random_problem(seed, n_cand=8, pinned=True), enabled=True)
         if pre is None or not pre.forced.any():
             continue
         forced = int(pre.forced.sum())
@@ -179,7 +169,7 @@ def test_a_search_cut_short_leaves_the_proof_to_the_milp(monkeypatch: pytest.Mon
 def test_a_stop_request_reaches_the_search() -> None:
     problem = relay_problem(9, 13, 24, 3)
     expected = exhaustive_optimum(problem, connectivity=True)
-    pre = _reduced(problem, enabled=False)
+    pre = presolved_connected(problem, enabled=False)
     assert expected is not None and pre is not None
     out = connected_cover_at_most(pre, expected - 1, time_limit_s=30, should_stop=lambda: True)
     assert out.status in ("stopped", "none")

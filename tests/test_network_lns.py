@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from test_network import exhaustive_optimum, random_problem
+from test_network import exhaustive_optimum, presolved_connected, random_problem
 
 from planner.network.check import check_solution
 from planner.network.connectivity import analyse_connectivity
@@ -126,15 +126,6 @@ def _brute_two_for_one(problem: CoverProblem, chosen: np.ndarray) -> np.ndarray 
     return None
 
 
-def _presolved(problem: CoverProblem) -> Presolved | None:
-    """The connected problem presolved as ``solve_network`` does; ``None`` if infeasible."""
-    report = analyse_connectivity(problem)
-    if not report.feasible:
-        return None
-    allowed = np.isin(report.component, report.feasible_components)
-    return presolve(problem, connectivity=True, allowed=allowed)
-
-
 def _start(problem: CoverProblem) -> np.ndarray | None:
     """A connected cover: every candidate of a feasible component of the overlap graph."""
     report = analyse_connectivity(problem)
@@ -169,7 +160,7 @@ def test_exchanges_on_presolved_problems(seed: int) -> None:
     """On the reduced problem (forced candidates, dropped pieces) the result maps back to a
     valid plan of the original problem."""
     problem = random_problem(seed, n_cand=10, n_pieces=20, pinned=seed % 2 == 0)
-    pre = _presolved(problem)
+    pre = presolved_connected(problem)
     if pre is None:
         return
     start = warm_start(pre, connectivity=True, deadline=_far())
@@ -187,7 +178,7 @@ def test_exchanges_on_presolved_problems(seed: int) -> None:
 @pytest.mark.parametrize("seed", range(4))
 def test_lns_with_moves_and_relay_centres_stays_valid(seed: int) -> None:
     problem = random_problem(seed + 100, n_cand=11, n_pieces=24)
-    pre = _presolved(problem)
+    pre = presolved_connected(problem)
     if pre is None:
         return
     start = np.arange(pre.n_candidates, dtype=np.int64)  # all: a poor start for the LNS
@@ -250,7 +241,7 @@ def test_warm_start_without_exchanges_runs_no_move_and_stays_valid(
     import planner.network.lns as lns
 
     problem = random_problem(seed + 200, n_cand=10, n_pieces=20)
-    pre = _presolved(problem)
+    pre = presolved_connected(problem)
     if pre is None:
         return
     with_moves = warm_start(pre, connectivity=True, deadline=_far())
@@ -275,7 +266,7 @@ def test_two_starts_report_one_decreasing_sequence_of_valid_plans(
 
     monkeypatch.setattr(lns, "TURN_S", 0.3)
     problem = random_problem(seed + 300, n_cand=16, n_pieces=40)
-    pre = _presolved(problem)
+    pre = presolved_connected(problem)
     if pre is None:
         return
     start = np.arange(pre.n_candidates, dtype=np.int64)  # all: a poor start

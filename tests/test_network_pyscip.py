@@ -28,26 +28,17 @@ from pyscip_connected import (
     propagate_connected,
     solve_pyscip,
 )
-from test_network import exhaustive_optimum, random_problem, relay_problem
+from test_network import exhaustive_optimum, presolved_connected, random_problem, relay_problem
 from test_network_bounds import connected_cover_masks
 
 from planner.network.check import check_solution
-from planner.network.connectivity import analyse_connectivity, overlap_adjacency
-from planner.network.presolve import presolve
+from planner.network.connectivity import overlap_adjacency
 from planner.network.problem import CoverProblem
-
-
-def _reduced(problem: CoverProblem, enabled: bool):
-    report = analyse_connectivity(problem, with_lstar=False)
-    if not report.feasible:
-        return None
-    allowed = np.isin(report.component, report.feasible_components)
-    return presolve(problem, connectivity=True, enabled=enabled, allowed=allowed)
 
 
 def _solve_and_compare(problem: CoverProblem, enabled: bool, *, propagate: bool = True) -> None:
     expected = exhaustive_optimum(problem, connectivity=True)
-    pre = _reduced(problem, enabled)
+    pre = presolved_connected(problem, enabled=enabled)
     if expected is None:
         assert pre is None  # the exact connectivity analysis agrees: no connected cover
         return
