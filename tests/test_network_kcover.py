@@ -28,8 +28,9 @@ def _agrees(problem: CoverProblem, enabled: bool) -> None:
         assert pre is None
         return
     assert pre is not None
-    below = connected_cover_at_most(pre, expected - 1, time_limit_s=30)
-    assert below.status == "none"
+    if expected > 0:  # (an instance without targets needs no standpoint)
+        below = connected_cover_at_most(pre, expected - 1, time_limit_s=30)
+        assert below.status == "none"
     at = connected_cover_at_most(pre, expected, time_limit_s=30)
     assert at.status == "found"
     assert len(at.chosen) == expected
