@@ -145,6 +145,18 @@ def exhaustive_optimum(problem: CoverProblem, *, connectivity: bool) -> int | No
     return None
 
 
+def relay_gaps(seeds: range, n_cand: int, n_pieces: int, window: int) -> list[int]:
+    """Connected minus plain optimum of each :func:`relay_problem` with a connected cover."""
+    gaps = []
+    for seed in seeds:
+        problem = relay_problem(seed, n_cand, n_pieces, window)
+        plain = exhaustive_optimum(problem, connectivity=False)
+        connected = exhaustive_optimum(problem, connectivity=True)
+        if plain is not None and connected is not None:
+            gaps.append(connected - plain)
+    return gaps
+
+
 def _sample_problem(name: str, **params: float):
     from planner.coverage.pieces import cover_problem
     from planner.params import PlanParameters

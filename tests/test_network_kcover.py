@@ -13,7 +13,13 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from test_network import exhaustive_optimum, presolved_connected, random_problem, relay_problem
+from test_network import (
+    exhaustive_optimum,
+    presolved_connected,
+    random_problem,
+    relay_gaps,
+    relay_problem,
+)
 
 from planner.network.check import check_solution
 from planner.network.kcover import KCoverResult, connected_cover_at_most
@@ -68,13 +74,7 @@ def test_relay_chains_agree_with_exhaustive_search(seed: int, window: int, enabl
 def test_relay_chains_include_optima_well_above_the_plain_cover() -> None:
     """The relay family is what the property test above is for: connected optima several
     standpoints above the plain optimum (else it would test little beyond the plain cover)."""
-    gaps = []
-    for seed in range(12):
-        problem = relay_problem(seed, 13, 24, 3)
-        plain = exhaustive_optimum(problem, connectivity=False)
-        connected = exhaustive_optimum(problem, connectivity=True)
-        if plain is not None and connected is not None:
-            gaps.append(connected - plain)
+    gaps = relay_gaps(range(12), 13, 24, 3)
     assert len(gaps) >= 5 and max(gaps) >= 5
 
 

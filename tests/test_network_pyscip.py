@@ -28,7 +28,13 @@ from pyscip_connected import (
     propagate_connected,
     solve_pyscip,
 )
-from test_network import exhaustive_optimum, presolved_connected, random_problem, relay_problem
+from test_network import (
+    exhaustive_optimum,
+    presolved_connected,
+    random_problem,
+    relay_gaps,
+    relay_problem,
+)
 from test_network_bounds import connected_cover_masks
 
 from planner.network.check import check_solution
@@ -83,13 +89,7 @@ def test_relay_chains_match_exhaustive_search(
 
 def test_relay_chains_need_relays() -> None:
     """The relay instances are the hard kind: connected optimum well above the plain one."""
-    gaps = []
-    for seed in range(30):
-        problem = relay_problem(seed, 12, 20, 3)
-        conn = exhaustive_optimum(problem, connectivity=True)
-        plain = exhaustive_optimum(problem, connectivity=False)
-        if conn is not None and plain is not None:
-            gaps.append(conn - plain)
+    gaps = relay_gaps(range(30), 12, 20, 3)
     assert len(gaps) >= 10
     assert max(gaps) >= 3
     assert np.mean(gaps) >= 1.0
