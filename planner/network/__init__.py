@@ -5,5 +5,6 @@
 :mod:`~planner.network.presolve` (exact reductions), :mod:`~planner.network.greedy`
 (warm starts and baselines), :mod:`~planner.network.moves` (exchange moves),
 :mod:`~planner.network.lns` (large-neighbourhood search), :mod:`~planner.network.lns_worker`
-(that search in a second process), :mod:`~planner.network.milp` (the MILP and its solve).
+(that search in a second process), :mod:`~planner.network.kcover` (exact search for a connected
+cover of at most k standpoints), :mod:`~planner.network.milp` (the MILP and its solve).
 """
