@@ -1,9 +1,11 @@
 """Streaming the network solve into the workbench (issue 10), with real solves (no browser).
 
-The campus at its documented parameters (connected, min overlap 50 m) is a real slow solve: the
-greedy first plan arrives about a second into the network stage, a better bound soon after, and
-proving the optimum takes tens of seconds on these machines. So each test sees the incumbent
-drawn (provisional) long before the solve could end, and "Stop and keep best" ends it early.
+The town block at its default 34 m of overlap is a real slow solve: its greedy first plan
+arrives within a second of the network stage, then better plans and bounds stream in, and no
+run has proven its optimum (README: 35-36 standpoints against a bound of 28 after 120 s). So
+each test sees the incumbent drawn (provisional) long before the solve could end, and "Stop
+and keep best" ends it early. (These tests used the campus until the exact small-k search of
+``planner/network/kcover.py`` proved its optimum about a second after the first plan.)
 """
 
 from __future__ import annotations
@@ -24,6 +26,11 @@ from workbench.session import Session, improving_text
 from workbench.sites import defaults_for
 
 LIMIT_S = 120.0  # far beyond the time this test lets the solver run
+
+
+@pytest.fixture(scope="module")
+def block(samples):
+    return load_site(samples / "block.geojson")
 
 
 @pytest.fixture(scope="module")
@@ -54,10 +61,10 @@ def test_improving_text_in_words():
 
 
 @pytest.mark.parametrize("backend", ["process", "thread"])
-def test_incumbents_stream_and_stop_keeps_a_valid_plan(campus, backend):
-    params = defaults_for(campus.name)
+def test_incumbents_stream_and_stop_keeps_a_valid_plan(block, backend):
+    params = defaults_for(block.name)
     opts = AppOptions(backend=backend, debounce_s=0.0, time_limit_s=LIMIT_S, plan_on_start=False)
-    with running_app(campus, options=opts) as app:
+    with running_app(block, options=opts) as app:
         s = app.session
         t0 = time.monotonic()
         s.request_plan(debounce_s=0.0)
@@ -85,18 +92,20 @@ def test_incumbents_stream_and_stop_keeps_a_valid_plan(campus, backend):
         assert "Stopped early" in s.gui.status.content
         assert solver["bound"] <= solver["objective"] == len(s.standpoints)
         assert s.route_polyline is not None  # the route was planned for the kept plan
-        ev, _ = check(campus, params, s.standpoints.xy)
+        ev, _ = check(block, params, s.standpoints.xy)
         assert ev.connected and len(ev.uncovered) == 0, ev.uncovered
         assert solver["objective"] <= first.objective  # kept the best, not an older incumbent
 
 
-def test_a_stream_never_reaches_another_session(campus):
+def test_a_stream_never_reaches_another_session(block, campus):
     opts = AppOptions(
         backend="process", debounce_s=0.0, time_limit_s=LIMIT_S, shared=False, plan_on_start=False
     )
-    p = defaults_for(campus.name)
-    with running_app(campus, options=opts) as a, second_tab() as other:
-        s1 = Session(a, a.server, campus, params=p, plan_on_start=False)
+    p = defaults_for(block.name)
+    with running_app(block, options=opts) as a, second_tab() as other:
+        s1 = Session(a, a.server, block, params=p, plan_on_start=False)
+        # the other tab plans the campus without connectivity: done in seconds, while the
+        # block's connected solve streams on (the block's plain cover is not proven in 120 s)
         s2 = Session(
             a, other, campus, params=PlanParameters(connectivity=False), plan_on_start=False
         )
@@ -122,9 +131,11 @@ def test_a_stream_never_reaches_another_session(campus):
             s2.close()
 
 
-def test_a_newer_request_replaces_the_stream(campus):
-    opts = AppOptions(backend="process", debounce_s=0.0, time_limit_s=LIMIT_S, plan_on_start=False)
-    with running_app(campus, options=opts) as app:
+def test_a_newer_request_replaces_the_stream(block):
+    # 30 s: the connected solve still runs when the first plan is drawn (a few seconds in), and
+    # the block's plain cover that replaces it ends at its limit (it is not proven in 120 s)
+    opts = AppOptions(backend="process", debounce_s=0.0, time_limit_s=30.0, plan_on_start=False)
+    with running_app(block, options=opts) as app:
         s = app.session
         s.request_plan(debounce_s=0.0)
         wait_for(lambda: _drawn(s), 90, "the first incumbent")
@@ -132,4 +143,9 @@ def test_a_newer_request_replaces_the_stream(campus):
         assert s.wait_idle(90)
         assert s.runner.cancelled_runs == 1
         assert s.plan["parameters"]["connectivity"] is False and s.provisional is None
-        assert all(r.stage != "solve" for _, r, _ in s.stream_log)
+        # the log holds the plain solve's reports only: no LNS (connected solves alone run
+        # it) and one non-increasing sequence of plans ending at the plan shown
+        assert all(r.stage != "lns" for _, r, _ in s.stream_log)
+        sizes = [r.objective for _, r, _ in s.stream_log if r.objective is not None]
+        assert sizes == sorted(sizes, reverse=True)
+        assert sizes[-1] == s.plan["solver"]["objective"]
