@@ -48,7 +48,7 @@ def warm_up() -> float:
     )
     greedy_cover(chain, connectivity=True)
     max_connectable_overlap(chain)
-    # the exact small-k search: 2 of the chain's 3 is "none", 3 is "found" (both paths)
+    # the exact small-k search (its first call compiles every kernel it calls)
     for k in (2, 3):
         connected_cover_at_most(presolve(chain, connectivity=True), k, time_limit_s=600.0)
     site = site_from_metric([box(0, 0, 10, 10)], boundary=box(-30, -30, 40, 40))

@@ -207,7 +207,7 @@ PROBE_SHARE = 0.25
 PROBE_MAX_S = 10.0
 #: Below this many seconds left, a SCIP stage is skipped rather than started.
 MIN_STAGE_S = 0.05
-#: The exact small-k search (stage 4a, :mod:`planner.network.kcover`) asks for a connected
+#: The exact small-k search (stage 3a, :mod:`planner.network.kcover`) asks for a connected
 #: cover of at most ``KCOVER_MAX_K`` standpoints at most (it is exponential in k), ...
 KCOVER_MAX_K = 8
 #: ... with this share of the remaining time, at most ``KCOVER_MAX_S`` seconds for all its
