@@ -57,6 +57,7 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
+from planner.coverage.registrability import _popcount
 from planner.errors import ParameterError
 from planner.network.presolve import Presolved
 
@@ -100,14 +101,6 @@ def _bits(indptr, indices, width):  # type: ignore[no-untyped-def]
             j = indices[t]
             out[i, j >> 6] |= np.uint64(1) << np.uint64(j & 63)
     return out
-
-
-@numba.njit(cache=True)
-def _popcount(x):  # type: ignore[no-untyped-def]
-    x = x - ((x >> np.uint64(1)) & np.uint64(0x5555555555555555))
-    x = (x & np.uint64(0x3333333333333333)) + ((x >> np.uint64(2)) & np.uint64(0x3333333333333333))
-    x = (x + (x >> np.uint64(4))) & np.uint64(0x0F0F0F0F0F0F0F0F)
-    return int((x * np.uint64(0x0101010101010101)) >> np.uint64(56))
 
 
 @numba.njit(cache=True)

@@ -150,6 +150,10 @@ class LnsSettings:
     exchanges: bool = True
     reduce: bool = False
 
+    def over(self) -> bool:
+        """The deadline is (all but) reached, or ``should_stop()`` says stop."""
+        return deadline_left(self.deadline) <= 0.05 or bool(self.should_stop and self.should_stop())
+
     def __post_init__(self) -> None:
         bad = set(self.neighbourhoods) - set(NEIGHBOURHOOD_KINDS)
         if bad or not self.neighbourhoods:
@@ -378,15 +382,12 @@ def improve_by_lns(
         moved += res.two_for_one + res.three_for_two
         return res.chosen
 
-    def stop() -> bool:
-        return deadline_left(s.deadline) <= 0.05 or bool(s.should_stop and s.should_stop())
-
     got = exchange(best)
     if len(got) < len(best):
         best, gains = got, gains + 1
         if s.on_improve is not None:
             s.on_improve(best)
-    while not stop():
+    while not s.over():
         drawn = centres.region(s.neighbourhoods[steps % len(s.neighbourhoods)], best, k)
         if drawn is None:
             continue
@@ -448,12 +449,9 @@ def improve_from_two_starts(
             if s.on_improve is not None:
                 s.on_improve(chosen)
 
-    def stop() -> bool:
-        return deadline_left(s.deadline) <= 0.05 or bool(s.should_stop and s.should_stop())
-
     turn = 0
     idle_round = True  # in this round: no chain got smaller and every turn gave up early
-    while not stop():
+    while not s.over():
         i = turn % len(chains)
         end = min(s.deadline, time.perf_counter() + TURN_S)
         res = improve_by_lns(
@@ -466,7 +464,7 @@ def improve_from_two_starts(
         idle_round = idle_round and not gained and deadline_left(end) > 0.05
         chains[i] = np.sort(res.chosen)
         turn += 1
-        if turn == 1 and not stop():
+        if turn == 1 and not s.over():
             other = warm_start(pre, connectivity=True, deadline=s.deadline)
             if other is not None and not np.array_equal(np.sort(other), chains[0]):
                 chains.append(np.sort(other))
