@@ -22,8 +22,10 @@ from planner.coverage.visibility import compute_visibility
 from planner.network.connectivity import max_connectable_overlap
 from planner.network.greedy import greedy_cover
 from planner.network.kcover import connected_cover_at_most
+from planner.network.moves import MoveArrays
 from planner.network.presolve import _sole_rows, presolve
 from planner.network.problem import problem_from_matrix
+from planner.network.swaps import improve_by_swaps
 from planner.params import PlanParameters
 from planner.pipeline import make_plan
 from planner.site.model import site_from_metric
@@ -51,6 +53,11 @@ def warm_up() -> float:
     # the exact small-k search (its first call compiles every kernel it calls)
     for k in (2, 3):
         connected_cover_at_most(presolve(chain, connectivity=True), k, time_limit_s=600.0)
+    # the swap search of the LNS (one call compiles its whole walk)
+    whole = presolve(chain, connectivity=True, enabled=False)
+    improve_by_swaps(
+        MoveArrays.of(whole), np.arange(3), deadline=time.perf_counter() + 600.0, max_steps=1
+    )
     site = site_from_metric([box(0, 0, 10, 10)], boundary=box(-30, -30, 40, 40))
     for params, lean in (
         (PlanParameters(max_range_m=30.0, min_overlap_m=5.0), False),

@@ -62,6 +62,7 @@ from planner.network.lp import build_cuts_model
 from planner.network.moves import MoveArrays, improve_by_exchanges
 from planner.network.presolve import Presolved, _graph_dominance
 from planner.network.scip import MilpSettings, deadline_left, solve_milp
+from planner.network.swaps import improve_by_swaps
 
 #: Repairs the local search of the warm start may try (drop one standpoint, repair, prune).
 LOCAL_SEARCH_TRIES = 200
@@ -79,6 +80,11 @@ NEIGHBOURHOODS = ("relay", "disc")
 EXCHANGE_S = 1.0
 #: Seconds of LNS each start of :func:`improve_from_two_starts` gets in its turn.
 TURN_S = 15.0
+#: Seconds of weighted swap search (:mod:`planner.network.swaps`) before the LNS steps of each
+#: :func:`improve_by_lns` call (each turn of :func:`improve_from_two_starts`), at most
+#: ``SWAP_SHARE`` of the call's time.
+SWAP_S = 5.0
+SWAP_SHARE = 1 / 3
 
 
 def warm_start(
@@ -139,6 +145,10 @@ class LnsSettings:
         Drop dominated free candidates from each sub-problem (exact; ``_sub_problem``). Off
         by default: on the block at 30 m it cut the sub-problems from 669 to 526 candidates on
         average but not the time per step (0.42 against 0.45 steps per second).
+    swap_s : float
+        Seconds of weighted swap search (:func:`planner.network.swaps.improve_by_swaps`) after
+        the first exchange moves, before the LNS steps (at most ``SWAP_SHARE`` of the time
+        left); 0 turns it off.
     """
 
     deadline: float
@@ -149,6 +159,7 @@ class LnsSettings:
     neighbourhoods: tuple[str, ...] = field(default=NEIGHBOURHOODS)
     exchanges: bool = True
     reduce: bool = False
+    swap_s: float = SWAP_S
 
     def over(self) -> bool:
         """The deadline is (all but) reached, or ``should_stop()`` says stop."""
@@ -161,6 +172,8 @@ class LnsSettings:
                 f"LnsSettings.neighbourhoods must be a non-empty tuple of {NEIGHBOURHOOD_KINDS}, "
                 f"got {self.neighbourhoods!r}."
             )
+        if not self.swap_s >= 0:
+            raise ParameterError(f"LnsSettings.swap_s must be >= 0 seconds, got {self.swap_s!r}.")
 
 
 @dataclass(frozen=True, slots=True)
@@ -366,12 +379,12 @@ def improve_by_lns(
     steps = gains = moved = 0
     kinds: dict[str, int] = {}
     centres = _Centres(pre, xy, s.seed)
-    arrays = MoveArrays.of(pre) if s.exchanges else None
+    arrays = MoveArrays.of(pre) if s.exchanges or s.swap_s > 0 else None
     idle = 0  # centres tried since the last gain at the current k
 
     def exchange(chosen: NDArray[np.int64]) -> NDArray[np.int64]:
         nonlocal moved
-        if arrays is None:
+        if arrays is None or not s.exchanges:
             return chosen
         res = improve_by_exchanges(
             arrays,
@@ -387,6 +400,17 @@ def improve_by_lns(
         best, gains = got, gains + 1
         if s.on_improve is not None:
             s.on_improve(best)
+    if s.swap_s > 0 and arrays is not None and not s.over():
+        swapped = improve_by_swaps(
+            arrays,
+            best,
+            deadline=time.perf_counter() + min(s.swap_s, SWAP_SHARE * deadline_left(s.deadline)),
+            seed=s.seed,
+            should_stop=s.should_stop,
+            on_improve=s.on_improve,
+        )
+        if len(swapped.chosen) < len(best):
+            best, gains = swapped.chosen, gains + swapped.improvements
     while not s.over():
         drawn = centres.region(s.neighbourhoods[steps % len(s.neighbourhoods)], best, k)
         if drawn is None:
