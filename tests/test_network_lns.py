@@ -1,5 +1,7 @@
 """Tests of the LNS's neighbourhoods and the exchange moves of :mod:`planner.network.moves`.
 
+Also: each LNS call opens with the swap search of :mod:`planner.network.swaps` within its share.
+
 Hand-worked: a 2-for-1 exchange that must fire (and that dropping one standpoint cannot
 find), and a 3-for-2. Property tests on small random instances: every move keeps a valid
 connected cover (:func:`~planner.network.check.check_solution` on the original problem), never
@@ -15,7 +17,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from test_network import exhaustive_optimum, presolved_connected, random_problem
+from test_network import exhaustive_optimum, presolved_connected, random_problem, relay_problem
 
 from planner.network.check import check_solution
 from planner.network.connectivity import analyse_connectivity
@@ -192,6 +194,47 @@ def test_lns_with_moves_and_relay_centres_stays_valid(seed: int) -> None:
     opt = exhaustive_optimum(problem, connectivity=True)
     assert opt is not None and len(res.chosen) >= opt
     assert res.steps == sum(res.kinds.values())
+
+
+@pytest.mark.parametrize("swap_s", [0.0, 5.0])
+def test_each_lns_call_opens_with_the_swap_search_within_its_share(
+    swap_s: float, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``swap_s > 0``: one swap search from the start, with at most ``SWAP_SHARE`` of the call's
+    time, its plans reported and kept; ``swap_s = 0``: none."""
+    import planner.network.lns as lns
+
+    problem = relay_problem(6, 14, 24, 3)  # connected optimum 9 of 14 candidates
+    pre = _unreduced(problem)
+    start = np.arange(pre.n_candidates, dtype=np.int64)
+    assert is_connected(pre.graph(), start)
+    calls: list[float] = []
+    real = lns.improve_by_swaps
+
+    def spy(arrays, chosen, *, deadline, **kw):  # type: ignore[no-untyped-def]
+        calls.append(deadline - time.perf_counter())
+        return real(arrays, chosen, deadline=deadline, **kw)
+
+    monkeypatch.setattr(lns, "improve_by_swaps", spy)
+    seen: list[np.ndarray] = []
+    res = improve_by_lns(
+        pre,
+        problem.xy[pre.rows],
+        start,
+        LnsSettings(
+            deadline=time.perf_counter() + 3,
+            on_improve=seen.append,
+            swap_s=swap_s,
+            exchanges=False,  # so that the first plans are the swap search's
+        ),
+    )
+    if swap_s == 0:
+        assert calls == []
+        return
+    assert len(calls) == 1 and 0 < calls[0] <= lns.SWAP_SHARE * 3 + 0.01
+    assert seen and len(res.chosen) <= len(seen[-1]) < len(start)
+    for plan in seen:
+        assert check_solution(problem, pre.rows[plan]) == []
 
 
 def _sub_optimum(sub: Presolved) -> int | None:

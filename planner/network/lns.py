@@ -38,6 +38,12 @@ the other the block stopped at 27 and Helsinki reached 57).
 Before the first step and after every step that changed ``I``, the exchange moves of
 :mod:`planner.network.moves` (2-for-1, 3-for-2) run on ``I`` (at most ``EXCHANGE_S``; one
 complete search took 0.4-0.6 s on the block with 28-42 standpoints; ``LnsSettings.exchanges``).
+After the first exchange moves and before the first step, the weighted swap search of
+:mod:`planner.network.swaps` runs from ``I`` (``LnsSettings.swap_s``, at most ``SWAP_S``
+seconds and ``SWAP_SHARE`` of the call's time, seeded by ``LnsSettings.seed``): so each turn of
+:func:`improve_from_two_starts` opens with one, from its chain's best plan and a new seed
+(README, method notes of session 11: on Helsinki 300 m it found plans of 46 and 56 standpoints
+where the LNS alone stopped at 48 and 59 in the same 150 s).
 """
 
 from __future__ import annotations

@@ -28,7 +28,8 @@ Input is a :class:`~planner.network.problem.CoverProblem`; :func:`solve_network`
    of that relaxation (:func:`planner.network.bounds.cover_upper`) is no larger than the bound
    already proven (the probe's, on large sites): it could not raise it;
 5. with connectivity on large reduced problems (``LNS_MIN_CANDIDATES``), large-neighbourhood
-   search around the incumbent (:func:`planner.network.lns.improve_by_lns`): with
+   search around the incumbent (:func:`planner.network.lns.improve_by_lns`, each call opened by
+   the weighted swap search of :mod:`planner.network.swaps`): with
    ``NetworkOptions.lns_process`` on a machine with two or more CPUs in a second process
    (:mod:`planner.network.lns_worker`, from two starts in turns:
    :func:`planner.network.lns.improve_from_two_starts`) started after the warm start and

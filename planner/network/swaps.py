@@ -617,12 +617,8 @@ def improve_by_swaps(
     start = np.unique(np.asarray(chosen, np.int64))
     m = arrays.cover.shape[0]
     inside = len(start) > 0 and start[0] >= 0 and start[-1] < m
-    if (
-        not inside
-        or int(arrays.forced.sum()) != int(arrays.forced[start].sum())
-        or not _is_cover(arrays, start)
-        or not is_connected(arrays.adjacency, start)
-    ):
+    # _is_cover: every target scanned and every forced candidate held
+    if not inside or not _is_cover(arrays, start) or not is_connected(arrays.adjacency, start):
         raise ParameterError(
             "improve_by_swaps needs a connected cover of the reduced problem that holds every "
             "forced candidate (local indices); start from planner.network.lns.warm_start."
@@ -646,8 +642,7 @@ def improve_by_swaps(
         if got:
             new = np.sort(state.best[: state.scal[_BEST_K]])
             if len(new) < len(best):
-                valid = _is_cover(arrays, new) and is_connected(a, new)
-                if not valid or arrays.forced[new].sum() != arrays.forced.sum():
+                if not (_is_cover(arrays, new) and is_connected(a, new)):
                     raise SolverError(
                         "internal error: the swap search recorded an invalid plan; please "
                         "report it with the site."
