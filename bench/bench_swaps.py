@@ -4,7 +4,8 @@ Run from the repository root: ``.venv/bin/python bench/bench_swaps.py --runs
 block:30,block:34,helsinki:30,helsinki:35 --seconds 150 --swap-s 0,5``.
 
 Each run builds the cover problem as :mod:`bench_network` does (the paper's parameters;
-pickled under ``--cache``, default ``/tmp``, on first use), presolves it with connectivity on
+pickled under ``--cache``, default ``/tmp``, on first use, shared with
+:mod:`bench_partition`), presolves it with connectivity on
 its feasible components as :func:`planner.network.milp.solve_network` does, takes the warm
 start without exchange moves (what the parent hands the LNS process) and runs what that process
 runs, :func:`planner.network.lns.improve_from_two_starts`, for ``--seconds`` with each
@@ -18,16 +19,14 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import pickle
 import time
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 from _common import table
-from bench_network import load
+from bench_partition import problem_of
 
-from planner.coverage.pieces import cover_problem
 from planner.network.check import check_solution
 from planner.network.connectivity import analyse_connectivity
 from planner.network.lns import LnsSettings, improve_from_two_starts, warm_start
@@ -35,23 +34,6 @@ from planner.network.moves import MoveArrays
 from planner.network.presolve import presolve
 from planner.network.problem import CoverProblem
 from planner.network.swaps import improve_by_swaps
-from planner.params import PlanParameters
-from planner.pipeline import prepare
-
-
-def problem_of(name: str, cache: Path) -> CoverProblem:
-    path = cache / f"bench_swaps_{name}.pkl"
-    if path.exists():
-        with path.open("rb") as f:
-            return pickle.load(f)
-    site = load(name)
-    if site is None:
-        raise SystemExit(f"{name}: ../shared/data not available")
-    params = PlanParameters()
-    problem = cover_problem(prepare(site, params).coverage, params, n_walls=len(site.walls))
-    with path.open("wb") as f:
-        pickle.dump(problem, f)
-    return problem
 
 
 def _recorder(
