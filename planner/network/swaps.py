@@ -35,9 +35,10 @@ candidates are never removed, and (S1) records ``S`` only when every piece is sc
 search proves nothing: it is a heuristic for the incumbent, stopped by its deadline, a step
 budget or ``should_stop``.
 
-Measured (README, method notes of session 11): from the warm start, Helsinki 300 m at 30 m
-reaches 47 standpoints in 25-60 s (the best plan known; the LNS took 200-280 s), the block at
-34 m 35 in 17 s.
+Measured (README, method notes of session 11): alone, from the warm start, Helsinki 300 m at
+30 m reaches 47 standpoints in 25-60 s and then stalls (the LNS alone took 200-280 s to reach
+47), the block at 34 m 35 in 17 s. Opening every LNS turn (:mod:`planner.network.lns`), it
+took Helsinki 30 m to 46, the best plan known.
 """
 
 from __future__ import annotations
