@@ -25,7 +25,9 @@ Each step:
      *in configuration* (a removed candidate is in configuration again only once a neighbour
      has moved: no immediate undo); if no scanner of ``p`` is adjacent, ``u`` is the candidate
      adjacent to ``S ∖ {v}`` nearest by hops to ``p``'s scanners, largest gain among the
-     nearest (a step towards ``p``). Then every unscanned piece's weight grows by one; when
+     nearest (a step towards ``p``); if every candidate adjacent to ``S ∖ {v}`` is out of
+     configuration, the least recently moved of them. Then every unscanned piece's weight
+     grows by one; when
      the mean weight passes ``WEIGHT_CAP`` all weights are halved (rounded up).
 
 Why every recorded plan is a connected cover: ``S`` stays connected (a removed ``v`` is no cut
