@@ -395,6 +395,30 @@ def _choose_removal(
 
 
 @numba.njit(cache=True)
+def _largest_gain(
+    cands: NDArray[Any],
+    c_indptr: NDArray[Any],
+    c_indices: NDArray[Any],
+    in_s: NDArray[np.bool_],
+    nb: NDArray[np.int64],
+    conf: NDArray[np.bool_],
+    cnt: NDArray[np.int64],
+    w: NDArray[np.int64],
+    stamp: NDArray[np.int64],
+) -> int:
+    """Of ``cands`` outside ``S``, adjacent to it and in configuration, the one of largest gain
+    (ties: least recently moved, then the first); -1 if none."""
+    best, best_gain, best_stamp = -1, -1, 0
+    for u in cands:
+        if in_s[u] or nb[u] == 0 or not conf[u]:
+            continue
+        g = _gain(u, c_indptr, c_indices, cnt, w)
+        if g > best_gain or (g == best_gain and stamp[u] < best_stamp):
+            best, best_gain, best_stamp = u, g, stamp[u]
+    return best
+
+
+@numba.njit(cache=True)
 def _choose_addition(
     p: int,
     c_indptr: NDArray[Any],
@@ -412,14 +436,9 @@ def _choose_addition(
     dist: NDArray[np.int64],
     queue: NDArray[np.int64],
 ) -> int:
-    best, best_gain, best_stamp = -1, -1, 0
-    for e in range(s_indptr[p], s_indptr[p + 1]):
-        u = s_indices[e]
-        if in_s[u] or nb[u] == 0 or not conf[u]:
-            continue
-        g = _gain(u, c_indptr, c_indices, cnt, w)
-        if g > best_gain or (g == best_gain and stamp[u] < best_stamp):
-            best, best_gain, best_stamp = u, g, stamp[u]
+    best = _largest_gain(
+        s_indices[s_indptr[p] : s_indptr[p + 1]], c_indptr, c_indices, in_s, nb, conf, cnt, w, stamp
+    )
     if best >= 0:
         return best
     return _towards(p, c_indptr, c_indices, s_indptr, s_indices, a_indptr, a_indices, in_s, nb,
@@ -450,7 +469,6 @@ def _towards(
     that touches ``S`` (all of that level is queued when its first node is dequeued), then the
     largest gain on that level (ties: least recently moved).
     """
-    best, best_gain, best_stamp = -1, -1, 0
     dist[:] = -1
     head = tail = 0
     for e in range(s_indptr[p], s_indptr[p + 1]):
@@ -471,13 +489,11 @@ def _towards(
                 dist[y] = dist[x] + 1
                 queue[tail] = y
                 tail += 1
-    for j in range(tail):
-        u = queue[j]
-        if dist[u] != level or nb[u] == 0 or not conf[u]:
-            continue
-        g = _gain(u, c_indptr, c_indices, cnt, w)
-        if g > best_gain or (g == best_gain and stamp[u] < best_stamp):
-            best, best_gain, best_stamp = u, g, stamp[u]
+    seen = queue[:tail]  # none of them is in S
+    best = _largest_gain(
+        seen[dist[seen] == level], c_indptr, c_indices, in_s, nb, conf, cnt, w, stamp
+    )
+    best_stamp = 0
     if best < 0:  # every neighbour of S is out of configuration: take the oldest
         for u in range(len(in_s)):
             if not in_s[u] and nb[u] > 0 and (best < 0 or stamp[u] < best_stamp):
