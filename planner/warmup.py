@@ -23,7 +23,7 @@ from planner.network.connectivity import max_connectable_overlap
 from planner.network.greedy import greedy_cover
 from planner.network.kcover import connected_cover_at_most
 from planner.network.moves import MoveArrays
-from planner.network.presolve import _sole_rows, presolve
+from planner.network.presolve import _sole_rows, containment_pairs, presolve
 from planner.network.problem import problem_from_matrix
 from planner.network.swaps import improve_by_swaps
 from planner.params import PlanParameters
@@ -64,9 +64,11 @@ def warm_up() -> float:
         (PlanParameters(max_range_m=30.0, connectivity=False), True),
     ):
         make_plan(site, params, time_limit_s=5.0, lean=lean)
-    # paths a 10 m box does not reach: the row-by-row overlap of more than DENSE_MAX viewers
-    # and presolve's sole-scanner rows
+    # paths a 10 m box does not reach: the row-by-row overlap of more than DENSE_MAX viewers,
+    # presolve's sole-scanner rows and its sparse containment search
     vis = compute_visibility(site, np.array([[14.0, -4.0], [16.0, -6.0]]), PlanParameters())
     _sparse_overlap(vis, 0.0)
     _sole_rows(sp.csr_matrix(np.eye(2, dtype=bool)), np.arange(2))
+    containment_pairs(sp.csr_matrix(np.eye(2, dtype=bool)), sp.csr_matrix(np.eye(2, dtype=bool)),
+                      same=True, dense=False)  # fmt: skip
     return time.perf_counter() - t

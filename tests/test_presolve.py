@@ -140,23 +140,39 @@ def test_minimal_pieces_matches_brute_force(seed: int) -> None:
         assert keep[j] == (not implied), j
 
 
-@pytest.mark.parametrize("seed", range(3))
-def test_containment_dense_and_sparse_paths_agree(
-    seed: int, monkeypatch: pytest.MonkeyPatch
-) -> None:
+@settings(max_examples=80, deadline=None)
+@given(
+    st.integers(0, 10_000), st.integers(1, 40), st.integers(1, 40), st.integers(1, 30),
+    st.floats(0.02, 0.8), st.booleans(),
+)  # fmt: skip
+def test_containment_pairs_dense_and_sparse_equal_brute_force(seed, m, p, k, density, same):
     rng = np.random.default_rng(seed)
-    a = sp.csr_matrix(rng.random((30, 25)) < 0.3)
-    dense = containment_pairs(a, a, same=True)
-    monkeypatch.setattr(presolve_module, "DENSE_FLOPS", 0)
-    sparse = containment_pairs(a, a, same=True)
-    assert dense is not None and sparse is not None
-    key = lambda p: sorted(zip(p[0].tolist(), p[1].tolist()))  # noqa: E731
-    assert key(dense) == key(sparse)
-    rows = [set(np.flatnonzero(a[i].toarray())) for i in range(30)]
+    a = presolve_module._bool_csr(sp.csr_matrix(rng.random((m, k)) < density))
+    if same:
+        b = a
+    else:  # some rows of b are supersets of rows of a, so that pairs exist
+        dense_b = rng.random((p, k)) < density
+        dense_b[: min(m, p)] |= a.toarray()[: min(m, p)]
+        b = presolve_module._bool_csr(sp.csr_matrix(dense_b))
+    rows_a = [set(np.flatnonzero(a[i].toarray())) for i in range(a.shape[0])]
+    rows_b = [set(np.flatnonzero(b[j].toarray())) for j in range(b.shape[0])]
     brute = sorted(
-        (i, j) for i in range(30) for j in range(30) if i != j and rows[i] and rows[i] <= rows[j]
+        (i, j)
+        for i in range(a.shape[0])
+        for j in range(b.shape[0])
+        if not (same and i == j) and rows_a[i] and rows_a[i] <= rows_b[j]
     )
-    assert key(dense) == brute
+    key = lambda pr: sorted(zip(pr[0].tolist(), pr[1].tolist()))  # noqa: E731
+    for dense in (True, False):
+        got = containment_pairs(a, b, same=same, dense=dense)
+        assert got is not None and key(got) == brute
+
+
+def test_containment_search_over_its_budget_returns_none(monkeypatch: pytest.MonkeyPatch) -> None:
+    a = presolve_module._bool_csr(sp.csr_matrix(np.ones((5, 3), bool)))
+    assert containment_pairs(a, a, same=True, dense=False) is not None
+    monkeypatch.setattr(presolve_module, "SPARSE_WORK", 24)  # 5 rows x 5 tested, 25 > 24
+    assert containment_pairs(a, a, same=True, dense=False) is None
 
 
 def test_stats_report_sizes_before_and_after() -> None:

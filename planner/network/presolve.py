@@ -17,7 +17,7 @@ P3. *Dominated pieces*: if ``Scan(t') ⊊ Scan(t)``, covering ``t'`` covers ``t`
     dropped piece is implied by a kept one. They are found in two stages: comparisons of
     neighbouring pieces in index order (pieces along a wall differ by one critical point, so
     this removes most of them in a few linear passes), then batches of the remaining pieces in
-    increasing ``|Scan|`` against the already-kept ones (sparse or dense products).
+    increasing ``|Scan|`` against the already-kept ones (:func:`containment_pairs`).
 P4. *Sole scanners*: if ``Scan(t) = {u}`` then ``u`` is in every solution: force ``u``.
 P5. *Dominated candidates without connectivity*: if ``T_u ⊆ T_v`` (``u ≠ v``, ``u`` not forced;
     ties broken by index), replacing ``u`` by ``v`` in any solution keeps it a cover of no
@@ -44,7 +44,7 @@ P7. *Dominated candidates with connectivity, by neighbourhoods*: drop ``u`` (not
 
     P5 and P7 are found in two stages too: candidates next to each other in index order (grid
     neighbours along a grid row, whose scans differ little) in cheap linear passes, with the
-    same witness rule applied sequentially; then all pairs by sparse or dense products.
+    same witness rule applied sequentially; then all pairs (:func:`containment_pairs`).
 P8. *Components* (connectivity): a connected solution lies inside one component of the graph on
     the remaining candidates; components that miss a remaining target or a forced candidate
     are dropped.
@@ -82,10 +82,9 @@ from planner.network.problem import CoverProblem
 DENSE_FLOPS = 4e9
 #: ... and the dense operands have at most this many entries each.
 DENSE_ENTRIES = 3e7
-#: Skip a sparse containment product whose estimated multiply-adds exceed this.
-SPARSE_WORK = 3e9
-#: Rows per block of the sparse containment products.
-BLOCK_ROWS = 512
+#: Skip a sparse containment search that would test more than this many pairs of rows (about
+#: 0.2 µs a pair on the 2-core reference machine: Helsinki 300 m tests at most 2 M).
+SPARSE_WORK = 1e8
 #: Passes of the neighbouring-pieces stage of P2/P3.
 MAX_NEIGHBOUR_PASSES = 1000
 #: Run the batched stage of P2/P3 only on at most this many pieces (a later round, after
@@ -332,7 +331,7 @@ def _rows_of_slots(
 
 
 def containment_pairs(
-    a: sp.csr_matrix, b: sp.csr_matrix, *, same: bool
+    a: sp.csr_matrix, b: sp.csr_matrix, *, same: bool, dense: bool = True
 ) -> tuple[NDArray[np.int64], NDArray[np.int64]] | None:
     """All pairs ``(i, j)`` with ``∅ ≠ row_i(a) ⊆ row_j(b)`` (and ``i ≠ j`` when ``same``).
 
@@ -342,17 +341,24 @@ def containment_pairs(
     b : csr_matrix, shape (p, k), bool
     same : bool
         ``a`` and ``b`` are the same matrix (skip the diagonal).
+    dense : bool
+        Allow the dense product for small operands (``False``: always the sparse search).
 
     Returns
     -------
-    (i, j) : two int64 arrays, or ``None`` when the product would exceed the work budget.
+    (i, j) : two int64 arrays, or ``None`` when the search would exceed the work budget.
+
+    Small operands go through one dense float32 product; larger ones through
+    :func:`_containment_kernel`, which tests only the rows of ``b`` that hold the rarest
+    column of each row of ``a``.
     """
     m, k = a.shape
     p = b.shape[0]
     size = np.diff(a.indptr)
     if m == 0 or p == 0 or k == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    if m * p * k <= DENSE_FLOPS and max(m, p) * k <= DENSE_ENTRIES and m * p <= DENSE_ENTRIES:
+    small = m * p * k <= DENSE_FLOPS and max(m, p) * k <= DENSE_ENTRIES and m * p <= DENSE_ENTRIES
+    if dense and small:
         ad = a.astype(np.float32).toarray()
         bd = ad if same else b.astype(np.float32).toarray()
         inter = ad @ bd.T
@@ -361,25 +367,94 @@ def containment_pairs(
             np.fill_diagonal(hit, False)
         i, j = np.nonzero(hit)
         return i.astype(np.int64), j.astype(np.int64)
-    colcount = np.diff(b.tocsc().indptr).astype(np.float64)
-    work = float((a.astype(np.float64) @ colcount).sum())
-    if work > SPARSE_WORK:
-        return None
-    bt = b.astype(np.float32).T.tocsc()
-    out_i, out_j = [], []
-    for s in range(0, m, BLOCK_ROWS):
-        blk = a[s : s + BLOCK_ROWS].astype(np.float32)
-        inter = (blk @ bt).tocoo()
-        row = inter.row + s
-        hit = inter.data == size[row]
-        if same:
-            hit &= row != inter.col
-        out_i.append(row[hit])
-        out_j.append(inter.col[hit])
-    return (
-        np.concatenate(out_i).astype(np.int64),
-        np.concatenate(out_j).astype(np.int64),
-    )
+    a, b = (x if x.has_sorted_indices else x.sorted_indices() for x in (a, b))
+    bc = sp.csc_matrix(b, dtype=bool)
+    bc.sort_indices()
+    ok, i, j = _containment_kernel(
+        a.indptr.astype(np.int64), a.indices, b.indptr.astype(np.int64), b.indices,
+        bc.indptr.astype(np.int64), bc.indices, same, SPARSE_WORK,
+    )  # fmt: skip
+    return (i, j) if ok else None
+
+
+@numba.njit(cache=True, nogil=True)
+def _containment_kernel(
+    a_ptr: NDArray[np.int64],
+    a_idx: NDArray[np.integer[Any]],
+    b_ptr: NDArray[np.int64],
+    b_idx: NDArray[np.integer[Any]],
+    bc_ptr: NDArray[np.int64],
+    bc_idx: NDArray[np.integer[Any]],
+    same: bool,
+    budget: float,
+) -> tuple[bool, NDArray[np.int64], NDArray[np.int64]]:
+    """Sparse path of :func:`containment_pairs` on sorted CSR patterns (``bc``: ``b`` as CSC).
+
+    A row ``j`` of ``b`` can contain row ``i`` of ``a`` only if it holds the column of row ``i``
+    that the fewest rows of ``b`` hold, so only those rows are tested (:func:`_sorted_within`).
+    ``budget`` bounds the number of rows tested (``False`` and nothing when it is exceeded).
+    """
+    m = a_ptr.shape[0] - 1
+    rarest = np.full(m, -1, np.int64)
+    work = 0.0
+    for i in range(m):
+        best = -1
+        for q in range(a_ptr[i], a_ptr[i + 1]):
+            c = a_idx[q]
+            if best < 0 or bc_ptr[c + 1] - bc_ptr[c] < bc_ptr[best + 1] - bc_ptr[best]:
+                best = c
+        if best >= 0:
+            rarest[i] = best
+            work += bc_ptr[best + 1] - bc_ptr[best]
+    if work > budget:
+        return False, np.zeros(0, np.int64), np.zeros(0, np.int64)
+    out = np.empty((1024, 2), np.int64)
+    n = 0
+    for i in range(m):
+        c = rarest[i]
+        if c < 0:
+            continue
+        for q in range(bc_ptr[c], bc_ptr[c + 1]):
+            j = bc_idx[q]
+            if same and j == i:
+                continue
+            if _sorted_within(a_idx, a_ptr[i], a_ptr[i + 1], b_idx, b_ptr[j], b_ptr[j + 1]):
+                if n == out.shape[0]:
+                    grown = np.empty((2 * n, 2), np.int64)
+                    grown[:n] = out
+                    out = grown
+                out[n, 0] = i
+                out[n, 1] = j
+                n += 1
+    return True, out[:n, 0].copy(), out[:n, 1].copy()
+
+
+@numba.njit(cache=True, nogil=True)
+def _sorted_within(
+    a_idx: NDArray[np.integer[Any]],
+    s: int,
+    e: int,
+    b_idx: NDArray[np.integer[Any]],
+    lo: int,
+    hi: int,
+) -> bool:
+    """Whether sorted ``a_idx[s:e]`` lies in sorted ``b_idx[lo:hi]`` (binary searches, each
+    starting where the last one ended; stops at the first miss)."""
+    if hi - lo < e - s:
+        return False
+    for pa in range(s, e):
+        v = a_idx[pa]
+        h = hi
+        while lo < h:
+            mid = (lo + h) >> 1
+            if b_idx[mid] < v:
+                lo = mid + 1
+            else:
+                h = mid
+        if lo == hi or b_idx[lo] != v:
+            return False
+        lo += 1
+    return True
 
 
 @numba.njit(cache=True)
