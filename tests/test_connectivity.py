@@ -91,6 +91,18 @@ def test_feasibility_and_bottleneck_match_brute_force(seed: int) -> None:
     assert exhaustive_optimum(above, connectivity=True) is None
 
 
+@pytest.mark.parametrize("seed", range(30))
+def test_bottleneck_from_a_known_feasible_overlap_is_the_same(seed: int) -> None:
+    problem = random_problem(seed, n_cand=12, n_pieces=16)
+    lstar = max_connectable_overlap(problem)
+    if lstar is None or math.isinf(lstar):
+        return
+    for known in (lstar, lstar / 2, lstar / 3):  # every overlap up to L* is feasible
+        assert max_connectable_overlap(problem, feasible_at_m=known) == lstar
+    edges, weight = maximum_spanning_forest(problem, at_least_m=lstar / 2)
+    assert len(weight) and weight.min() >= lstar / 2
+
+
 def test_spanning_forest_has_the_thresholded_components() -> None:
     from scipy.sparse.csgraph import connected_components
 

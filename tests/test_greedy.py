@@ -93,6 +93,18 @@ def test_shortest_link_and_is_connected() -> None:
     assert shortest_link(cut.tocsr(), src, goal) is None
 
 
+@settings(max_examples=150, deadline=None)
+@given(st.integers(0, 10_000), st.integers(2, 25), st.floats(0.0, 0.4), st.integers(1, 12))
+def test_is_connected_equals_the_components_of_the_sliced_graph(seed, n, density, k):
+    rng = np.random.default_rng(seed)
+    upper = np.triu(rng.random((n, n)) < density, 1)
+    adj = sp.csr_matrix(upper | upper.T)
+    chosen = rng.integers(0, n, k)  # repeats allowed
+    rows = np.unique(chosen)
+    expected = len(rows) <= 1 or connected_components(adj[rows][:, rows], directed=False)[0] == 1
+    assert is_connected(adj, chosen) == expected
+
+
 def test_prune_removes_redundant_standpoints() -> None:
     cover = sp.csr_matrix(np.array([[1, 1, 0], [0, 1, 1], [1, 1, 1]], bool))
     weight = np.ones(3)

@@ -346,23 +346,26 @@ def _single_candidate_suffices(problem: CoverProblem, cover: sp.csr_matrix) -> b
     return len(full) > 0
 
 
-def maximum_spanning_forest(problem: CoverProblem) -> tuple[NDArray[np.int64], NDArray]:
+def maximum_spanning_forest(
+    problem: CoverProblem, *, at_least_m: float = 0.0
+) -> tuple[NDArray[np.int64], NDArray]:
     """Edges ``(k, 2)`` and overlaps ``(k,)`` (metres) of a maximum spanning forest of the
-    graph of all positive overlaps.
+    graph of all positive overlaps (of at least ``at_least_m`` metres, when given).
 
-    For every threshold ``L`` the components of ``{e : overlap(e) >= L}`` are those of the forest
-    edges with ``overlap >= L`` (cut property), so feasibility questions over all thresholds
-    can be answered on ``n - 1`` edges.
+    For every threshold ``L`` (``>= at_least_m``) the components of ``{e : overlap(e) >= L}``
+    are those of the forest edges with ``overlap >= L`` (cut property), so feasibility
+    questions over all thresholds can be answered on ``n - 1`` edges.
     """
     n = problem.n_candidates
     ov = sp.csr_matrix(problem.overlap_m)
+    floor = max(float(at_least_m), 0.0)  # > 0 is required as well
     # The positive upper-triangle entries, flipped to (max + 1) - overlap, straight into CSR
     # by numba passes: the same matrix as through sp.triu and COO (row-major, each row in its
     # stored order), without their copies (485 MiB of scratch on Helsinki 300 m).
-    count, top = _upper_positive_stats(ov.indptr, ov.indices, ov.data)
+    count, top = _upper_positive_stats(ov.indptr, ov.indices, ov.data, floor)
     if count == 0:
         return np.zeros((0, 2), np.int64), np.zeros(0)
-    indptr, indices, data = _flipped_upper(ov.indptr, ov.indices, ov.data, count, top + 1.0)
+    indptr, indices, data = _flipped_upper(ov.indptr, ov.indices, ov.data, count, top + 1.0, floor)
     flipped = sp.csr_matrix((data, indices, indptr), shape=(n, n))
     flipped.sum_duplicates()  # as the COO -> CSR conversion did (no-op on canonical rows)
     tree = minimum_spanning_tree(flipped, overwrite=True).tocoo()
@@ -375,14 +378,18 @@ def maximum_spanning_forest(problem: CoverProblem) -> tuple[NDArray[np.int64], N
 
 @numba.njit(cache=True)
 def _upper_positive_stats(
-    indptr: NDArray[np.integer[Any]], indices: NDArray[np.integer[Any]], data: NDArray[np.float64]
+    indptr: NDArray[np.integer[Any]],
+    indices: NDArray[np.integer[Any]],
+    data: NDArray[np.float64],
+    floor: float,
 ) -> tuple[int, float]:
-    """Number and largest value of the stored entries ``(i, j)``, ``j > i``, ``data > 0``."""
+    """Number and largest value of the stored entries ``(i, j)``, ``j > i``, ``data > 0``,
+    ``data >= floor``."""
     count = 0
     top = -np.inf
     for i in range(len(indptr) - 1):
         for k in range(indptr[i], indptr[i + 1]):
-            if indices[k] > i and data[k] > 0:
+            if indices[k] > i and data[k] > 0 and data[k] >= floor:
                 count += 1
                 top = max(top, data[k])
     return count, top
@@ -395,6 +402,7 @@ def _flipped_upper(
     data: NDArray[np.float64],
     count: int,
     base: float,
+    floor: float,
 ) -> tuple[NDArray[np.int64], NDArray[np.int32], NDArray[np.float64]]:
     """CSR of ``base - data`` over the entries counted by :func:`_upper_positive_stats`."""
     n = len(indptr) - 1
@@ -404,7 +412,7 @@ def _flipped_upper(
     p = 0
     for i in range(n):
         for k in range(indptr[i], indptr[i + 1]):
-            if indices[k] > i and data[k] > 0:
+            if indices[k] > i and data[k] > 0 and data[k] >= floor:
                 out_idx[p] = indices[k]
                 out_val[p] = base - data[k]
                 p += 1
@@ -431,18 +439,26 @@ def _stored_positive(
 
 
 def max_connectable_overlap(
-    problem: CoverProblem, *, cover: sp.csr_matrix | None = None
+    problem: CoverProblem,
+    *,
+    cover: sp.csr_matrix | None = None,
+    feasible_at_m: float | None = None,
 ) -> float | None:
     """Largest ``min_overlap_m`` (metres) at which a connected cover exists.
 
     See the module docstring for the argument. Returns ``inf`` when a single candidate
     suffices and ``None`` when no positive threshold links the targets. ``cover``: the
-    :func:`target_matrix` of ``problem`` when the caller has it already.
+    :func:`target_matrix` of ``problem`` when the caller has it already. ``feasible_at_m``: a
+    ``min_overlap_m`` at which a connected cover is known to exist (e.g. the problem's own,
+    after :func:`analyse_connectivity` said so); the answer is then at least that, and only
+    the pairs overlapping at least that much enter the spanning forest (same answer, less
+    work).
     """
     cover = target_matrix(problem) if cover is None else cover
     if _single_candidate_suffices(problem, cover):
         return math.inf
-    edges, weight = maximum_spanning_forest(problem)
+    floor = 0.0 if feasible_at_m is None else max(0.0, float(feasible_at_m) - EDGE_TOLERANCE_M)
+    edges, weight = maximum_spanning_forest(problem, at_least_m=floor)
     values = np.unique(weight)
     if len(values) == 0:
         return None

@@ -106,8 +106,41 @@ def is_connected(adjacency: sp.csr_matrix, chosen: NDArray[np.int64]) -> bool:
     """Whether ``chosen`` (local indices) induces a connected subgraph (empty: yes)."""
     if len(chosen) <= 1:
         return True
-    sub = adjacency[chosen][:, chosen]
-    return connected_components(sub, directed=False)[0] == 1
+    adj = sp.csr_matrix(adjacency)  # no copy for CSR
+    return bool(_induced_connected(adj.indptr, adj.indices, np.asarray(chosen, np.int64)))
+
+
+@numba.njit(cache=True)
+def _induced_connected(
+    indptr: NDArray[np.integer[Any]], indices: NDArray[np.integer[Any]], chosen: NDArray[np.int64]
+) -> bool:
+    """Depth-first search of ``G[chosen]`` from its first node; repeats in ``chosen`` allowed.
+
+    (It replaced a scipy ``connected_components`` of the sliced subgraph: 0.8 ms of slicing a
+    call, 6277 calls in Helsinki 300 m's warm start.)"""
+    m = len(indptr) - 1
+    member = np.zeros(m, np.bool_)
+    n = 0
+    for c in chosen:
+        if not member[c]:
+            member[c] = True
+            n += 1
+    seen = np.zeros(m, np.bool_)
+    stack = np.empty(n, np.int64)
+    stack[0] = chosen[0]
+    seen[chosen[0]] = True
+    top, reached = 1, 1
+    while top:
+        top -= 1
+        u = stack[top]
+        for k in range(indptr[u], indptr[u + 1]):
+            v = indices[k]
+            if member[v] and not seen[v]:
+                seen[v] = True
+                stack[top] = v
+                top += 1
+                reached += 1
+    return reached == n
 
 
 def shortest_link(
@@ -219,7 +252,7 @@ def prune(
     for u in chosen[np.argsort(own, kind="stable")]:
         if forced[u]:
             continue
-        cols = cover[u].indices
+        cols = cover.indices[cover.indptr[u] : cover.indptr[u + 1]]
         if np.any(counts[cols] <= 1):
             continue
         rest = chosen[chosen != u]
@@ -297,37 +330,55 @@ def _grow(
     adjacency: sp.csr_matrix,
     start: NDArray[np.int64],
     forced: NDArray[np.bool_],
+    scanners: sp.csc_matrix | None = None,
 ) -> NDArray[np.int64] | None:
-    """Connect ``start`` (and the forced nodes), grow it into a cover, then prune."""
+    """Connect ``start`` (and the forced nodes), grow it into a cover, then prune.
+
+    Each step adds the neighbour of the set with the largest uncovered target length (ties:
+    more uncovered pieces, then the lower index), or, when no neighbour scans an uncovered
+    piece, the shortest path to the nearest candidate that does. Gains are exact integers kept
+    up to date as pieces are covered (as in :func:`cover_then_repair`); ``scanners`` is
+    ``cover`` in CSC form, when the caller has it.
+    """
     chosen = np.union1d(np.flatnonzero(forced), start).astype(np.int64)
     try:
         chosen = repair_connectivity(adjacency, chosen, forced)
     except InfeasibleError:
         return None
     m = cover.shape[0]
-    cnt = cover.astype(np.float64)
+    scanners = cover.tocsc() if scanners is None else scanners
     uncovered = _covered_counts(cover, chosen) == 0
+    key = np.rint(np.asarray(weight, float) * 1e6).astype(np.int64) * (cover.shape[1] + 1) + 1
+    gain = row_sums(cover, np.where(uncovered, key, 0))
     inset = np.zeros(m, bool)
-    inset[chosen] = True
+    near = np.zeros(m, bool)  # adjacent to the set (updated as nodes join)
+    graph = sp.csr_matrix(adjacency)  # no copy for CSR
+    g_ptr, g_idx = graph.indptr, graph.indices
+
+    def join(nodes: NDArray[np.int64]) -> None:
+        for a in nodes:
+            inset[a] = True
+            near[g_idx[g_ptr[a] : g_ptr[a + 1]]] = True
+            cols = cover.indices[cover.indptr[a] : cover.indptr[a + 1]]
+            new = cols[uncovered[cols]]
+            uncovered[new] = False
+            if len(new):
+                _drop_gains(scanners.indptr, scanners.indices, new, key, gain)
+
+    join(chosen)
     while uncovered.any():
-        gain = _gain(cnt, weight, uncovered) + 1e-9 * (cnt @ uncovered.astype(np.float64))
         useful = gain > 0
         if not useful.any():
             return None
-        near = np.zeros(m, bool)
-        near[adjacency[np.flatnonzero(inset)].indices] = True
-        near &= ~inset & useful
-        if near.any():
-            cand = np.flatnonzero(near)
-            add = np.array([cand[np.argmax(gain[cand])]])
+        cand = np.flatnonzero(near & ~inset & useful)
+        if len(cand):
+            add = cand[[int(np.argmax(gain[cand]))]]
         else:
             path = shortest_link(adjacency, inset, useful & ~inset)
             if path is None:
                 return None
             add = path
-        inset[add] = True
-        for a in add:
-            uncovered[cover[a].indices] = False
+        join(add)
     return prune(cover, weight, adjacency, np.flatnonzero(inset), forced)
 
 
@@ -337,16 +388,18 @@ def grow_connected(
     adjacency: sp.csr_matrix,
     forced: NDArray[np.bool_],
     seed: int | None = None,
+    *,
+    scanners: sp.csc_matrix | None = None,
 ) -> NDArray[np.int64] | None:
     """Grow one connected cover from ``seed`` (or from the forced nodes).
 
-    Returns the chosen local rows (sorted), or ``None`` when the seed's component cannot cover
-    every target.
+    ``scanners`` is ``cover`` in CSC form, when the caller has it. Returns the chosen local
+    rows (sorted), or ``None`` when the seed's component cannot cover every target.
     """
     start = np.zeros(0, np.int64) if seed is None else np.array([seed], np.int64)
     if len(start) == 0 and not forced.any():
         raise ParameterError("grow_connected needs a seed or a forced candidate.")
-    return _grow(cover, weight, adjacency, start, forced)
+    return _grow(cover, weight, adjacency, start, forced, scanners)
 
 
 def improve_connected(
@@ -365,6 +418,7 @@ def improve_connected(
     than ``chosen``.
     """
     best = np.asarray(chosen, np.int64)
+    scanners = cover.tocsc()
     tries = 0
     improved = True
     while improved and tries < max_tries:
@@ -377,7 +431,7 @@ def improve_connected(
             if forced[u]:
                 continue
             tries += 1
-            got = _grow(cover, weight, adjacency, best[best != u], forced)
+            got = _grow(cover, weight, adjacency, best[best != u], forced, scanners)
             if got is not None and len(got) < len(best):
                 best = got
                 improved = True
@@ -400,7 +454,7 @@ def best_connected_heuristic(
     """
     results: list[NDArray[np.int64]] = []
     if forced.any():
-        got = grow_connected(cover, weight, adjacency, forced)
+        got = grow_connected(cover, weight, adjacency, forced, scanners=cover.tocsc())
         if got is not None:
             results.append(got)
     elif cover.shape[1]:
@@ -410,7 +464,7 @@ def best_connected_heuristic(
         seeds = csc.indices[csc.indptr[rare] : csc.indptr[rare + 1]]
         own = cover[seeds] @ weight
         for s in seeds[np.argsort(-own, kind="stable")][:MAX_SEEDS]:
-            got = grow_connected(cover, weight, adjacency, forced, seed=int(s))
+            got = grow_connected(cover, weight, adjacency, forced, seed=int(s), scanners=csc)
             if got is not None:
                 results.append(got)
     else:

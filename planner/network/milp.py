@@ -703,7 +703,7 @@ def solve_network(problem: CoverProblem, options: NetworkOptions) -> NetworkResu
     run.raise_bound(run.size["packing_bound"], "greedy")
     del adjacency, scanners
     if run.conn:
-        lstar = max_connectable_overlap(problem, cover=cover)
+        lstar = max_connectable_overlap(problem, cover=cover, feasible_at_m=problem.min_overlap_m)
     del cover
     if not run.over():
         run.say(f"presolve (greedy: {len(greedy)} standpoints)")
