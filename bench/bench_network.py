@@ -15,8 +15,8 @@ plan, and seconds for each connectivity model (``solve``: :func:`solve_network` 
 ``e2e``: plus the geometry, i.e. grid, exact visibility and pieces).
 
 ``--overlaps 30,34`` runs the given ``min_overlap_m`` values instead (issue 10's rows).
-``--excess-cut none|bound|model`` sets ``NetworkOptions.excess_cut`` (the excess-length
-inequality (12); default ``bound``) for before/after comparisons; the ``excess LB`` column is
+``--excess-cut none|bound|model|auto`` sets ``NetworkOptions.excess_cut`` (the excess-length
+inequality (12); default ``auto``) for before/after comparisons; the ``excess LB`` column is
 its instant bound. ``--no-exact-search`` turns off the exact small-k search (stage 3a of
 :mod:`planner.network.milp`) to compare with SCIP's proofs.
 
@@ -77,7 +77,7 @@ def _print_progress(p: NetworkProgress) -> None:
 
 
 #: ``NetworkOptions.excess_cut`` for every row (``--excess-cut``).
-EXCESS_CUT = ["bound"]
+EXCESS_CUT = ["auto"]
 #: ``NetworkOptions.exact_search`` for every row (``--no-exact-search``).
 EXACT_SEARCH = [True]
 
@@ -190,7 +190,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument(
         "--excess-cut",
-        default="bound",
+        default="auto",
         choices=EXCESS_CUTS,
         help="use of the excess-length inequality (12) (NetworkOptions.excess_cut)",
     )

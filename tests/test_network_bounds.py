@@ -248,7 +248,7 @@ def _instance(k: int) -> tuple[CoverProblem, int]:
     return problem, expected
 
 
-@pytest.mark.parametrize("mode", ["bound", "model"])
+@pytest.mark.parametrize("mode", ["bound", "model", "auto"])
 @pytest.mark.parametrize("k", range(14))
 def test_optimum_and_bounds_match_exhaustive_search_with_the_row(k: int, mode: str) -> None:
     problem, expected = _instance(k)
@@ -348,3 +348,19 @@ def test_presolved_dual_is_feasible_for_every_row(n: int, g: int, seed: int) -> 
     full = cover_lp_dual(cover)
     assert full.sum() == pytest.approx(lp, abs=1e-6)
     assert (cover.astype(float) @ full).max() <= 1 + 1e-9
+
+
+@pytest.mark.parametrize(
+    ("mode", "plan", "expected"),
+    [("auto", 6, False), ("auto", 10, False), ("auto", 11, True), ("auto", 40, True),
+     ("model", 4, True), ("bound", 40, False), ("none", 40, False)],
+)  # fmt: skip
+def test_the_excess_row_enters_the_milp_only_for_large_plans(mode, plan, expected) -> None:
+    from types import SimpleNamespace
+
+    from planner.network.milp import _excess_in_model
+    from planner.network.options import EXCESS_MODEL_MIN_K
+
+    assert EXCESS_MODEL_MIN_K == 10
+    run = SimpleNamespace(o=NetworkOptions(excess_cut=mode), ub=lambda: plan)
+    assert _excess_in_model(run) is expected

@@ -261,6 +261,10 @@ def test_group_cut_on_the_corridor() -> None:
     assert cuts, "a chain at 0.3 violates every separator cut"
     for cut in cuts:  # every middle node of the chain is a separator alone
         assert cut.rhs == -1 and len(cut.sep) == 1
+    # a deadline already passed: no max-flow runs, nothing is found (SCIP's callback then
+    # returns before the time limit instead of after a whole round)
+    assert separate_groups(g, vals, terminal_groups(g), deadline=time.perf_counter()) == []
+    assert separate_groups(g, vals, terminal_groups(g), deadline=time.perf_counter() + 60)
 
 
 def test_lns_keeps_a_valid_plan_and_never_grows() -> None:

@@ -113,8 +113,9 @@ the default); ``"all"`` adds (9) and separates at tree nodes too. Both are separ
 max-flow on the support graph (:mod:`planner.network.separation`; measured in the README's
 method notes: (11) at the root raised the block's bound, (9) did not).
 
-*Excess length* (``NetworkOptions.excess_cut``: by default in the plain-cover bound and as
-an instant bound; with ``"model"`` in both connected models and the LNS steps too). With
+*Excess length* (``NetworkOptions.excess_cut``: always in the plain-cover bound and as an
+instant bound; by default also in both connected models and the LNS steps once the plan has
+more than ``EXCESS_MODEL_MIN_K`` standpoints, always with ``"model"``, never with ``"bound"``). With
 ``s_i`` the wall length candidate ``i`` scans (every wall), ``W`` the length of the target
 pieces (plus other pieces every solution scans) and ``L'`` the smallest shared length of an
 edge (``= min_overlap_m`` for exact overlaps):
@@ -168,6 +169,7 @@ from planner.network.options import (
     CONNECTIVITY_MODELS,
     DEFAULT_CONNECTIVITY_MODEL,
     EXCESS_CUTS,
+    EXCESS_MODEL_MIN_K,
     PROGRESS_EVERY_S,
     NetworkOptions,
     NetworkProgress,
@@ -206,6 +208,8 @@ PROBE_SHARE = 0.25
 #: for the LNS then, and a probe's root work would be redone by the MILP after it (campus at
 #: 45 m: proven in 15-20 s with a 5 s probe, 10-13 s without).
 PROBE_MAX_S = 10.0
+#: Longest wait past the deadline for the LNS process to end its step and send its summary.
+FINISH_GRACE_S = 0.2
 #: Below this many seconds left, a SCIP stage is skipped rather than started.
 MIN_STAGE_S = 0.05
 #: The exact small-k search (stage 3a, :mod:`planner.network.kcover`) asks for a connected
@@ -253,8 +257,9 @@ class _Run:
         return self.stopped
 
     def stage_should_stop(self) -> bool:
-        """For a SCIP stage: a stop, or a plan from the LNS process that meets the bound."""
-        return self.should_stop() or (self.beside is not None and self.proven())
+        """For a SCIP stage: a stop, the deadline passed (SCIP's own time limit can overrun
+        it by a callback's separation), or a plan from the LNS process that meets the bound."""
+        return self.should_stop() or self.left() <= 0 or (self.beside is not None and self.proven())
 
     def ub(self) -> int:
         """Size of the incumbent (an upper bound on the optimum)."""
@@ -517,6 +522,9 @@ def _milp_stage(
     builder = build_flow_model if run.conn and model == "flow" else build_cuts_model
     built = builder(pre, ub, hint)
     run.size.update(variables=built.n_vars, constraints=built.n_cons)
+    limit = min(limit - (time.perf_counter() - t), run.left())  # the build took its share
+    if limit <= MIN_STAGE_S:
+        return
 
     def event(chosen: NDArray[np.int64] | None, _primal: float, dual: float) -> None:
         if chosen is not None:
@@ -577,8 +585,10 @@ def _solve_reduced(run: _Run, pre: Presolved) -> None:
     if hint is None:  # the incumbent uses rows presolve dropped: start from the warm start
         hint = local if local is not None and len(local) <= run.ub() else None
     start = np.zeros(0, np.int64) if hint is None else hint
-    # (12) only in the bounds unless excess_cut="model": the MILP and LNS go without
-    lean = pre if run.o.excess_cut == "model" else dataclasses.replace(pre, excess=None)
+    # (12) in the MILP and the LNS only for large plans (excess_cut="auto") or when asked
+    in_model = pre.excess is not None and _excess_in_model(run)
+    run.size["excess_in_model"] = in_model
+    lean = pre if in_model else dataclasses.replace(pre, excess=None)
     lns = large and len(start) > 0
     beside = two_cpus and lns
     if lns and not beside and not run.over():
@@ -606,6 +616,12 @@ def _solve_reduced(run: _Run, pre: Presolved) -> None:
         _finish_lns_process(run, lean, worker)
 
 
+def _excess_in_model(run: _Run) -> bool:
+    """Whether the connected MILP and the LNS steps carry the excess-length row (12)."""
+    mode = run.o.excess_cut
+    return mode == "model" or (mode == "auto" and run.ub() > EXCESS_MODEL_MIN_K)
+
+
 def _start_lns_process(
     run: _Run, pre: Presolved, start: NDArray[np.int64], neighbour_rows: bool
 ) -> LnsWorker:
@@ -630,7 +646,10 @@ def _start_lns_process(
 
 def _finish_lns_process(run: _Run, pre: Presolved, worker: LnsWorker) -> None:
     run.beside = None
-    plans, summary = worker.finish(wait=not run.proven())  # proven: its plans cannot help
+    # proven: its plans cannot help; else it may end its step, but past the deadline only for
+    # FINISH_GRACE_S (its plans were sent as found; only its step counts can be lost)
+    grace = max(run.left(), FINISH_GRACE_S)
+    plans, summary = worker.finish(wait=not run.proven(), wait_s=grace)
     for plan in plans:
         run.offer(pre.rows[plan], "lns", "lns")
     run.size.update(

@@ -18,7 +18,12 @@ if TYPE_CHECKING:
 #: The connectivity formulations; see the module docstring.
 CONNECTIVITY_MODELS = ("flow", "cuts")
 #: Uses of the excess-length inequality (12), ``NetworkOptions.excess_cut``.
-EXCESS_CUTS = ("none", "bound", "model")
+EXCESS_CUTS = ("none", "bound", "model", "auto")
+#: With ``excess_cut="auto"``, (12) enters the connected MILP and the LNS steps when the plan
+#: at that point has more than this many standpoints (README method notes: on the campus, 5–6
+#: standpoints, SCIP's proof took 9.0–9.5 s with it against 5.4–5.5 s without; on the Munich
+#: box, 32, 7.2–8.5 s against 10.8–13.6 s; the block's bound rose from 18 to 20 and 28 to 29).
+EXCESS_MODEL_MIN_K = 10
 #: LP-point separation choices of ``NetworkOptions.fractional_cuts``.
 FRACTIONAL_CUTS = ("none", "groups", "all")
 #: Default formulation (measured faster in ``bench/bench_network.py``).
@@ -101,10 +106,11 @@ class NetworkOptions:
         a few rounds per tree node) or ``"none"``; see the README's method notes.
     excess_cut : str
         The excess-length inequality (12) (connectivity only; :mod:`planner.network.bounds`):
-        ``"bound"`` (default) adds it to the plain-cover bound and reports its instant bound;
-        ``"model"`` also adds it to the connected MILP and the LNS steps; ``"none"`` leaves it
-        out. (In the MILP it raised the block's bound but kept SCIP from proving the campus
-        optimal in time: README method notes.)
+        ``"auto"`` (default) adds it to the plain-cover bound, reports its instant bound, and
+        adds it to the connected MILP and the LNS steps too when the plan then has more than
+        ``EXCESS_MODEL_MIN_K`` standpoints; ``"bound"`` never adds it to the MILP, ``"model"``
+        always does, ``"none"`` leaves it out. (In the MILP it raises the bound of large plans
+        but slows SCIP's proof of small ones such as the campus: README method notes.)
     progress : callable, optional
         ``progress(message, fraction_or_None)`` is called at each stage (text for a CLI).
     on_progress : callable, optional
@@ -129,7 +135,7 @@ class NetworkOptions:
     lns_process: bool = True
     exact_search: bool = True
     fractional_cuts: str = "groups"
-    excess_cut: str = "bound"
+    excess_cut: str = "auto"
     progress: Progress | None = None
     on_progress: Callable[[NetworkProgress], None] | None = None
     stop: Callable[[], bool] | None = None

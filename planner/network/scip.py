@@ -172,6 +172,7 @@ class _Separator:
         self.scanners = pre.cover.T.tocsr()  # (q, m)
         self.size = np.diff(self.scanners.indptr)
         self.s = settings
+        self.deadline = time.perf_counter() + settings.time_limit_s  # SCIP's, for the max-flows
         adj = pre.adjacency
         use_graph = settings.separator_cuts or settings.neighbour_rows
         self.graph = (
@@ -271,7 +272,7 @@ class _Separator:
                     bounds = (-math.inf, float(cut.rhs))
                     self._add(result, cut.plus, cut.sep, bounds, True, "cut")
             elif self.s.fractional_cuts != "none" and self._fractional_round(data):
-                cuts = separate_groups(g, vals, self.groups)
+                cuts = separate_groups(g, vals, self.groups, deadline=self.deadline)
                 if self.s.fractional_cuts == "all":
                     cuts += separate_fractional(g, vals)
                 for cut in cuts[:MAX_CUTS_PER_CALL]:

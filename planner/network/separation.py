@@ -20,6 +20,7 @@ cuts, one flow); optionally the *back-cut* (the minimum cut nearest the anchor) 
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from typing import Any
 
@@ -349,8 +350,12 @@ def separate_groups(
     groups: list[NDArray[np.int64]],
     *,
     margin: float = 0.1,
+    deadline: float | None = None,
 ) -> list[Cut]:
     """Cuts (11) ``Σ_{s∈S} x_s >= 1`` violated by ``vals`` by more than ``margin`` (max-flow).
+
+    With ``deadline`` (a :func:`time.perf_counter` value) the groups after it are skipped: the
+    cuts found so far are returned (one max-flow per group; a round takes ~0.6 s on Kirchberg).
 
     ``S`` separates the group ``groups[i]`` (i >= 1) from the root group ``groups[0]`` (every
     solution contains a node of each and joins them by a path, so every such ``S`` holds a
@@ -373,6 +378,8 @@ def separate_groups(
     dst = dst[dst >= 0]
     cuts: list[Cut] = []
     for grp in groups[1:]:
+        if deadline is not None and time.perf_counter() >= deadline:
+            break
         src = pos[grp]
         src = src[src >= 0]
         if len(src) == 0 or len(dst) == 0:
