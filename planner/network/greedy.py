@@ -39,13 +39,6 @@ MAX_COMPONENTS = 8
 MAX_SEEDS = 8
 
 
-def _gain(
-    cover: sp.csr_matrix, weight: NDArray[np.float64], uncovered: NDArray[np.bool_]
-) -> NDArray[np.float64]:
-    """Uncovered target length each candidate scans, metres, shape (m,)."""
-    return cover @ np.where(uncovered, weight, 0.0)
-
-
 def row_sums(matrix: sp.csr_matrix, values: NDArray[np.int64]) -> NDArray[np.int64]:
     """``matrix @ values`` for a boolean CSR matrix and an int64 vector, exact, shape (m,).
 
