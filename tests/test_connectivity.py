@@ -99,6 +99,8 @@ def test_bottleneck_from_a_known_feasible_overlap_is_the_same(seed: int) -> None
         return
     for known in (lstar, lstar / 2, lstar / 3):  # every overlap up to L* is feasible
         assert max_connectable_overlap(problem, feasible_at_m=known) == lstar
+    # a wrong claim (above L*) still gives the right answer, from every positive overlap
+    assert max_connectable_overlap(problem, feasible_at_m=lstar * 2 + 1) == lstar
     _edges, weight = maximum_spanning_forest(problem, at_least_m=lstar / 2)
     assert len(weight) and weight.min() >= lstar / 2
 

@@ -452,16 +452,13 @@ def max_connectable_overlap(
     ``min_overlap_m`` at which a connected cover is known to exist (e.g. the problem's own,
     after :func:`analyse_connectivity` said so); the answer is then at least that, and only
     the pairs overlapping at least that much enter the spanning forest (same answer, less
-    work).
+    work; a wrong claim is detected and answered from every positive overlap).
     """
     cover = target_matrix(problem) if cover is None else cover
     if _single_candidate_suffices(problem, cover):
         return math.inf
     floor = 0.0 if feasible_at_m is None else max(0.0, float(feasible_at_m) - EDGE_TOLERANCE_M)
     edges, weight = maximum_spanning_forest(problem, at_least_m=floor)
-    values = np.unique(weight)
-    if len(values) == 0:
-        return None
     n = problem.n_candidates
     pinned = np.unique(problem.pinned)
 
@@ -470,6 +467,12 @@ def max_connectable_overlap(
         adj = sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
         return _any_feasible(adj, cover, pinned)
 
+    values = np.unique(weight)
+    if floor > 0 and (len(values) == 0 or not feasible(float(values[0]))):
+        # the caller's "feasible at" was wrong: answer from every positive overlap instead
+        return max_connectable_overlap(problem, cover=cover)
+    if len(values) == 0:
+        return None
     # Bisection for the last index i with feasible(values[i]) (monotone: True ... True False).
     if not feasible(float(values[0])):
         return None
