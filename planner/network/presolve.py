@@ -391,7 +391,7 @@ def _containment_kernel(
     """Sparse path of :func:`containment_pairs` on sorted CSR patterns (``bc``: ``b`` as CSC).
 
     A row ``j`` of ``b`` can contain row ``i`` of ``a`` only if it holds the column of row ``i``
-    that the fewest rows of ``b`` hold, so only those rows are tested (:func:`_sorted_within`).
+    that the fewest rows of ``b`` hold, so only those rows are tested (:func:`_subset_sorted`).
     ``budget`` bounds the number of rows tested (``False`` and nothing when it is exceeded).
     """
     m = a_ptr.shape[0] - 1
@@ -418,7 +418,7 @@ def _containment_kernel(
             j = bc_idx[q]
             if same and j == i:
                 continue
-            if _sorted_within(a_idx, a_ptr[i], a_ptr[i + 1], b_idx, b_ptr[j], b_ptr[j + 1]):
+            if _subset_sorted(a_idx, a_ptr[i], a_ptr[i + 1], b_idx, b_ptr[j], b_ptr[j + 1], -1):
                 if n == out.shape[0]:
                     grown = np.empty((2 * n, 2), np.int64)
                     grown[:n] = out
@@ -427,34 +427,6 @@ def _containment_kernel(
                 out[n, 1] = j
                 n += 1
     return True, out[:n, 0].copy(), out[:n, 1].copy()
-
-
-@numba.njit(cache=True, nogil=True)
-def _sorted_within(
-    a_idx: NDArray[np.integer[Any]],
-    s: int,
-    e: int,
-    b_idx: NDArray[np.integer[Any]],
-    lo: int,
-    hi: int,
-) -> bool:
-    """Whether sorted ``a_idx[s:e]`` lies in sorted ``b_idx[lo:hi]`` (binary searches, each
-    starting where the last one ended; stops at the first miss)."""
-    if hi - lo < e - s:
-        return False
-    for pa in range(s, e):
-        v = a_idx[pa]
-        h = hi
-        while lo < h:
-            mid = (lo + h) >> 1
-            if b_idx[mid] < v:
-                lo = mid + 1
-            else:
-                h = mid
-        if lo == hi or b_idx[lo] != v:
-            return False
-        lo += 1
-    return True
 
 
 @numba.njit(cache=True)
@@ -513,18 +485,36 @@ def _neighbour_passes(
     return alive[:n_alive].copy()
 
 
-@numba.njit(cache=True)
-def _subset_sorted(idx: NDArray[np.int32], a0: int, a1: int, b0: int, b1: int, skip: int) -> bool:
-    """Whether sorted ``idx[a0:a1]`` (ignoring the value ``skip``) lies in sorted ``idx[b0:b1]``."""
-    pb = b0
+@numba.njit(cache=True, nogil=True)
+def _subset_sorted(
+    a_idx: NDArray[np.integer[Any]],
+    a0: int,
+    a1: int,
+    b_idx: NDArray[np.integer[Any]],
+    b0: int,
+    b1: int,
+    skip: int,
+) -> bool:
+    """Whether sorted ``a_idx[a0:a1]`` (ignoring the value ``skip``; ``-1``: none) lies in
+    sorted ``b_idx[b0:b1]``: binary searches, each starting where the last one ended, stopping
+    at the first miss."""
+    if skip < 0 and b1 - b0 < a1 - a0:
+        return False
+    lo = b0
     for pa in range(a0, a1):
-        va = idx[pa]
-        if va == skip:
+        v = a_idx[pa]
+        if v == skip:
             continue
-        while pb < b1 and idx[pb] < va:
-            pb += 1
-        if pb == b1 or idx[pb] != va:
+        h = b1
+        while lo < h:
+            mid = (lo + h) >> 1
+            if b_idx[mid] < v:
+                lo = mid + 1
+            else:
+                h = mid
+        if lo == b1 or b_idx[lo] != v:
             return False
+        lo += 1
     return True
 
 
@@ -541,10 +531,10 @@ def _dominates(
     """``T_u ⊆ T_v`` and, with the graph, ``N(u) ⊆ N[v]``."""
     if t_ptr[u + 1] - t_ptr[u] > t_ptr[v + 1] - t_ptr[v]:
         return False
-    if not _subset_sorted(t_idx, t_ptr[u], t_ptr[u + 1], t_ptr[v], t_ptr[v + 1], -1):
+    if not _subset_sorted(t_idx, t_ptr[u], t_ptr[u + 1], t_idx, t_ptr[v], t_ptr[v + 1], -1):
         return False
     if use_graph:
-        return _subset_sorted(g_idx, g_ptr[u], g_ptr[u + 1], g_ptr[v], g_ptr[v + 1], v)
+        return _subset_sorted(g_idx, g_ptr[u], g_ptr[u + 1], g_idx, g_ptr[v], g_ptr[v + 1], v)
     return True
 
 
@@ -740,7 +730,9 @@ def _neighbourhoods_within(
     out = np.empty(len(u), np.bool_)
     for e in range(len(u)):
         a, b = u[e], v[e]
-        out[e] = _subset_sorted(indices, indptr[a], indptr[a + 1], indptr[b], indptr[b + 1], b)
+        out[e] = _subset_sorted(
+            indices, indptr[a], indptr[a + 1], indices, indptr[b], indptr[b + 1], b
+        )
     return out
 
 
