@@ -126,7 +126,7 @@ def test_solve_with_the_worker_matches_exhaustive_search(
 def test_finish_without_waiting_kills_at_once(block15: CoverProblem) -> None:
     worker, _pre, _start = _worker(block15, seconds=120.0, seed=3)
     t = time.perf_counter()
-    _plans, _summary = worker.finish(wait=False)
+    _plans, _summary = worker.finish(wait_s=0.0)
     assert time.perf_counter() - t < 1.5
     assert worker._proc.returncode is not None
 

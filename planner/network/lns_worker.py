@@ -150,15 +150,13 @@ class LnsWorker:
             elif msg[0] == "done":
                 self._summary = WorkerSummary(int(msg[1]), int(msg[2]))
 
-    def finish(
-        self, *, wait: bool = True, wait_s: float = JOIN_S
-    ) -> tuple[list[NDArray[np.int64]], WorkerSummary]:
+    def finish(self, *, wait_s: float = JOIN_S) -> tuple[list[NDArray[np.int64]], WorkerSummary]:
         """Stop the child and return its last plans.
 
-        With ``wait`` the child may end its current step and send its summary (at most
-        ``wait_s`` seconds, then it is killed; every plan it found was sent when found, so a
-        kill loses only the summary's step counts); without, it is killed at once (its plans
-        are not needed, e.g. once the MILP has proven the optimum).
+        The child may end its current step and send its summary for ``wait_s`` seconds (at most
+        ``JOIN_S``), then it is killed: every plan it found was sent when found, so a kill
+        loses only the summary's step counts. ``wait_s=0`` kills it at once (e.g. once the
+        MILP has proven the optimum, when its plans cannot help).
         """
         if self._proc.stdin is not None:
             try:
@@ -166,7 +164,7 @@ class LnsWorker:
             except OSError:
                 pass
         try:
-            self._proc.wait(min(JOIN_S, max(0.0, wait_s)) if wait else 0.0)
+            self._proc.wait(min(JOIN_S, max(0.0, wait_s)))
         except subprocess.TimeoutExpired:
             self._proc.kill()
             self._proc.wait()

@@ -610,7 +610,7 @@ def _solve_reduced(run: _Run, pre: Presolved) -> None:
     except BaseException:  # Ctrl-C or an error: end the child at once, keep nothing of it
         if worker is not None:
             run.beside = None
-            worker.finish(wait=False)
+            worker.finish(wait_s=0.0)
         raise
     if worker is not None:
         _finish_lns_process(run, lean, worker)
@@ -648,8 +648,8 @@ def _finish_lns_process(run: _Run, pre: Presolved, worker: LnsWorker) -> None:
     run.beside = None
     # proven: its plans cannot help; else it may end its step, but past the deadline only for
     # FINISH_GRACE_S (its plans were sent as found; only its step counts can be lost)
-    grace = max(run.left(), FINISH_GRACE_S)
-    plans, summary = worker.finish(wait=not run.proven(), wait_s=grace)
+    grace = 0.0 if run.proven() else max(run.left(), FINISH_GRACE_S)
+    plans, summary = worker.finish(wait_s=grace)
     for plan in plans:
         run.offer(pre.rows[plan], "lns", "lns")
     run.size.update(
