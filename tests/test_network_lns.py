@@ -24,7 +24,9 @@ from planner.network.connectivity import analyse_connectivity
 from planner.network.greedy import is_connected
 from planner.network.lns import (
     LnsSettings,
+    _exchanged,
     _sub_problem,
+    heuristic_plans,
     improve_by_lns,
     relay_standpoints,
     warm_start,
@@ -337,3 +339,50 @@ def test_two_starts_report_one_decreasing_sequence_of_valid_plans(
     assert starts[0] == len(start)  # turn 0 from the given start
     assert len(starts) >= 2 and max(starts[1:]) < len(start)  # then from the chains' plans
     assert res.improvements == len(seen)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_heuristic_plans_then_exchanges_equal_the_plans_with_exchanges(seed: int) -> None:
+    """The LNS process's second chain starts from the parent's heuristic plans after the
+    exchange moves instead of running the greedy again: the same plans as
+    ``heuristic_plans(exchanges=True)``, and :func:`warm_start` is the smallest of them."""
+    problem = random_problem(seed + 400, n_cand=14, n_pieces=30)
+    pre = presolved_connected(problem)
+    if pre is None:
+        return
+    bare = heuristic_plans(pre, connectivity=True, deadline=_far(), exchanges=False)
+    moved = heuristic_plans(pre, connectivity=True, deadline=_far())
+    assert len(bare) == len(moved) == 2  # one per weight
+    arrays = MoveArrays.of(pre)
+    for b, m in zip(bare, moved, strict=True):
+        assert check_solution(problem, pre.rows[b]) == []
+        assert np.array_equal(np.sort(_exchanged(arrays, b, _far())), np.sort(m))
+    best = warm_start(pre, connectivity=True, deadline=_far())
+    assert best is not None and len(best) == min(len(m) for m in moved)
+
+
+def test_two_starts_take_the_given_heuristics_and_run_no_greedy(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """With ``heuristics`` the second chain is the smallest of them after the exchange moves
+    (a plan planted with a 2-for-1 left in it gives the optimum), and the greedy does not run
+    again; the whole call still returns a valid plan."""
+    import planner.network.lns as lns
+
+    monkeypatch.setattr(lns, "TURN_S", 0.2)
+    problem = two_for_one_instance()
+    pre = _unreduced(problem)
+    plans = heuristic_plans(pre, connectivity=True, deadline=_far(), exchanges=False)
+
+    def no_greedy(*_args: object, **_kwargs: object) -> None:
+        raise AssertionError("the greedy ran again")
+
+    monkeypatch.setattr(lns, "best_connected_heuristic", no_greedy)
+    abd = np.array([0, 1, 3], np.int64)  # {A, B, D}: its 2-for-1 gives {C, D}
+    second = lns._second_start(pre, [abd], _far())
+    assert second is not None and sorted(second.tolist()) == [2, 3]
+    assert lns._second_start(pre, [], _far()) is None
+    settings = LnsSettings(deadline=time.perf_counter() + 1.0, seed=0)
+    res = lns.improve_from_two_starts(pre, problem.xy, abd, settings, heuristics=[abd, *plans])
+    assert sorted(res.chosen.tolist()) == [2, 3]
+    assert check_solution(problem, pre.rows[res.chosen]) == []

@@ -49,7 +49,7 @@ where the LNS alone stopped at 48 and 59 in the same 150 s).
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -93,16 +93,17 @@ SWAP_S = 5.0
 SWAP_SHARE = 1 / 3
 
 
-def warm_start(
+def heuristic_plans(
     pre: Presolved, *, connectivity: bool, deadline: float, exchanges: bool = True
-) -> NDArray[np.int64] | None:
-    """Smallest heuristic solution of the reduced problem (local indices), or ``None``.
+) -> list[NDArray[np.int64]]:
+    """The greedy heuristics' solutions of the reduced problem (local indices), one per weight.
 
-    With connectivity, each heuristic plan is improved by drop-and-repair
-    (:func:`planner.network.greedy.improve_connected`), then, with ``exchanges``, by the
-    exchange moves of :mod:`planner.network.moves` (at most ``EXCHANGE_S`` seconds each;
-    :func:`improve_by_lns` starts with them too, so a caller whose LNS follows at once may
-    leave them to it).
+    The greedy runs with the wall lengths as weights, then with unit weights (the second is
+    skipped once ``deadline`` has passed). With connectivity, each plan is improved by
+    drop-and-repair (:func:`planner.network.greedy.improve_connected`), then, with
+    ``exchanges``, by the exchange moves of :mod:`planner.network.moves` (at most
+    ``EXCHANGE_S`` seconds each; :func:`improve_by_lns` starts with them too, so a caller whose
+    LNS follows at once may leave them to it). A heuristic that finds nothing is left out.
     """
     q = pre.cover.shape[1]
     tries: list[NDArray[np.int64]] = []
@@ -118,13 +119,26 @@ def warm_start(
                     pre.cover, weight, adj, pre.forced, got, max_tries=LOCAL_SEARCH_TRIES
                 )
             if got is not None and arrays is not None and deadline_left(deadline) > 0:
-                end = min(deadline, time.perf_counter() + EXCHANGE_S)
-                got = improve_by_exchanges(arrays, got, deadline=end).chosen
+                got = _exchanged(arrays, got, deadline)
         else:
             got = cover_then_repair(pre.cover, weight, None, pre.forced)
         if got is not None:
             tries.append(np.asarray(got, np.int64))
+    return tries
+
+
+def warm_start(
+    pre: Presolved, *, connectivity: bool, deadline: float, exchanges: bool = True
+) -> NDArray[np.int64] | None:
+    """Smallest of :func:`heuristic_plans` (local indices), or ``None`` if there is none."""
+    tries = heuristic_plans(pre, connectivity=connectivity, deadline=deadline, exchanges=exchanges)
     return min(tries, key=len) if tries else None
+
+
+def _exchanged(arrays: MoveArrays, plan: NDArray[np.int64], deadline: float) -> NDArray[np.int64]:
+    """``plan`` after the exchange moves, given at most ``EXCHANGE_S`` seconds."""
+    end = min(deadline, time.perf_counter() + EXCHANGE_S)
+    return np.asarray(improve_by_exchanges(arrays, plan, deadline=end).chosen, np.int64)
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -444,12 +458,20 @@ def improve_by_lns(
 
 
 def improve_from_two_starts(
-    pre: Presolved, xy: NDArray[np.float64], start: NDArray[np.int64], s: LnsSettings
+    pre: Presolved,
+    xy: NDArray[np.float64],
+    start: NDArray[np.int64],
+    s: LnsSettings,
+    *,
+    heuristics: Sequence[NDArray[np.int64]] | None = None,
 ) -> LnsResult:
     """:func:`improve_by_lns` from ``start`` and from the warm start, in turns.
 
     Turn 0 runs from ``start`` for ``TURN_S`` seconds; then the warm start with its exchange
-    moves (:func:`warm_start`) becomes the second chain (unless it equals the first), and the
+    moves becomes the second chain (unless it equals the first): the smallest of
+    ``heuristics`` (connected covers, local indices: the caller's :func:`heuristic_plans`
+    without exchanges) after the exchange moves, or, without them, :func:`warm_start`
+    run here. Then the
     chains take turns of ``TURN_S``, each going on from its own best plan (a turn starts the
     adaptive region size afresh; its seed is ``s.seed`` plus the turn). ``s.on_improve`` gets
     only plans smaller than every plan before, so the caller sees one decreasing sequence.
@@ -460,6 +482,9 @@ def improve_from_two_starts(
     ----------
     pre, xy, start, s
         As for :func:`improve_by_lns`.
+    heuristics : sequence of ndarray of int64, optional
+        The greedy heuristics' plans, so that the second chain need not run the greedy again
+        (on Helsinki 300 m it takes ~3 s). Each must be a connected cover.
 
     Returns
     -------
@@ -495,7 +520,7 @@ def improve_from_two_starts(
         chains[i] = np.sort(res.chosen)
         turn += 1
         if turn == 1 and not s.over():
-            other = warm_start(pre, connectivity=True, deadline=s.deadline)
+            other = _second_start(pre, heuristics, s.deadline)
             if other is not None and not np.array_equal(np.sort(other), chains[0]):
                 chains.append(np.sort(other))
                 report(chains[1])
@@ -504,3 +529,14 @@ def improve_from_two_starts(
                 break
             idle_round = True
     return LnsResult(min(chains, key=len), steps, gains, moved, kinds)
+
+
+def _second_start(
+    pre: Presolved, heuristics: Sequence[NDArray[np.int64]] | None, deadline: float
+) -> NDArray[np.int64] | None:
+    """The second chain's start: the warm start with its exchange moves."""
+    if heuristics is None:
+        return warm_start(pre, connectivity=True, deadline=deadline)
+    arrays = MoveArrays.of(pre)
+    plans = [_exchanged(arrays, np.asarray(p, np.int64), deadline) for p in heuristics]
+    return min(plans, key=len) if plans else None

@@ -39,6 +39,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
@@ -93,6 +94,10 @@ class LnsWorker:
         The LNS's seed.
     neighbour_rows : bool
         Whether the rows (5) are valid (no one-node solution).
+    heuristics : sequence of ndarray of int64, optional
+        The greedy heuristics' connected covers (local indices), for the second chain of
+        :func:`~planner.network.lns.improve_from_two_starts`; without them the child runs
+        the greedy again.
     """
 
     def __init__(
@@ -104,6 +109,7 @@ class LnsWorker:
         seconds: float,
         seed: int,
         neighbour_rows: bool,
+        heuristics: Sequence[NDArray[np.int64]] | None = None,
     ) -> None:
         job = {
             "pre": pre,
@@ -112,6 +118,9 @@ class LnsWorker:
             "until": time.time() + seconds,  # wall clock: the child's perf_counter is its own
             "seed": int(seed),
             "neighbour_rows": bool(neighbour_rows),
+            "heuristics": None
+            if heuristics is None
+            else [np.asarray(p, np.int64) for p in heuristics],
         }
         fd, path = tempfile.mkstemp(prefix="scanplan-lns-", suffix=".pickle")
         with os.fdopen(fd, "wb") as f:
@@ -234,6 +243,7 @@ def _child(path: str) -> None:
             should_stop=stop.is_set,
             on_improve=lambda chosen: send(("plan", np.asarray(chosen, np.int64))),
         ),
+        heuristics=job["heuristics"],
     )
     send(("done", res.steps, res.improvements))
     channel.close()

@@ -17,8 +17,9 @@ Input is a :class:`~planner.network.problem.CoverProblem`; :func:`solve_network`
    plan and it asks again, "none" proves the plan optimal and ends the call (the campus:
    0.05-0.1 s of search where SCIP took 2-10 s); ``NetworkOptions.exact_search=False`` skips
    it;
-4. warm start (:func:`planner.network.lns.warm_start`; without its exchange moves when the LNS
-   runs in a second process, which starts with them); on problems that get the LNS (stage 5)
+4. warm start (the smallest of :func:`planner.network.lns.heuristic_plans`; without their
+   exchange moves when the LNS runs in a second process, which starts with them and is given
+   every heuristic plan for its second chain); on problems that get the LNS (stage 5)
    before the MILP in the same process, a first short run of the MILP of stage 6 (the
    *probe*: ``PROBE_SHARE`` of the remaining time, at most ``PROBE_MAX_S``), which ends the
    call where it proves the optimum and else leaves its plan and dual bound; with
@@ -162,7 +163,7 @@ from planner.network.connectivity import (
 )
 from planner.network.greedy import greedy_cover
 from planner.network.kcover import connected_cover_at_most
-from planner.network.lns import LnsSettings, improve_by_lns, warm_start
+from planner.network.lns import LnsSettings, heuristic_plans, improve_by_lns
 from planner.network.lns_worker import LnsWorker, can_run_beside
 from planner.network.lp import build_cuts_model, build_flow_model
 from planner.network.options import (
@@ -578,7 +579,10 @@ def _solve_reduced(run: _Run, pre: Presolved) -> None:
     two_cpus = large and run.o.lns_process and can_run_beside()
     run.say("warm start")
     # the LNS process starts with the exchange moves: the MILP need not wait for them here
-    local = warm_start(pre, connectivity=run.conn, deadline=run.deadline, exchanges=not two_cpus)
+    plans = heuristic_plans(
+        pre, connectivity=run.conn, deadline=run.deadline, exchanges=not two_cpus
+    )
+    local = min(plans, key=len) if plans else None
     if local is not None:
         run.offer(pre.rows[local], "heuristic", "warm start")
     hint = run.local(pre)
@@ -598,7 +602,7 @@ def _solve_reduced(run: _Run, pre: Presolved) -> None:
         start = _or(run.local(pre), start)
     worker = None
     if beside and not run.over():
-        worker = _start_lns_process(run, lean, start, neighbour_rows)
+        worker = _start_lns_process(run, lean, start, neighbour_rows, plans)
     try:
         if run.conn and not run.over():
             _cover_bound_stage(run, pre, start)  # with (12) unless excess_cut="none"
@@ -623,7 +627,11 @@ def _excess_in_model(run: _Run) -> bool:
 
 
 def _start_lns_process(
-    run: _Run, pre: Presolved, start: NDArray[np.int64], neighbour_rows: bool
+    run: _Run,
+    pre: Presolved,
+    start: NDArray[np.int64],
+    neighbour_rows: bool,
+    heuristics: list[NDArray[np.int64]],
 ) -> LnsWorker:
     """Stage 5 beside stages 4 and 6: the LNS in a second process for all the time left."""
     run.say(f"large-neighbourhood search in a second process (up to {run.left():.1f} s)")
@@ -634,6 +642,7 @@ def _start_lns_process(
         seconds=run.left(),
         seed=run.o.seed,
         neighbour_rows=neighbour_rows,
+        heuristics=heuristics,  # the child's second chain starts from them, no greedy again
     )
 
     def take() -> None:
