@@ -21,7 +21,7 @@ from test_network_scale import FAR_SEEDS, _far_above, _presolved
 import planner.network.lns_worker as lw
 import planner.network.milp as milp
 from planner.network.check import check_solution
-from planner.network.lns_worker import LnsWorker, SpareProcess
+from planner.network.lns_worker import LnsWorker
 from planner.network.milp import NetworkOptions, solve_network
 from planner.network.problem import CoverProblem
 
@@ -33,21 +33,13 @@ def block15() -> CoverProblem:
     return _sample_problem("block", grid_step_m=4.0, min_overlap_m=15.0)
 
 
-def _worker(
-    problem: CoverProblem, *, seconds: float, seed: int = 0, spare: SpareProcess | None = None
-):
+def _worker(problem: CoverProblem, *, seconds: float, seed: int = 0):
     """A worker from a deliberately poor connected cover: every reduced candidate."""
     pre = _presolved(problem)
     start = np.arange(pre.n_candidates, dtype=np.int64)
     assert check_solution(problem, pre.rows[start]) == []
     worker = LnsWorker(
-        pre,
-        problem.xy[pre.rows],
-        start,
-        seconds=seconds,
-        seed=seed,
-        neighbour_rows=True,
-        spare=spare,
+        pre, problem.xy[pre.rows], start, seconds=seconds, seed=seed, neighbour_rows=True
     )
     return worker, pre, start
 
@@ -213,89 +205,3 @@ def test_a_child_that_dies_at_start_up_leaves_the_solve_unharmed(
     res = solve_network(block15, NetworkOptions(time_limit_s=6, exact_search=False))
     assert check_solution(block15, res.chosen) == []
     assert res.model_size["lns_process"] is True and res.model_size["lns_steps"] is None
-
-
-def test_a_spare_child_takes_the_job_and_sends_valid_shrinking_plans(
-    block15: CoverProblem,
-) -> None:
-    spare = SpareProcess()
-    time.sleep(1.0)  # it imports meanwhile
-    worker, pre, start = _worker(block15, seconds=6.0, seed=4, spare=spare)
-    assert worker.reused
-    assert spare.take() is None  # taken once
-    plans: list[np.ndarray] = []
-    t = time.perf_counter()
-    while time.perf_counter() - t < 4.0:
-        plans += worker.poll()
-        time.sleep(0.1)
-    more, _summary = worker.finish()
-    plans += more
-    assert worker._proc.returncode is not None
-    assert plans and len(plans[0]) < len(start)
-    sizes = [len(p) for p in plans]
-    assert sizes == sorted(set(sizes), reverse=True)
-    for plan in plans:
-        assert check_solution(block15, pre.rows[plan]) == []
-    assert not Path(worker._path).exists()
-
-
-def test_a_spare_that_died_is_replaced_and_an_unused_one_ends(block15: CoverProblem) -> None:
-    dead = SpareProcess()
-    assert dead._child is not None
-    dead._child.proc.kill()
-    dead._child.proc.wait()
-    worker, pre, _start = _worker(block15, seconds=4.0, seed=5, spare=dead)
-    assert not worker.reused  # a new child took the job
-    t = time.perf_counter()
-    plans: list[np.ndarray] = []
-    while not plans and time.perf_counter() - t < 4.0:
-        plans += worker.poll()
-        time.sleep(0.1)
-    more, _summary = worker.finish()
-    for plan in plans + more:
-        assert check_solution(block15, pre.rows[plan]) == []
-    assert plans + more, "the new child searched"
-    unused = SpareProcess()
-    child = unused._child
-    assert child is not None
-    t = time.perf_counter()
-    unused.close()
-    assert time.perf_counter() - t < 1.5 and child.proc.returncode is not None
-    unused.close()  # twice is harmless
-    # a spare whose stdin closes before it gets a job (the parent died) exits by itself
-    orphan = SpareProcess()
-    assert orphan._child is not None and orphan._child.proc.stdin is not None
-    orphan._child.proc.stdin.close()
-    assert orphan._child.proc.wait(30.0) == 0
-
-
-@pytest.mark.parametrize("exact_search", [False, True])
-def test_solve_network_starts_a_spare_before_presolve_and_never_leaves_it(
-    block15: CoverProblem, monkeypatch: pytest.MonkeyPatch, exact_search: bool
-) -> None:
-    """With the LNS process the job goes to the spare started before presolve; when the exact
-    search proves the plan first (or nothing needs the LNS) the spare is ended unused."""
-    monkeypatch.setattr(milp, "LNS_MIN_CANDIDATES", 1)
-    monkeypatch.setattr(milp, "SPARE_MIN_CANDIDATES", 1)
-    monkeypatch.setattr(lw, "usable_cpus", lambda: 2)
-    spares: list[SpareProcess] = []
-
-    class Spy(SpareProcess):
-        def __init__(self) -> None:
-            super().__init__()
-            assert self._child is not None
-            self.proc0 = self._child.proc
-            spares.append(self)
-
-    monkeypatch.setattr(milp, "SpareProcess", Spy)
-    res = solve_network(block15, NetworkOptions(time_limit_s=10, exact_search=exact_search))
-    assert check_solution(block15, res.chosen) == []
-    assert len(spares) == 1 and spares[0]._child is None  # taken or closed
-    assert spares[0].proc0.poll() is not None  # and its process has ended either way
-    size = res.model_size
-    if size.get("lns_process"):
-        assert size["lns_spare"] is True
-    else:
-        assert "lns_spare" not in size
-    if not exact_search:
-        assert size.get("lns_process") or res.status == "optimal"

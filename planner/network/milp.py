@@ -164,7 +164,7 @@ from planner.network.connectivity import (
 from planner.network.greedy import greedy_cover
 from planner.network.kcover import connected_cover_at_most
 from planner.network.lns import LnsSettings, heuristic_plans, improve_by_lns
-from planner.network.lns_worker import LnsWorker, SpareProcess, can_run_beside
+from planner.network.lns_worker import LnsWorker, can_run_beside
 from planner.network.lp import build_cuts_model, build_flow_model
 from planner.network.options import (
     CONNECTIVITY_MODELS,
@@ -200,12 +200,6 @@ LNS_SHARE = 0.35
 #: The LNS runs only on reduced problems with at least this many candidates (smaller ones are
 #: solved faster by the MILP directly; the campus, 1023 after presolve, is proven by the probe).
 LNS_MIN_CANDIDATES = 1000
-#: The LNS process's interpreter is started before presolve (:class:`SpareProcess`) on problems
-#: with at least this many candidates before presolve: there its 1.5-2.5 s of start-up hide
-#: behind presolve (Kirchberg, 7961: the first plan from the process 1.1-1.8 s after it was
-#: given its job instead of 2.2-3.1 s). Below, the exact search usually proves the plan before
-#: any LNS, and a spare child started and killed beside it cost the campus (1134) ~0.35 s.
-SPARE_MIN_CANDIDATES = 2500
 #: On problems that get the LNS, a first MILP run ("probe") of this share of the remaining time,
 #: at most ``PROBE_MAX_S`` seconds, comes before the plain-cover bound and the LNS: where the
 #: MILP proves the optimum quickly (the campus: 1023 reduced candidates, proven in ~2 s) nothing
@@ -251,7 +245,6 @@ class _Run:
         self.lstar: float | None = None
         self._last_report = -math.inf
         self.beside: Callable[[], None] | None = None  # drains the LNS process's plans
-        self.spare: SpareProcess | None = None  # its interpreter, started before presolve
 
     # -- time and stopping
     def left(self) -> float:
@@ -627,20 +620,6 @@ def _solve_reduced(run: _Run, pre: Presolved) -> None:
         _finish_lns_process(run, lean, worker)
 
 
-def _may_run_beside(run: _Run, problem: CoverProblem) -> bool:
-    """Whether to start the LNS process's interpreter before presolve: it may be needed
-    (presolve only removes candidates, so below ``LNS_MIN_CANDIDATES`` it never is) and the
-    problem is large enough for presolve to hide its start-up (``SPARE_MIN_CANDIDATES``)."""
-    o = run.o
-    return (
-        run.conn
-        and o.lns
-        and o.lns_process
-        and problem.n_candidates >= max(LNS_MIN_CANDIDATES, SPARE_MIN_CANDIDATES)
-        and can_run_beside()
-    )
-
-
 def _excess_in_model(run: _Run) -> bool:
     """Whether the connected MILP and the LNS steps carry the excess-length row (12)."""
     mode = run.o.excess_cut
@@ -664,10 +643,7 @@ def _start_lns_process(
         seed=run.o.seed,
         neighbour_rows=neighbour_rows,
         heuristics=heuristics,  # the child's second chain starts from them, no greedy again
-        spare=run.spare,
     )
-    run.spare = None
-    run.size["lns_spare"] = worker.reused
 
     def take() -> None:
         for plan in worker.poll():
@@ -758,23 +734,17 @@ def solve_network(problem: CoverProblem, options: NetworkOptions) -> NetworkResu
         lstar = max_connectable_overlap(problem, cover=cover, feasible_at_m=problem.min_overlap_m)
     del cover
     if not run.over():
-        # the LNS process's interpreter starts now, so its imports overlap presolve
-        run.spare = SpareProcess() if _may_run_beside(run, problem) else None
-        try:
-            run.say(f"presolve (greedy: {len(greedy)} standpoints)")
-            pre = presolve(
-                problem,
-                connectivity=run.conn,
-                enabled=options.presolve,
-                allowed=allowed,
-                deadline=run.deadline,
-            )
-            run.size.update(pre.stats)
-            run.presolved = pre if options.keep_presolved else None
-            _solve_reduced(run, pre)
-        finally:
-            if run.spare is not None:  # not taken: the exact search proved it, or an error
-                run.spare.close()
+        run.say(f"presolve (greedy: {len(greedy)} standpoints)")
+        pre = presolve(
+            problem,
+            connectivity=run.conn,
+            enabled=options.presolve,
+            allowed=allowed,
+            deadline=run.deadline,
+        )
+        run.size.update(pre.stats)
+        run.presolved = pre if options.keep_presolved else None
+        _solve_reduced(run, pre)
     run.lstar = lstar
     return run.finish()
 

@@ -209,9 +209,7 @@ class NetworkResult:
         and ``seconds`` of presolve; ``packing_bound``, ``excess_bound`` (the fewest
         candidates meeting (12) alone, unless ``excess_cut="none"``), ``cover_bound`` (plain
         cover, with (12) unless ``excess_cut="none"``);
-        ``lns_steps``/``lns_improvements``, ``lns_process`` and ``lns_spare`` (the LNS process
-        ran; its interpreter had been started before presolve); ``first_plan_s`` (seconds to
-        the first plan);
+        ``lns_steps``/``lns_improvements``; ``first_plan_s`` (seconds to the first plan);
         when a MILP ran, its initial ``variables`` and ``constraints`` and the rows/cuts the
         callback added (``lazy_rows``, ``lazy_cuts``, ``user_cuts``, ``fractional_cuts``,
         ``callbacks``).
