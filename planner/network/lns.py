@@ -484,7 +484,7 @@ def improve_from_two_starts(
         As for :func:`improve_by_lns`.
     heuristics : sequence of ndarray of int64, optional
         The greedy heuristics' plans, so that the second chain need not run the greedy again
-        (on Helsinki 300 m it takes ~3 s). Each must be a connected cover.
+        (3.3-5.3 s on Helsinki 300 m). Each must be a connected cover.
 
     Returns
     -------
