@@ -468,14 +468,11 @@ def max_connectable_overlap(
         return _any_feasible(adj, cover, pinned)
 
     values = np.unique(weight)
-    if floor > 0 and (len(values) == 0 or not feasible(float(values[0]))):
-        # the caller's "feasible at" was wrong: answer from every positive overlap instead
-        return max_connectable_overlap(problem, cover=cover)
-    if len(values) == 0:
+    if len(values) == 0 or not feasible(float(values[0])):
+        if floor > 0:  # the caller's "feasible at" was wrong: answer from every positive overlap
+            return max_connectable_overlap(problem, cover=cover)
         return None
     # Bisection for the last index i with feasible(values[i]) (monotone: True ... True False).
-    if not feasible(float(values[0])):
-        return None
     lo, hi = 0, len(values) - 1
     while lo < hi:
         mid = (lo + hi + 1) // 2
