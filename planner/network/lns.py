@@ -131,8 +131,14 @@ def warm_start(
     pre: Presolved, *, connectivity: bool, deadline: float, exchanges: bool = True
 ) -> NDArray[np.int64] | None:
     """Smallest of :func:`heuristic_plans` (local indices), or ``None`` if there is none."""
-    tries = heuristic_plans(pre, connectivity=connectivity, deadline=deadline, exchanges=exchanges)
-    return min(tries, key=len) if tries else None
+    return smallest(
+        heuristic_plans(pre, connectivity=connectivity, deadline=deadline, exchanges=exchanges)
+    )
+
+
+def smallest(plans: Sequence[NDArray[np.int64]]) -> NDArray[np.int64] | None:
+    """The plan with the fewest standpoints (the first of equals), or ``None`` if none."""
+    return min(plans, key=len) if plans else None
 
 
 def _exchanged(arrays: MoveArrays, plan: NDArray[np.int64], deadline: float) -> NDArray[np.int64]:
@@ -538,5 +544,4 @@ def _second_start(
     if heuristics is None:
         return warm_start(pre, connectivity=True, deadline=deadline)
     arrays = MoveArrays.of(pre)
-    plans = [_exchanged(arrays, np.asarray(p, np.int64), deadline) for p in heuristics]
-    return min(plans, key=len) if plans else None
+    return smallest([_exchanged(arrays, np.asarray(p, np.int64), deadline) for p in heuristics])

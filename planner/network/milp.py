@@ -163,7 +163,7 @@ from planner.network.connectivity import (
 )
 from planner.network.greedy import greedy_cover
 from planner.network.kcover import connected_cover_at_most
-from planner.network.lns import LnsSettings, heuristic_plans, improve_by_lns
+from planner.network.lns import LnsSettings, heuristic_plans, improve_by_lns, smallest
 from planner.network.lns_worker import LnsWorker, can_run_beside
 from planner.network.lp import build_cuts_model, build_flow_model
 from planner.network.options import (
@@ -582,7 +582,7 @@ def _solve_reduced(run: _Run, pre: Presolved) -> None:
     plans = heuristic_plans(
         pre, connectivity=run.conn, deadline=run.deadline, exchanges=not two_cpus
     )
-    local = min(plans, key=len) if plans else None
+    local = smallest(plans)
     if local is not None:
         run.offer(pre.rows[local], "heuristic", "warm start")
     hint = run.local(pre)
